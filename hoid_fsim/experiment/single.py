@@ -1,0 +1,133 @@
+"""One scenario run (``hoid-fsim run``): closed loop, online monitor, summary and files."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..pilot.population import Subject, nominal_subject, population
+from ..task.scenario import Scenario
+from .closedloop import LoopResult, RunSpec, simulate
+
+RECORDING_COLUMNS = (
+    "t", "e", "u", "ft", "y", "Kc", "wc",
+    "Ke_true", "Kedot_true", "wnm_true", "zeta_true", "tau_true",
+)
+
+
+def pick_subject(subject: int, seed: int) -> Subject:
+    """Subject 0 is Zaal's nominal operator; 1-8 come from the seeded population."""
+    if subject == 0:
+        return nominal_subject(0)
+    subs = population(seed)
+    if not 1 <= subject <= len(subs):
+        raise ValueError(f"--subject must be 0 (nominal) or 1..{len(subs)}, got {subject}")
+    return subs[subject - 1]
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    loop: LoopResult
+    columns: dict[str, np.ndarray]
+    summary: dict
+    monitor: object = None
+    extra: dict = field(default_factory=dict)
+
+    def write(self, out: Path) -> list[Path]:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = [out / "recording.csv", out / "summary.json", out / "run.png"]
+        write_csv(paths[0], self.columns)
+        paths[1].write_text(json.dumps(self.summary, indent=2) + "\n")
+        from .plots import plot_run
+
+        plot_run(self, paths[2])
+        return paths
+
+
+def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Write columns as CSV with a header row (``%.12g``, deterministic)."""
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+
+
+def run_scenario(
+    scenario: Scenario,
+    subject: int = 1,
+    seed: int = 0,
+    engine: str | None = None,
+    monitor_factory=None,
+    progress=None,
+) -> RunResult:
+    """Fly ``scenario`` with a simulated subject; deterministic from ``seed``.
+
+    ``monitor_factory(scenario) -> monitor`` builds the online monitor (estimator + detectors);
+    it is fed every sample inside the loop, exactly as the bus monitor node would be.
+    """
+    engine = engine or scenario.engine or "jsbsim"
+    sub = pick_subject(subject, seed)
+    spec = RunSpec(scenario, sub, seed=seed, rep=0)
+    monitor = monitor_factory(scenario) if monitor_factory else None
+    feed = (lambda i, e, u: monitor.update(float(e[0]), float(u[0]))) if monitor else None
+    t0 = time.perf_counter()
+    lr = simulate([spec], engine=engine, monitor=feed, progress=progress)
+    wall = time.perf_counter() - t0
+    cols = {"t": lr.t}
+    for k in RECORDING_COLUMNS[1:]:
+        cols[k] = lr[k][0]
+    w = lr.window(0)
+    summary = {
+        "scenario": scenario.name,
+        "scenario_file": scenario.path,
+        "engine": engine,
+        "seed": seed,
+        "subject": sub.id,
+        "run_in": scenario.run_in,
+        "M": scenario.M_abs,
+        "duration": scenario.duration,
+        "n_samples": int(lr.t.size),
+        "window": [float(lr.t[w.start]), float(lr.t[w.stop - 1])],
+        "rms_e": float(lr.rms_e()[0]),
+        "rms_u": float(np.sqrt(np.mean(lr["u"][0, w] ** 2))),
+        "remnant_fraction": {"target": float(lr.remnant_target[0]),
+                             "achieved": float(lr.remnant_achieved[0])},
+        "pilot": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in sub.asdict().items()},
+        "wall_time_s": round(wall, 3),
+    }
+    res = RunResult(scenario, lr, cols, summary, monitor)
+    if monitor is not None and hasattr(monitor, "finish"):
+        monitor.finish(res)
+    return res
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable lines for the terminal."""
+    lines = [
+        f"{s['scenario']}  engine={s['engine']}  subject={s['subject']}  seed={s['seed']}",
+        f"  run {s['duration']:.2f} s ({s['n_samples']} samples), run-in {s['run_in']:.1f} s"
+        + (f", M = {s['M']:.2f} s" if s.get("M") is not None else ", time-invariant"),
+        f"  RMS(e) = {s['rms_e']:.3f} deg   RMS(u) = {s['rms_u']:.4f}   remnant "
+        f"{100 * s['remnant_fraction']['achieved']:.1f} % of var(u)",
+    ]
+    est = s.get("estimates")
+    if est:
+        lines.append("  estimates (median over the last 20 s)  vs truth:")
+        for k, v in est.get("median_last_20s", {}).items():
+            tr = est.get("truth_last_20s", {}).get(k)
+            lines.append(f"    {k:8s} {v:9.4f}" + (f"   truth {tr:9.4f}" if tr is not None else ""))
+    det = s.get("detections")
+    if det is not None:
+        for name, td in det.items():
+            ta = s.get("alarms", {}).get(name)
+            lines.append(
+                f"  {name:14s} t_d = {'-' if td is None else f'{td:.2f} s'}"
+                f"   t_alarm = {'-' if ta is None else f'{ta:.2f} s'}"
+            )
+    lines.append(f"  wall time {s['wall_time_s']:.2f} s")
+    return "\n".join(lines)

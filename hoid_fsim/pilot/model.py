@@ -1,0 +1,147 @@
+"""The simulated human operator (seed paper Eqs. 3-5) as a per-sample stepper with ground truth.
+
+    H_p(s, t) = (Ke(t) + Kedot(t) s) e^(-s tau) H_nm(s, t),
+    H_nm(s, t) = wnm^2 / (s^2 + 2 zeta_nm wnm s + wnm^2)
+
+plus remnant: white noise through Kn / (0.2 s + 1), added to the control output.
+
+Discrete implementation (100 Hz). The pilot sees the display error ``e`` held over each sample
+(zero-order hold) and delayed by ``d = tau / dt`` samples. The NMS state ``x = [v, dv/dt]`` is
+stepped exactly (ZOH) and the output is ``u = Ke v + Kedot dv/dt + n``. Hence ``u[i]`` depends on
+``e[i - d - 1], e[i - d - 2], ...``: in ARX terms (Eq. 8) the time-invariant, noise-free pilot is
+*exactly* an ARX(2,2) model with ``nk = d + 1``, i.e. a continuous delay ``tau = (nk - 1) dt``
+(see :mod:`hoid_fsim.ident.d2c`). Parameters may vary per sample; the pilot is then a linear
+time-varying system, which the runner uses to scale the remnant exactly by superposition.
+
+A human at a stick implements the same :meth:`act` interface: display error in, stick out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..lti import nms_zoh
+
+PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
+
+
+@dataclass
+class PilotTruth:
+    """Ground truth of a batch of ``n`` simulated pilots over ``N`` samples.
+
+    Ke, Kedot, wnm, zeta_nm: arrays (n, N); tau: (n,) [s], a multiple of dt; remnant_unit: (n, N)
+    unit-variance remnant (before the gain Kn); Kn: (n,) remnant gain.
+    """
+
+    Ke: np.ndarray
+    Kedot: np.ndarray
+    wnm: np.ndarray
+    zeta_nm: np.ndarray
+    tau: np.ndarray
+    dt: float
+    remnant_unit: np.ndarray
+    Kn: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.Ke.shape[0]
+
+    @property
+    def d(self) -> np.ndarray:
+        """Pure delay in samples, tau / dt."""
+        return np.rint(self.tau / self.dt).astype(int)
+
+    def take(self, idx) -> "PilotTruth":
+        """A sub-batch (rows ``idx``)."""
+        idx = np.atleast_1d(idx)
+        return PilotTruth(
+            self.Ke[idx], self.Kedot[idx], self.wnm[idx], self.zeta_nm[idx], self.tau[idx],
+            self.dt, self.remnant_unit[idx], self.Kn[idx],
+        )
+
+
+class SimulatedPilot:
+    """Batch of simulated pilots stepping one sample at a time.
+
+    >>> import numpy as np
+    >>> N = 200
+    >>> truth = PilotTruth(*(np.full((1, N), v) for v in (0.09, 0.036, 11.25, 0.35)),
+    ...                    tau=np.array([0.28]), dt=0.01, remnant_unit=np.zeros((1, N)),
+    ...                    Kn=np.zeros(1))
+    >>> p = SimulatedPilot(truth)
+    >>> u = [float(p.act(i, np.ones(1))[0]) for i in range(N)]
+    >>> u[28] == 0.0 and u[29] > 0.0     # the step reaches the output after d + 1 = 29 samples
+    True
+    >>> round(u[-1], 4)                  # static gain Ke
+    0.09
+    """
+
+    def __init__(self, truth: PilotTruth, remnant: bool = True):
+        self.truth = truth
+        self.remnant = remnant
+        n = truth.n
+        self.d = truth.d
+        if np.any(self.d < 0):
+            raise ValueError("pilot delay must be >= 0")
+        self.L = int(self.d.max()) + 1
+        self.buf = np.zeros((n, self.L))
+        self.x = np.zeros((n, 2))
+        self.rows = np.arange(n)
+        w, z = truth.wnm, truth.zeta_nm
+        self.nms_varies = bool(np.any(w != w[:, :1]) or np.any(z != z[:, :1]))
+        if not self.nms_varies:
+            self.Ad, self.Bd = nms_zoh(w[:, 0], z[:, 0], truth.dt)
+
+    def act(self, i: int, e: np.ndarray) -> np.ndarray:
+        """Observe display error ``e[i]`` (one per pilot) and return the stick output ``u[i]``."""
+        tr = self.truth
+        self.buf[:, i % self.L] = e
+        # for i < d the index points at a slot not yet written, which still holds 0 (e = 0 before t0)
+        ed = self.buf[self.rows, (i - self.d) % self.L]
+        x = self.x
+        u = tr.Ke[:, i] * x[:, 0] + tr.Kedot[:, i] * x[:, 1]
+        if self.remnant:
+            u = u + tr.Kn * tr.remnant_unit[:, i]
+        if self.nms_varies:
+            Ad, Bd = nms_zoh(tr.wnm[:, i], tr.zeta_nm[:, i], tr.dt)
+        else:
+            Ad, Bd = self.Ad, self.Bd
+        x0 = Ad[:, 0, 0] * x[:, 0] + Ad[:, 0, 1] * x[:, 1] + Bd[:, 0] * ed
+        x1 = Ad[:, 1, 0] * x[:, 0] + Ad[:, 1, 1] * x[:, 1] + Bd[:, 1] * ed
+        self.x = np.stack([x0, x1], axis=1)
+        return u
+
+
+def pilot_frequency_response(w, Ke, Kedot, tau, wnm, zeta_nm):
+    """Continuous describing function H_p(jw) of Eq. (5) (scalars or broadcastable arrays)."""
+    s = 1j * np.asarray(w, dtype=float)
+    Hnm = wnm**2 / (s**2 + 2 * zeta_nm * wnm * s + wnm**2)
+    return (Ke + Kedot * s) * np.exp(-s * tau) * Hnm
+
+
+def ce_frequency_response(w, Kc, wc):
+    s = 1j * np.asarray(w, dtype=float)
+    return Kc / (s**2 + wc * s)
+
+
+def crossover(Ke, Kedot, tau, wnm, zeta_nm, Kc, wc, w=None):
+    """Crossover frequency [rad/s] and phase margin [deg] of the open loop H_p H_c.
+
+    The first crossing of |H_p H_c| = 1 from above on a fine log grid, refined by interpolation.
+    """
+    if w is None:
+        w = np.logspace(-1, 1.5, 20000)
+    L = pilot_frequency_response(w, Ke, Kedot, tau, wnm, zeta_nm) * ce_frequency_response(w, Kc, wc)
+    mag = np.abs(L)
+    idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    if idx.size == 0:
+        return float("nan"), float("nan")
+    k = idx[0]
+    lw = np.interp(0.0, [np.log(mag[k + 1]), np.log(mag[k])], [np.log(w[k + 1]), np.log(w[k])])
+    phase = np.degrees(np.unwrap(np.angle(L[: k + 2])))
+    ph = np.interp(lw, np.log(w[k : k + 2]), phase[k : k + 2])
+    # the unwrapped phase starts near -90 deg at low frequency (integrating CE)
+    ph -= 360.0 * np.round((phase[0] + 90.0) / 360.0)
+    return float(np.exp(lw)), float(180.0 + ph)

@@ -1,0 +1,18 @@
+"""Engines that step the controlled element: ``y`` (attitude), ``step(u, Kc, wc)``, ``close()``."""
+
+from __future__ import annotations
+
+ENGINES = ("jsbsim", "native")
+
+
+def make_engine(name: str, n: int, dt: float):
+    """Build the engine ``name`` for a batch of ``n`` runs at step ``dt``."""
+    if name == "native":
+        from .native import NativeCE
+
+        return NativeCE(n, dt)
+    if name == "jsbsim":
+        from .jsbsim_ce import JSBSimCE
+
+        return JSBSimCE(n, dt)
+    raise ValueError(f"unknown engine {name!r} (choose from {', '.join(ENGINES)})")

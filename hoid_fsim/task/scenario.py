@@ -1,0 +1,342 @@
+"""Scenario files: the task conditions as validated TOML.
+
+A CE scenario (the paper's Table 2) looks like::
+
+    name = "TV12F-T5"
+    condition = "TV12F"
+    description = "H_c1 -> H_c2, fast transition, 5 s run-in"
+
+    [run]
+    dt = 0.01        # [s]
+    run_in = 5.0     # [s] before the measurement window
+    T_m = 81.92      # [s] measurement window
+
+    [forcing]
+    shift = 10.5     # [s] backward shift of Table 1's signal
+
+    [ce]             # H_c = Kc / (s^2 + wc s)
+    Kc1 = 90.0
+    wc1 = 6.0
+    Kc2 = 30.0       # Kc2, wc2, G, M absent: time-invariant
+    wc2 = 0.2
+    G = 100.0        # [1/s] maximum rate of change of the sigmoid, Eq. (2)
+    M = 40.96        # [s] from the start of the measurement window
+
+An airframe scenario has an ``[airframe]`` table and ``[[event]]`` tables instead of ``[ce]``
+(see :mod:`hoid_fsim.plant.airframe`).
+
+Every key is checked: an unknown key, a wrong type or an impossible value raises
+:class:`ScenarioError` naming the file, the key and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .forcing import T_M, Forcing, sigmoid
+
+ENGINES = ("jsbsim", "native")
+
+
+class ScenarioError(ValueError):
+    """A scenario file is missing, unreadable or invalid (the message names file and key)."""
+
+
+# ---------------------------------------------------------------- schema
+# Each key: (types, check(value) -> reason or None, default). A default of REQUIRED must be given.
+REQUIRED = object()
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _nonneg(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _finite(v):
+    return None if math.isfinite(v) else "must be finite"
+
+
+def _one_of(*names):
+    def check(v):
+        return None if v in names else f"must be one of {', '.join(map(repr, names))}"
+
+    return check
+
+
+def _all(*checks):
+    def check(v):
+        for c in checks:
+            r = c(v)
+            if r:
+                return r
+        return None
+
+    return check
+
+
+NUM = (int, float)
+_TOP = {
+    "name": (str, None, REQUIRED),
+    "condition": (str, None, ""),
+    "description": (str, None, ""),
+}
+_RUN = {
+    "dt": (NUM, _all(_finite, _positive), 0.01),
+    "run_in": (NUM, _all(_finite, _nonneg), 5.0),
+    "T_m": (NUM, _all(_finite, _positive), T_M),
+    "duration": (NUM, _all(_finite, _positive), None),
+    "engine": (str, _one_of(*ENGINES, "airframe"), None),
+}
+_FORCING = {
+    "shift": (NUM, _finite, 10.5),
+    "scale": (NUM, _all(_finite, _nonneg), 1.0),
+}
+_CE = {
+    "Kc1": (NUM, _all(_finite, _positive), REQUIRED),
+    "wc1": (NUM, _all(_finite, _nonneg), REQUIRED),
+    "Kc2": (NUM, _all(_finite, _positive), None),
+    "wc2": (NUM, _all(_finite, _nonneg), None),
+    "G": (NUM, _all(_finite, _positive), None),
+    "M": (NUM, _finite, None),
+}
+_PILOT = {
+    "remnant": (NUM, lambda v: None if 0 <= v < 0.9 else "must be in [0, 0.9)", None),
+    "adapt": (bool, None, True),
+}
+
+
+def _take(table: dict, spec: dict, where: str, file: str) -> dict:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{file}: [{where}] must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - set(spec))
+    if unknown:
+        raise ScenarioError(
+            f"{file}: unknown key {where + '.' if where else ''}{unknown[0]!s} "
+            f"(allowed: {', '.join(sorted(spec))})"
+        )
+    out = {}
+    for key, (types, check, default) in spec.items():
+        name = f"{where}.{key}" if where else key
+        if key not in table:
+            if default is REQUIRED:
+                raise ScenarioError(f"{file}: missing required key {name}")
+            out[key] = default
+            continue
+        v = table[key]
+        # bool is an int subclass: do not let `true` pass as a number
+        if (isinstance(v, bool) and types is not bool) or not isinstance(v, types):
+            want = types.__name__ if isinstance(types, type) else "number"
+            raise ScenarioError(f"{file}: {name} must be a {want}, got {type(v).__name__} {v!r}")
+        if types is NUM:
+            v = float(v)
+        if check is not None:
+            reason = check(v)
+            if reason:
+                raise ScenarioError(f"{file}: {name} = {v!r} {reason}")
+        out[key] = v
+    return out
+
+
+# ---------------------------------------------------------------- model
+@dataclass(frozen=True)
+class CESchedule:
+    """Controlled element H_c = Kc / (s^2 + wc s) with Kc, wc on the sigmoid of Eq. (2).
+
+    ``M`` is measured from the start of the measurement window. Time-invariant when ``G`` is None.
+    """
+
+    Kc1: float
+    wc1: float
+    Kc2: float | None = None
+    wc2: float | None = None
+    G: float | None = None
+    M: float | None = None
+
+    @property
+    def time_varying(self) -> bool:
+        return self.G is not None
+
+    def at(self, t_m) -> tuple[np.ndarray, np.ndarray]:
+        """(Kc, wc) at times ``t_m`` from the start of the measurement window."""
+        t_m = np.asarray(t_m, dtype=float)
+        if not self.time_varying:
+            return np.full(t_m.shape, self.Kc1), np.full(t_m.shape, self.wc1)
+        return (
+            sigmoid(t_m, self.Kc1, self.Kc2, self.G, self.M),
+            sigmoid(t_m, self.wc1, self.wc2, self.G, self.M),
+        )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One validated scenario. Times: ``t`` from the run start; ``t_m = t - run_in``."""
+
+    name: str
+    path: str
+    dt: float
+    run_in: float
+    T_m: float
+    duration: float
+    forcing: Forcing
+    ce: CESchedule | None = None
+    airframe: Any = None
+    events: tuple = ()
+    engine: str | None = None
+    condition: str = ""
+    description: str = ""
+    pilot: dict = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times [s] from the run start."""
+        return np.arange(self.n_samples) * self.dt
+
+    @property
+    def i_window(self) -> int:
+        """Index of the first sample of the measurement window."""
+        return int(round(self.run_in / self.dt))
+
+    @property
+    def n_window(self) -> int:
+        return int(round(self.T_m / self.dt))
+
+    @property
+    def M_abs(self) -> float | None:
+        """Moment of transition M [s from run start], None for time-invariant CE."""
+        if self.ce is not None and self.ce.time_varying:
+            return self.run_in + self.ce.M
+        if self.events:
+            return float(self.events[0].t)
+        return None
+
+    @property
+    def time_varying(self) -> bool:
+        return self.M_abs is not None
+
+    def t_m(self, t) -> np.ndarray:
+        """Time from the start of the measurement window for run times ``t`` on the sample grid,
+        computed from integer sample numbers so that it is bit-identical for every run-in."""
+        k = np.rint(np.asarray(t, dtype=float) / self.dt) - self.i_window
+        return k * self.dt
+
+    def forcing_at(self, t) -> np.ndarray:
+        """f_t [deg] at run times ``t`` (on the sample grid)."""
+        return self.forcing(self.t_m(t))
+
+    def ce_at(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(Kc, wc) at run times ``t`` (CE scenarios only)."""
+        if self.ce is None:
+            raise ScenarioError(f"{self.path}: not a controlled-element scenario")
+        return self.ce.at(self.t_m(t))
+
+
+def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
+    """Validate the parsed TOML ``data`` and build a :class:`Scenario`."""
+    sections = {"run", "forcing", "ce", "airframe", "event", "pilot"}
+    top = {k: v for k, v in data.items() if k not in sections}
+    top = _take(top, _TOP, "", file)
+    run = _take(data.get("run", {}), _RUN, "run", file)
+    forcing = _take(data.get("forcing", {}), _FORCING, "forcing", file)
+    pilot = _take(data.get("pilot", {}), _PILOT, "pilot", file)
+    duration = run["duration"] if run["duration"] is not None else run["run_in"] + run["T_m"]
+    if run["run_in"] >= duration:
+        raise ScenarioError(
+            f"{file}: run.run_in = {run['run_in']} s is not shorter than the run ({duration} s)"
+        )
+    if run["dt"] > 0.1:
+        raise ScenarioError(f"{file}: run.dt = {run['dt']} s is too coarse for this task (<= 0.1)")
+    ce = airframe = None
+    events: tuple = ()
+    if "ce" in data and "airframe" in data:
+        raise ScenarioError(f"{file}: a scenario has either [ce] or [airframe], not both")
+    if "ce" in data:
+        c = _take(data["ce"], _CE, "ce", file)
+        tv = [k for k in ("Kc2", "wc2", "G", "M") if c[k] is not None]
+        if tv and len(tv) < 4:
+            missing = sorted({"Kc2", "wc2", "G", "M"} - set(tv))
+            raise ScenarioError(
+                f"{file}: a time-varying [ce] needs Kc2, wc2, G and M; missing ce.{missing[0]}"
+            )
+        if tv and not (0.0 < c["M"] < run["T_m"]):
+            raise ScenarioError(
+                f"{file}: ce.M = {c['M']} s must lie inside the measurement window (0, {run['T_m']})"
+            )
+        ce = CESchedule(**c)
+        if run["engine"] == "airframe":
+            raise ScenarioError(f"{file}: run.engine = 'airframe' needs an [airframe] table")
+    elif "airframe" in data:
+        from ..plant.airframe import parse_airframe  # local: keeps task free of plant at import
+
+        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration)
+        if run["engine"] not in (None, "airframe"):
+            raise ScenarioError(f"{file}: run.engine must be 'airframe' for an [airframe] scenario")
+        run["engine"] = "airframe"
+    else:
+        raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")
+    if "event" in data and airframe is None:
+        raise ScenarioError(f"{file}: [[event]] tables belong to [airframe] scenarios")
+    return Scenario(
+        name=top["name"],
+        condition=top["condition"] or top["name"],
+        description=top["description"],
+        path=file,
+        dt=run["dt"],
+        run_in=run["run_in"],
+        T_m=run["T_m"],
+        duration=duration,
+        forcing=Forcing(shift=forcing["shift"], T_m=run["T_m"], scale=forcing["scale"]),
+        ce=ce,
+        airframe=airframe,
+        events=events,
+        engine=run["engine"],
+        pilot={k: v for k, v in pilot.items() if v is not None},
+    )
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Scenario files installed with the package, by stem (``tv12f-t5`` -> path)."""
+    root = resources.files("hoid_fsim.scenarios")
+    return {Path(p.name).stem: Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """Load a scenario from a file path or the name of an installed one (e.g. ``tv12f-t5``)."""
+    path = Path(spec)
+    if not path.exists():
+        known = builtin_scenarios()
+        key = path.stem.lower() if path.suffix == ".toml" else str(spec).lower()
+        if key in known and (path.suffix in ("", ".toml")) and len(path.parts) <= 2:
+            path = known[key]
+        else:
+            raise ScenarioError(
+                f"{spec}: no such scenario file (installed scenarios: {', '.join(sorted(known))})"
+            )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scenario(data, str(path))
+
+
+def ce_scenario_names() -> list[str]:
+    """The paper's eight conditions in Table 2 order."""
+    return ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15", "tv12f-t5", "tv12f-t10", "tv12f-t15"]
+

@@ -1,0 +1,76 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.pilot.population import population
+from hoid_fsim.task.scenario import ce_scenario_names, load_scenario
+
+
+@pytest.mark.parametrize("name", ce_scenario_names())
+def test_closed_loop_stable_in_all_conditions(name):
+    sc = load_scenario(name)
+    r = simulate([RunSpec(sc, s, seed=5) for s in population(0)])
+    rms_f = np.sqrt(sc.forcing.power)
+    rms_e = r.rms_e()
+    assert np.all(np.isfinite(r["e"]))
+    assert np.all(rms_e < rms_f), rms_e  # tracking does better than no control at all
+    # no growth: the last 20 s are not worse than twice the window's RMS
+    assert np.all(np.sqrt(np.mean(r["e"][:, -2000:] ** 2, axis=1)) < 2 * rms_e)
+
+
+def test_remnant_fraction_is_achieved():
+    sc = load_scenario("tv12s-t10")
+    subs = population(0)[:3]
+    r = simulate([RunSpec(sc, s, seed=2, remnant=f) for s, f in zip(subs, (0.05, 0.15, 0.3))])
+    assert np.allclose(r.remnant_achieved, [0.05, 0.15, 0.30], rtol=1e-8)
+    # the remnant is coloured: first order with a 0.2 s time constant (5 rad/s)
+    n = r["n"][2]
+    rho = np.corrcoef(n[:-20], n[20:])[0, 1]
+    assert rho == pytest.approx(np.exp(-1.0), abs=0.08)
+
+
+def test_pilot_adapts_after_the_transition_with_lag_and_bounded_rate():
+    sc = load_scenario("tv12f-t5")
+    sub = population(0)[0]
+    r = simulate([RunSpec(sc, sub, seed=1, drift=False)])
+    kd = r["Kedot_true"][0]
+    t = r.t
+    half = t[np.argmax(kd > (sub.Kedot1 + sub.Kedot2) / 2)]
+    assert half == pytest.approx(sc.M_abs + sub.lag, abs=0.02)
+    rate = np.max(np.diff(kd)) / sc.dt
+    assert rate <= sub.G_max * (sub.Kedot2 - sub.Kedot1) / 4 * 1.001
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "hoid_fsim.cli", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_run_cli_is_deterministic(tmp_path):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for d, seed in ((a, "7"), (b, "7"), (c, "8")):
+        p = run_cli("run", "tv12f-t5", "--engine", "native", "--seed", seed, "--out", str(d), "--json")
+        assert p.returncode == 0, p.stderr
+        s = json.loads(p.stdout)
+        for key in ("scenario", "engine", "seed", "subject", "run_in", "M", "rms_e"):
+            assert key in s
+        assert s["M"] == pytest.approx(45.96)
+    assert (a / "recording.csv").read_bytes() == (b / "recording.csv").read_bytes()
+    assert (a / "recording.csv").read_bytes() != (c / "recording.csv").read_bytes()
+    header = (a / "recording.csv").read_text().splitlines()[0].split(",")
+    for col in ("t", "e", "u", "ft", "y", "Kc", "wc", "Ke_true", "Kedot_true", "wnm_true",
+                "zeta_true", "tau_true"):
+        assert col in header
+    assert (a / "run.png").stat().st_size > 10_000
+
+
+def test_run_cli_bad_scenario_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[run]\ndt = -1.0\n[ce]\nKc1 = 1.0\nwc1 = 1.0\n')
+    p = run_cli("run", str(bad))
+    assert p.returncode == 2
+    assert "bad.toml: run.dt" in p.stderr and "Traceback" not in p.stderr
