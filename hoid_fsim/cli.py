@@ -24,6 +24,13 @@ def cmd_run(a) -> int:
     if sc.engine == "airframe" and a.engine not in (None, "airframe"):
         return _err(f"{sc.path}: an airframe scenario runs on its own engine, not --engine {a.engine}")
     factory = None
+    if not a.no_monitor:
+        from .monitor import monitor_factory
+
+        try:
+            factory = monitor_factory(nk=a.nk, lam=a.lam)
+        except ValueError as exc:
+            return _err(str(exc))
     try:
         res = run_scenario(sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory)
     except (ValueError, RuntimeError) as exc:
@@ -41,6 +48,57 @@ def cmd_run(a) -> int:
     return 0
 
 
+def _expand_inputs(items: list[str]) -> list[Path]:
+    out: list[Path] = []
+    for it in items:
+        p = Path(it)
+        out.extend(sorted(p.rglob("*.csv")) if p.is_dir() else [p])
+    return out
+
+
+def cmd_identify(a) -> int:
+    from .io import RecordingError, read_recording, write_columns
+    from .ident.replay import TRACE_COLUMNS, identify_arrays
+    from .monitor import parse_nk
+
+    try:
+        nk = parse_nk(a.nk)
+    except ValueError as exc:
+        return _err(str(exc))
+    files = _expand_inputs(a.files)
+    if not files:
+        return _err("no input files (a folder is searched for *.csv)")
+    out = Path(a.out) if a.out else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    for f in files:
+        try:
+            cols, dt = read_recording(f)
+        except RecordingError as exc:
+            failed += 1
+            print(f"hoid-fsim: error: {exc}", file=sys.stderr)
+            if a.json:
+                print(json.dumps({"file": str(f), "error": str(exc)}))
+            continue
+        tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
+        s = {"file": str(f), **s}
+        if out:
+            name = f.stem if len(files) == 1 or f.parent == files[0].parent else \
+                "_".join(f.with_suffix("").parts[-2:])
+            dest = out / f"{name}.estimates.csv"
+            write_columns(dest, {k: tr[k] for k in TRACE_COLUMNS})
+            s["estimates_file"] = str(dest)
+        if a.json:
+            print(json.dumps(s))
+        else:
+            m = s["median_last_20s"]
+            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
+            print(f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
+                  + "  ".join(f"{k} {fmt(m[k])}" for k in ("Ke", "Kedot", "wnm", "zeta_nm")))
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -56,7 +114,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
     r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
+    r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
+    r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
     r.set_defaults(func=cmd_run)
+
+    i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
+    i.add_argument("files", nargs="+", help="CSV files with a header containing t, e, u; or folders")
+    i.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
+    i.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
+    i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
+    i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
+    i.set_defaults(func=cmd_identify)
     return p
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import write_columns
 from ..pilot.population import Subject, nominal_subject, population
 from ..task.scenario import Scenario
 from .closedloop import LoopResult, RunSpec, simulate
@@ -42,19 +43,12 @@ class RunResult:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         paths = [out / "recording.csv", out / "summary.json", out / "run.png"]
-        write_csv(paths[0], self.columns)
+        write_columns(paths[0], self.columns)
         paths[1].write_text(json.dumps(self.summary, indent=2) + "\n")
         from .plots import plot_run
 
         plot_run(self, paths[2])
         return paths
-
-
-def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
-    """Write columns as CSV with a header row (``%.12g``, deterministic)."""
-    names = list(columns)
-    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
 
 
 def run_scenario(

@@ -1,0 +1,32 @@
+"""Replay recorded (e, u) through the online estimator (no I/O): ``hoid-fsim identify``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .estimator import LAMBDA, NK, BatchEstimator, DelayBank
+from .summary import summarize_traces
+
+TRACE_COLUMNS = ("t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status")
+
+
+def identify_arrays(t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None) -> tuple[dict, dict]:
+    """Run the online estimator over one recording. Returns ``(traces, summary)``.
+
+    ``nk = 'auto'`` runs the delay bank. Times in the output are those of the input.
+    """
+    t = np.asarray(t, dtype=float)
+    dt = float(np.median(np.diff(t))) if dt is None else dt
+    if nk == "auto":
+        est = DelayBank(1, lam=lam, dt=dt)
+    else:
+        est = BatchEstimator(1, nk=int(nk), lam=lam, dt=dt)
+    tr = est.run(np.asarray(e, float)[None, :], np.asarray(u, float)[None, :])
+    tr = {k: v[0] for k, v in tr.items()}
+    tr["t"] = t
+    s = summarize_traces(t, tr)
+    s.update(n_samples=int(t.size), dt=dt, lam=lam, nk="auto" if nk == "auto" else int(nk),
+             tau=float(tr["tau"][-1]))
+    if nk == "auto":
+        s["nk_chosen"] = int(round(tr["tau"][-1] / dt)) + 1
+    return tr, s

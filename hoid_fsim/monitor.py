@@ -1,0 +1,95 @@
+"""The online monitor of one pilot stream: estimator (and detectors), fed one sample at a time.
+
+The same object runs inside ``hoid-fsim run`` (in-process) and inside the bus monitor node; it
+only moves data between the estimator, the detectors and its trace buffer (no numerics of its own).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .ident.estimator import NK, LAMBDA, DelayBank, Estimate, OnlineEstimator
+from .ident.rls import FIELDS, NF
+from .ident.summary import summarize_traces
+
+
+def parse_nk(nk) -> int | str:
+    """``'auto'`` or a positive integer (from a CLI string)."""
+    if isinstance(nk, str) and nk.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = int(nk)
+    except (TypeError, ValueError):
+        raise ValueError(f"--nk must be a whole number of samples or 'auto', got {nk!r}") from None
+    if v < 1:
+        raise ValueError(f"--nk must be >= 1, got {v}")
+    return v
+
+
+class Monitor:
+    """Estimator (+ detectors) for one stream with a growing trace of every estimate."""
+
+    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=None):
+        self.nk = parse_nk(nk)
+        self.dt = dt
+        if self.nk == "auto":
+            self.bank = DelayBank(1, lam=lam, dt=dt)
+            self.est = None
+        else:
+            self.bank = None
+            self.est = OnlineEstimator(nk=self.nk, lam=lam, dt=dt)
+        self.lam = lam
+        self.detectors = list(detectors or [])
+        self._rows = np.empty((4096, NF))
+        self.i = 0
+
+    def update(self, e: float, u: float) -> Estimate:
+        if self.bank is not None:
+            row = self.bank.update(np.array([e]), np.array([u]))[0]
+            x = Estimate.from_row(row)
+        else:
+            x = self.est.update(e, u)
+            row = self.est.batch._out[0]
+        if self.i == self._rows.shape[0]:
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        self._rows[self.i] = row
+        t = self.i * self.dt
+        for d in self.detectors:
+            d.update(t, x)
+        self.i += 1
+        return x
+
+    def traces(self) -> dict[str, np.ndarray]:
+        rows = self._rows[: self.i]
+        tr = {k: rows[:, j].copy() for j, k in enumerate(FIELDS)}
+        tr["status"] = tr["status"].astype(int)
+        tr["t"] = np.arange(self.i) * self.dt
+        return tr
+
+    def finish(self, res) -> None:
+        """Add the estimate traces and their summary to a :class:`RunResult`."""
+        tr = self.traces()
+        for k in ("Ke", "Kedot", "wnm", "zeta_nm", "tau", "status"):
+            res.columns[f"{k}_est"] = tr[k]
+        s = summarize_traces(tr["t"], tr)
+        truth = {"Ke": "Ke_true", "Kedot": "Kedot_true", "wnm": "wnm_true", "zeta_nm": "zeta_true",
+                 "tau": "tau_true"}
+        tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
+        s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in truth.items()}
+        s["estimator"] = {"model": "ARX(2,2) RLS", "nk": self.nk, "lam": self.lam,
+                          "tau_convention": "tau = (nk - 1) dt"}
+        res.summary["estimates"] = s
+        res.extra["estimate_traces"] = tr
+        for d in self.detectors:
+            d.finish(res)
+
+
+def monitor_factory(nk=NK, lam: float = LAMBDA, detectors_factory=None):
+    """A ``scenario -> Monitor`` factory for :func:`hoid_fsim.experiment.single.run_scenario`."""
+    nk = parse_nk(nk)
+
+    def make(scenario):
+        dets = detectors_factory(scenario) if detectors_factory else None
+        return Monitor(nk=nk, lam=lam, dt=scenario.dt, detectors=dets)
+
+    return make
