@@ -61,19 +61,22 @@ OK, WARMUP, REJ_NONFINITE, REJ_RANGE, NEG_REAL, ZERO_POLE, UNSTABLE, DEGENERATE,
 
 
 @njit(cache=True)
-def _cosh_shc(q2, h):
-    x2 = q2 * h * h
-    ax = math.sqrt(abs(x2))
-    if ax < 1e-4:
-        return 1.0 + x2 / 2.0 + x2 * x2 / 24.0, h * (1.0 + x2 / 6.0 + x2 * x2 / 120.0)
-    if x2 > 0:
-        return math.cosh(ax), h * math.sinh(ax) / ax
-    return math.cos(ax), h * math.sin(ax) / ax
+def _shc(x):
+    """sinh(x) / x, stable at 0."""
+    if abs(x) < 1e-4:
+        return 1.0 + x * x / 6.0
+    return math.sinh(x) / x
 
 
 @njit(cache=True)
 def d2c_arx(a1, a2, b0, b1, dt):
-    """Closed-form ZOH d2c. Returns (Ke, Kedot, wnm, zeta_nm, status)."""
+    """Closed-form ZOH d2c. Returns (Ke, Kedot, wnm, zeta_nm, status).
+
+    Phi = expm(A dt) of the companion realisation is written with the discrete poles only:
+    with ``g = e^(sigma dt) = sqrt(a2)``, ``g cosh(q dt) = (z1 + z2) / 2 = -a1 / 2`` and
+    ``g sinh(q dt) / q = dt sqrt(a2) sinh(d) / d`` (``d = ln(z1 / z2) / 2``; ``sin(th) / th`` with
+    ``th = arg z1`` for a complex pair), so one log and one atan2 (or a second log) suffice.
+    """
     nan = np.nan
     den_dc = 1.0 + a1 + a2
     Ke_dc = (b0 + b1) / den_dc if den_dc != 0.0 else nan
@@ -81,46 +84,43 @@ def d2c_arx(a1, a2, b0, b1, dt):
         return nan, nan, nan, nan, DEGENERATE
     disc = a1 * a1 - 4.0 * a2
     if disc < 0.0:
-        # complex pair: |z|^2 = a2 (> 0 here), arg z = atan2(sqrt(-disc)/2, -a1/2)
+        # complex pair z = sqrt(a2) e^(+-i th): 0 < a2 required for disc < 0
         if a2 >= 1.0:
             return Ke_dc, nan, nan, nan, UNSTABLE
-        th = math.atan2(0.5 * math.sqrt(-disc), -0.5 * a1)
+        sq = math.sqrt(-disc)
+        th = math.atan2(0.5 * sq, -0.5 * a1)
         lr = 0.5 * math.log(a2)  # ln |z|
-        a1c = -2.0 * lr / dt
         a2c = (lr * lr + th * th) / (dt * dt)
+        gS = dt * 0.5 * sq / th  # = dt sqrt(a2) sin(th) / th
     else:
         sq = math.sqrt(disc)
         q = -0.5 * (a1 + sq) if a1 >= 0.0 else -0.5 * (a1 - sq)
-        if q == 0.0:
+        if q == 0.0 or a2 == 0.0:
             return Ke_dc, nan, nan, nan, ZERO_POLE
         z1 = q
         z2 = a2 / q
-        if z1 == 0.0 or z2 == 0.0:
-            return Ke_dc, nan, nan, nan, ZERO_POLE
         if z1 < 0.0 or z2 < 0.0:
             return Ke_dc, nan, nan, nan, NEG_REAL
         if z1 >= 1.0 or z2 >= 1.0:
             return Ke_dc, nan, nan, nan, UNSTABLE
-        l1 = math.log(z1)
-        l2 = math.log(z2)
-        a1c = -(l1 + l2) / dt
-        a2c = l1 * l2 / (dt * dt)
-    # Phi = expm(A dt), A = [[0, 1], [-a2c, -a1c]]
-    sig = -0.5 * a1c
-    C, S = _cosh_shc(sig * sig - a2c, dt)
-    g = math.exp(sig * dt)
-    d = C - sig * S
-    P00 = g * d
-    P01 = g * S
-    P10 = -g * S * a2c
-    P11 = g * (d - S * a1c)
+        lr = 0.5 * math.log(a2)  # (ln z1 + ln z2) / 2
+        d = 0.5 * math.log(z1 / z2)  # (ln z1 - ln z2) / 2
+        a2c = (lr * lr - d * d) / (dt * dt)  # ln z1 ln z2 / dt^2
+        gS = dt * math.sqrt(a2) * _shc(d)
+    a1c = -2.0 * lr / dt
+    sig = lr / dt  # = -a1c / 2
+    gC = -0.5 * a1
+    P00 = gC - sig * gS
+    P01 = gS
+    P10 = -a2c * gS
+    P11 = gC + sig * gS
     # Gamma = A^-1 (Phi - I) [0, 1]
     G0 = (1.0 - P00) / a2c
     G1 = P01
     w0 = -P11 * G0 + P01 * G1
     w1 = P10 * G0 - P00 * G1
     det = G0 * w1 - G1 * w0
-    if det == 0.0 or not math.isfinite(det):
+    if det == 0.0 or not math.isfinite(det) or a2c <= 0.0:
         return Ke_dc, nan, nan, nan, DEGENERATE
     b1c = (b0 * w1 - G1 * b1) / det
     b0c = (G0 * b1 - w0 * b0) / det

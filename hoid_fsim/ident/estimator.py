@@ -95,23 +95,15 @@ class BatchEstimator:
         n, L = self.n, int(self.nk.max()) + 2
         self.theta = np.zeros((n, 4))
         self.P = np.tile(np.eye(4) * self.p0, (n, 1, 1))
-        self.he = np.zeros((n, L))
-        self.hu = np.zeros((n, L))
-        self.pos = np.zeros(n, dtype=np.int64)
-        self.valid = np.zeros(n, dtype=np.int64)
-        self.s_pe2 = np.zeros(n)
-        self.s_u2 = np.zeros(n)
-        self.s_sel = np.zeros(n)
+        self.he = np.zeros((n, 2 * L))  # mirrored history rings (see rls._run_stream)
+        self.hu = np.zeros((n, 2 * L))
+        self.ist = np.zeros((n, 3), dtype=np.int64)  # pos (samples seen), head, valid history
+        self.fst = np.zeros((n, 3))  # EW sums: pe^2, u^2, selection criterion
         self.samples = 0
         self.rejected = {Status.REJECTED_NONFINITE.name: 0, Status.REJECTED_RANGE.name: 0}
         self._out = np.empty((n, NF))
-        self.args = self._args()
-
-    def _args(self):
-        """Kernel arguments (references to the state arrays, updated in place)."""
-        return (self.nk, self.lam, self.p_max, self.e_max, self.u_max, self.du_idle, self.dt,
-                self.theta, self.P, self.he, self.hu, self.pos, self.valid,
-                self.s_pe2, self.s_u2, self.s_sel, self.lam_sel)
+        self.cfg = (self.lam, self.p_max, self.e_max, self.u_max, self.du_idle, self.dt, self.lam_sel)
+        self.args = (self.cfg, self.nk, self.theta, self.P, self.he, self.hu, self.ist, self.fst)
 
     def _count(self, status: np.ndarray) -> None:
         self.samples += status.size
@@ -147,9 +139,9 @@ class BatchEstimator:
         """Declare a gap in the data: the history is refilled before updates resume; theta and
         P are kept."""
         if streams is None:
-            self.valid[:] = 0
+            self.ist[:, 2] = 0
         else:
-            self.valid[np.atleast_1d(streams)] = 0
+            self.ist[np.atleast_1d(streams), 2] = 0
 
 
 class OnlineEstimator:

@@ -24,6 +24,11 @@ Input checks come first: a NaN / Inf sample or one beyond ``e_max`` / ``u_max`` 
 a status and leaves ``theta`` and ``P`` untouched; the history is marked broken, so the next
 ``nk + 2`` samples refill it (status WARMUP) before updates resume. The same holds after
 :meth:`gap`. Each step also converts ``theta`` to pilot parameters (:func:`d2c_arx`).
+
+Implementation: :func:`_run_stream` runs one stream through a block of samples with its whole
+state in local variables (loaded once, stored once), which is what makes it fast; the
+per-sample update (a block of one) and the batch forms all go through it, so their numbers are
+identical.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP, d2c_arx
 
@@ -43,109 +48,149 @@ NF = len(FIELDS)
 
 
 @njit(cache=True)
-def _step_one(k, e, u, nk, lam, p_max, e_max, u_max, du_idle, dt,
-              theta, P, he, hu, pos, valid, s_pe2, s_u2, s_sel, lam_sel, out):
-    """One sample of stream ``k``; writes the estimate into ``out`` (length NF)."""
-    L = he.shape[1]
-    th = theta[k]
-    out[F_TAU] = (nk[k] - 1) * dt
-    if not (math.isfinite(e) and math.isfinite(u)):
-        valid[k] = 0
-        out[F_STATUS] = REJ_NONFINITE
-        for j in range(F_STATUS):
-            out[j] = np.nan
-        return
-    if abs(e) > e_max or abs(u) > u_max:
-        valid[k] = 0
-        out[F_STATUS] = REJ_RANGE
-        for j in range(F_STATUS):
-            out[j] = np.nan
-        return
+def _run_stream(k, e, u, i0, T, cfg, nk, theta, P, he, hu, ist, fst, out, row0):
+    """Run stream ``k`` over samples ``e[i0:i0+T]``, ``u[i0:i0+T]``; estimates to
+    ``out[row0:row0+T]``.
+
+    cfg = (lam, p_max, e_max, u_max, du_idle, dt, lam_sel); ist[k] = (pos, head, valid);
+    fst[k] = (s_pe2, s_u2, s_sel). History rows ``he[k]``, ``hu[k]`` are mirrored rings of
+    length 2L (each value written at ``h`` and ``h + L``): the value of ``j <= L`` samples ago
+    is at ``h + L - j``, so no modulo is needed.
+    """
+    lam, p_max, e_max, u_max, du_idle, dt, lam_sel = cfg
+    L = he.shape[1] // 2
     n = nk[k]
-    p = pos[k]
-    status = WARMUP
-    eps = np.nan
-    lam_v = lam
-    s_u2[k] = lam_v * s_u2[k] + u * u
-    if valid[k] >= n + 1:
-        u1 = hu[k, (p - 1) % L]
-        u2 = hu[k, (p - 2) % L]
-        e0 = he[k, (p - n + 1) % L] if n > 1 else e
-        e1 = he[k, (p - n) % L]
-        e2 = he[k, (p - n - 1) % L]
-        idle = (abs(u - u1) <= du_idle and abs(u1 - u2) <= du_idle) or (
-            abs(e0 - e1) <= du_idle and abs(e1 - e2) <= du_idle)
-    else:
-        idle = False
-    if idle:
-        status = IDLE
-    elif valid[k] >= n + 1:
-        f0 = -hu[k, (p - 1) % L]
-        f1 = -hu[k, (p - 2) % L]
-        f2 = he[k, (p - n) % L]
-        f3 = he[k, (p - n - 1) % L]
-        eps = u - (f0 * th[0] + f1 * th[1] + f2 * th[2] + f3 * th[3])
-        Pp = np.empty(4)
-        for r in range(4):
-            Pp[r] = P[k, r, 0] * f0 + P[k, r, 1] * f1 + P[k, r, 2] * f2 + P[k, r, 3] * f3
-        den = lam + f0 * Pp[0] + f1 * Pp[1] + f2 * Pp[2] + f3 * Pp[3]
-        tr = 0.0
-        for r in range(4):
-            kr = Pp[r] / den
-            th[r] += kr * eps
-            for c in range(r, 4):
-                v = P[k, r, c] - kr * Pp[c]
-                P[k, r, c] = v
-                P[k, c, r] = v
-            tr += P[k, r, r]
-        if tr <= p_max * lam:  # forget only while the trace stays bounded
-            for r in range(4):
-                for c in range(4):
-                    P[k, r, c] /= lam
-        s_pe2[k] = lam_v * s_pe2[k] + eps * eps
-        # the delay-selection criterion starts once the RLS has settled (3 time constants)
-        if pos[k] > 3.0 / (1.0 - lam):
-            s_sel[k] = lam_sel * s_sel[k] + (1.0 - lam_sel) * eps * eps
-        status = OK
-    he[k, p % L] = e
-    hu[k, p % L] = u
-    pos[k] = p + 1
-    if valid[k] < L:
-        valid[k] += 1
-    out[F_A1] = th[0]
-    out[F_A2] = th[1]
-    out[F_B0] = th[2]
-    out[F_B1] = th[3]
-    out[F_PE] = eps
-    out[F_MSPE] = s_sel[k]
-    out[F_VAF] = 1.0 - s_pe2[k] / s_u2[k] if s_u2[k] > 0.0 and status == OK else np.nan
-    if status == OK:
-        Ke, Kd, wnm, zeta, st = d2c_arx(th[0], th[1], th[2], th[3], dt)
-        out[F_KE] = Ke
-        out[F_KD] = Kd
-        out[F_WNM] = wnm
-        out[F_ZETA] = zeta
-        out[F_STATUS] = st
-    else:
-        for j in range(4):
-            out[j] = np.nan
-        out[F_STATUS] = status
+    tau = (n - 1) * dt
+    settle = 3.0 / (1.0 - lam)
+    lam_p = p_max * lam
+    # ---- load state
+    t0, t1, t2, t3 = theta[k, 0], theta[k, 1], theta[k, 2], theta[k, 3]
+    p00, p01, p02, p03 = P[k, 0, 0], P[k, 0, 1], P[k, 0, 2], P[k, 0, 3]
+    p11, p12, p13 = P[k, 1, 1], P[k, 1, 2], P[k, 1, 3]
+    p22, p23, p33 = P[k, 2, 2], P[k, 2, 3], P[k, 3, 3]
+    pos, head, valid = ist[k, 0], ist[k, 1], ist[k, 2]
+    s_pe2, s_u2, s_sel = fst[k, 0], fst[k, 1], fst[k, 2]
+    hek = he[k]
+    huk = hu[k]
+    for i in range(T):
+        ei = e[i0 + i]
+        ui = u[i0 + i]
+        r = row0 + i
+        out[r, F_TAU] = tau
+        if not (math.isfinite(ei) and math.isfinite(ui)) or abs(ei) > e_max or abs(ui) > u_max:
+            valid = 0
+            for j in range(F_STATUS):
+                out[r, j] = np.nan
+            out[r, F_STATUS] = REJ_NONFINITE if not (math.isfinite(ei) and math.isfinite(ui)) else REJ_RANGE
+            continue
+        status = WARMUP
+        eps = np.nan
+        s_u2 = lam * s_u2 + ui * ui
+        if valid >= n + 1:
+            h = head + L
+            u1 = huk[h - 1]
+            u2 = huk[h - 2]
+            e1 = hek[h - n]
+            e2 = hek[h - n - 1]
+            e0 = hek[h - n + 1] if n > 1 else ei
+            if (abs(ui - u1) <= du_idle and abs(u1 - u2) <= du_idle) or (
+                    abs(e0 - e1) <= du_idle and abs(e1 - e2) <= du_idle):
+                status = IDLE
+            else:
+                f0, f1, f2, f3 = -u1, -u2, e1, e2
+                eps = ui - (f0 * t0 + f1 * t1 + f2 * t2 + f3 * t3)
+                q0 = p00 * f0 + p01 * f1 + p02 * f2 + p03 * f3
+                q1 = p01 * f0 + p11 * f1 + p12 * f2 + p13 * f3
+                q2 = p02 * f0 + p12 * f1 + p22 * f2 + p23 * f3
+                q3 = p03 * f0 + p13 * f1 + p23 * f2 + p33 * f3
+                den = lam + f0 * q0 + f1 * q1 + f2 * q2 + f3 * q3
+                k0, k1, k2, k3 = q0 / den, q1 / den, q2 / den, q3 / den
+                t0 += k0 * eps
+                t1 += k1 * eps
+                t2 += k2 * eps
+                t3 += k3 * eps
+                # upper triangle only: P stays exactly symmetric
+                p00 -= k0 * q0
+                p01 -= k0 * q1
+                p02 -= k0 * q2
+                p03 -= k0 * q3
+                p11 -= k1 * q1
+                p12 -= k1 * q2
+                p13 -= k1 * q3
+                p22 -= k2 * q2
+                p23 -= k2 * q3
+                p33 -= k3 * q3
+                if p00 + p11 + p22 + p33 <= lam_p:  # forget only while the trace stays bounded
+                    p00 /= lam
+                    p01 /= lam
+                    p02 /= lam
+                    p03 /= lam
+                    p11 /= lam
+                    p12 /= lam
+                    p13 /= lam
+                    p22 /= lam
+                    p23 /= lam
+                    p33 /= lam
+                s_pe2 = lam * s_pe2 + eps * eps
+                # the delay-selection criterion starts once the RLS has settled (3 time constants)
+                if pos > settle:
+                    s_sel = lam_sel * s_sel + (1.0 - lam_sel) * eps * eps
+                status = OK
+        hek[head] = ei
+        hek[head + L] = ei
+        huk[head] = ui
+        huk[head + L] = ui
+        head = head + 1 if head + 1 < L else 0
+        pos += 1
+        if valid < L:
+            valid += 1
+        out[r, F_A1] = t0
+        out[r, F_A2] = t1
+        out[r, F_B0] = t2
+        out[r, F_B1] = t3
+        out[r, F_PE] = eps
+        out[r, F_MSPE] = s_sel
+        out[r, F_VAF] = 1.0 - s_pe2 / s_u2 if (s_u2 > 0.0 and status == OK) else np.nan
+        if status == OK:
+            Ke, Kd, wnm, zeta, st = d2c_arx(t0, t1, t2, t3, dt)
+            out[r, F_KE] = Ke
+            out[r, F_KD] = Kd
+            out[r, F_WNM] = wnm
+            out[r, F_ZETA] = zeta
+            out[r, F_STATUS] = st
+        else:
+            out[r, F_KE] = out[r, F_KD] = out[r, F_WNM] = out[r, F_ZETA] = np.nan
+            out[r, F_STATUS] = status
+    # ---- store state
+    theta[k, 0], theta[k, 1], theta[k, 2], theta[k, 3] = t0, t1, t2, t3
+    P[k, 0, 0], P[k, 1, 1], P[k, 2, 2], P[k, 3, 3] = p00, p11, p22, p33
+    P[k, 0, 1] = P[k, 1, 0] = p01
+    P[k, 0, 2] = P[k, 2, 0] = p02
+    P[k, 0, 3] = P[k, 3, 0] = p03
+    P[k, 1, 2] = P[k, 2, 1] = p12
+    P[k, 1, 3] = P[k, 3, 1] = p13
+    P[k, 2, 3] = P[k, 3, 2] = p23
+    ist[k, 0], ist[k, 1], ist[k, 2] = pos, head, valid
+    fst[k, 0], fst[k, 1], fst[k, 2] = s_pe2, s_u2, s_sel
 
 
 @njit(cache=True)
-def rls_update(e, u, nk, lam, p_max, e_max, u_max, du_idle, dt,
-               theta, P, he, hu, pos, valid, s_pe2, s_u2, s_sel, lam_sel, out):
+def rls_update(e, u, cfg, nk, theta, P, he, hu, ist, fst, out):
     """One time step for every stream: ``e``, ``u`` (n,) -> ``out`` (n, NF)."""
     for k in range(e.shape[0]):
-        _step_one(k, e[k], u[k], nk, lam, p_max, e_max, u_max, du_idle, dt,
-                  theta, P, he, hu, pos, valid, s_pe2, s_u2, s_sel, lam_sel, out[k])
+        _run_stream(k, e, u, k, 1, cfg, nk, theta, P, he, hu, ist, fst, out, k)
 
 
-@njit(cache=True)
-def rls_run(e, u, nk, lam, p_max, e_max, u_max, du_idle, dt,
-            theta, P, he, hu, pos, valid, s_pe2, s_u2, s_sel, lam_sel, out):
-    """T time steps for every stream: ``e``, ``u`` (n, T) -> ``out`` (n, T, NF)."""
-    for i in range(e.shape[1]):
-        for k in range(e.shape[0]):
-            _step_one(k, e[k, i], u[k, i], nk, lam, p_max, e_max, u_max, du_idle, dt,
-                      theta, P, he, hu, pos, valid, s_pe2, s_u2, s_sel, lam_sel, out[k, i])
+@njit(cache=True, parallel=True)
+def rls_run(e, u, cfg, nk, theta, P, he, hu, ist, fst, out):
+    """T time steps for every stream: ``e``, ``u`` (n, T) -> ``out`` (n, T, NF).
+
+    Streams are independent, so each runs through all its samples in turn, streams spread over
+    the cores (no shared state, no reductions: deterministic); the numbers are those of T
+    successive :func:`rls_update` calls."""
+    n, T = e.shape
+    flat = out.reshape(n * T, out.shape[2])
+    ef = e.reshape(n * T)
+    uf = u.reshape(n * T)
+    for k in prange(n):
+        _run_stream(k, ef, uf, k * T, T, cfg, nk, theta, P, he, hu, ist, fst, flat, k * T)
