@@ -130,17 +130,22 @@ def loop(engine, pilot, f, Kc, wc, monitor: Monitor | None = None, progress=None
 
 
 def solve_remnant_gain(r, u_f, u_n, frac):
-    """Kn such that var(Kn r) = frac var(u_f + Kn u_n) (per row; arrays (n, T) over the window)."""
+    """Kn such that var(Kn r) = frac var(u_f + Kn u_n) (per row; arrays (n, T) over the window).
+
+    As Kn grows the fraction tends to ``var(r) / var(u_n)``: a loop that amplifies its own
+    remnant cannot reach more. Such rows are clipped to 90 % of that limit. Returns
+    ``(Kn, clipped)``."""
     c = u_f.var(axis=1)
     a = u_n.var(axis=1)
     b = np.mean((u_f - u_f.mean(1, keepdims=True)) * (u_n - u_n.mean(1, keepdims=True)), axis=1)
     sr = r.var(axis=1)
+    limit = sr / a
+    clipped = (frac > 0) & (frac >= 0.9 * limit)
+    frac = np.where(clipped, 0.9 * limit, frac)
     A = sr - frac * a
-    if np.any((frac > 0) & (A <= 0)):
-        raise ValueError("remnant fraction not attainable: the loop amplifies the remnant too much")
     with np.errstate(invalid="ignore", divide="ignore"):
         Kn = (frac * b + np.sqrt((frac * b) ** 2 + A * frac * c)) / A
-    return np.where(frac > 0, Kn, 0.0)
+    return np.where(frac > 0, Kn, 0.0), clipped
 
 
 def simulate(
@@ -167,7 +172,9 @@ def simulate(
             NativeCE(2 * n, dt), SimulatedPilot(t2), np.r_[f, np.zeros_like(f)],
             np.r_[Kc, Kc], np.r_[wc, wc],
         )
-        truth.Kn = solve_remnant_gain(truth.remnant_unit[:, w], u2[:n, w], u2[n:, w], frac)
+        truth.Kn, clipped = solve_remnant_gain(truth.remnant_unit[:, w], u2[:n, w], u2[n:, w], frac)
+    else:
+        clipped = np.zeros(n, dtype=bool)
     eng = make_engine(engine, n, dt)
     try:
         e, u, y = loop(eng, SimulatedPilot(truth), f, Kc, wc, monitor, progress)
@@ -180,4 +187,5 @@ def simulate(
         Ke_true=truth.Ke, Kedot_true=truth.Kedot, wnm_true=truth.wnm, zeta_true=truth.zeta_nm,
         tau_true=np.repeat(truth.tau[:, None], N, axis=1),
     )
-    return LoopResult(specs, t, signals, truth, frac, achieved, engine)
+    return LoopResult(specs, t, signals, truth, frac, achieved, engine,
+                      extra={"remnant_clipped": clipped})
