@@ -76,7 +76,8 @@ def plot_run(res, path: Path) -> None:
                 ax.axvline(td, lw=0.8, ls=":", color="k")
         ax.set_ylabel("detected")
         ax.set_ylim(-0.1, 1.3)
-        ax.legend(loc="upper left", fontsize=8, ncol=4)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper left", fontsize=8, ncol=4)
     for ax in axs:
         _mark(ax, M, win)
     axs[-1].set_xlabel("t [s from run start]   (grey: measurement window, dashed: M)")
