@@ -1,0 +1,168 @@
+"""Analysis of the simulated experiment (no I/O): the paper's detectors, sensitivity, a
+training / validation split by subject, and the CUSUM detector tuned on training subjects only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..detect.band import band_run
+from ..detect.cusum import CusumConfig, calibrate_h, cusum_run
+from ..detect.metrics import classify, counts, lags, mse
+from .protocol import ExperimentData
+
+#: The paper's hyperparameters: initial (Sec. IV.E.1) and after tuning (Sec. IV.E.2).
+PAPER_INITIAL = {"Ke": 0.06, "Kedot": 0.022}
+PAPER_TICA = {"Ke": 0.05, "Kedot": 0.02}
+PAPER_MA = {"Ke": 0.025, "Kedot": 0.012}
+DT_PAPER = 3.0
+NS_PAPER = 1500
+TRAIN_SUBJECTS = (1, 2, 3, 4)
+FA_TARGET = 0.05
+CUSUM_GRID = {"k": (0.05, 0.1, 0.15, 0.2), "Tb": (10.0, 20.0)}
+CUSUM_BASE = CusumConfig(params=("Kedot",), Tb=20.0, scale=1.0, freeze=0.05, log=True)
+
+
+def tica_reference(d: ExperimentData, param: str) -> np.ndarray:
+    """Per run, the average trace of its subject's TI1 runs (sample-aligned)."""
+    x = d.est[param]
+    subj, cond = d.col("subject"), d.col("condition")
+    ref = np.full_like(x, np.nan)
+    import warnings
+
+    for s in np.unique(subj):
+        m = (subj == s) & (cond == "TI1")
+        with warnings.catch_warnings():  # a sample where no TI1 run had an estimate stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref[subj == s] = np.nanmean(x[m], axis=0)
+    return ref
+
+
+def detect_band(d: ExperimentData, method: str, param: str, delta: float, dT: float = DT_PAPER,
+                ns: int = NS_PAPER):
+    x = d.est[param]
+    if method == "TICA":
+        return band_run(x, delta, dT, d.dt, ref=tica_reference(d, param))
+    return band_run(x, delta, dT, d.dt, ns=ns)
+
+
+def score(d: ExperimentData, t_d, t_alarm=None, mask=None) -> dict:
+    """Counts per condition group, accuracy, MSE and lags (medians) for detections t_d."""
+    tv = d.tv
+    lab = classify(t_d, tv, d.M)
+    cond = d.col("condition")
+    mask = np.ones(d.n, bool) if mask is None else mask
+    out = {}
+    for name, m in (("TV12F", cond == "TV12F"), ("TV12S", cond == "TV12S"), ("TI", ~tv),
+                    ("TV", tv), ("all", np.ones(d.n, bool))):
+        m = m & mask
+        c = counts(lab[m])
+        L = lags(t_d[m], lab[m], d.M)
+        c["lag_median"] = float(np.median(L)) if L.size else None
+        if t_alarm is not None:
+            La = lags(t_alarm[m], lab[m], d.M)
+            c["alarm_latency_median"] = float(np.median(La)) if La.size else None
+        if name in ("TV12F", "TV12S", "TV"):
+            c["mse"] = mse(t_d[m], d.M)
+        out[name] = c
+    out["labels"] = lab
+    return out
+
+
+def paper_detectors(d: ExperimentData, deltas_tica=PAPER_TICA, deltas_ma=PAPER_MA) -> dict:
+    """TICA and MA on Ke and Kedot (Table 5 analogue)."""
+    res = {}
+    for method, deltas in (("TICA", deltas_tica), ("MA", deltas_ma)):
+        for p in ("Ke", "Kedot"):
+            r = detect_band(d, method, p, deltas[p])
+            res[f"{method}-{p}"] = {"delta": deltas[p], "result": r,
+                                    "score": score(d, r.t_d(), r.t_alarm()),
+                                    "t_d": r.t_d(), "t_alarm": r.t_alarm()}
+    return res
+
+
+def sensitivity(d: ExperimentData, param: str = "Kedot") -> dict:
+    """One hyperparameter at a time around the paper's initial values (Sec. II.C.2): MSE and
+    accuracy over the time-varying runs."""
+    d0 = PAPER_INITIAL[param]
+    grids = {"delta": np.round(d0 * np.array([0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5]), 4),
+             "dT": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0), "ns": (500, 1000, 1500, 2000, 3000)}
+    out = {}
+    tv = d.tv
+    for method in ("TICA", "MA"):
+        for hp, values in grids.items():
+            if hp == "ns" and method == "TICA":
+                continue
+            rows = []
+            for v in values:
+                kw = {"delta": d0, "dT": DT_PAPER, "ns": NS_PAPER, hp: v}
+                r = detect_band(d, method, param, kw["delta"], kw["dT"], int(kw["ns"]))
+                s = score(d, r.t_d())
+                rows.append((float(v), s["TV"]["mse"], s["TV"]["acc"], s["all"]["acc"]))
+            out[(method, hp)] = rows
+    return out
+
+
+def split(d: ExperimentData, train_subjects=TRAIN_SUBJECTS):
+    train = np.isin(d.col("subject"), train_subjects)
+    return train, ~train
+
+
+def tune_band(d: ExperimentData, method: str, param: str, train) -> dict:
+    """delta by minimum MSE (Eq. 14) on the training subjects' time-varying runs."""
+    d0 = PAPER_INITIAL[param]
+    best = None
+    for f in (0.25, 0.4, 0.5, 0.6, 0.75, 0.9, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0):
+        delta = d0 * f
+        r = detect_band(d, method, param, delta)
+        m = train & d.tv
+        e = mse(r.t_d()[m], d.M)
+        if best is None or e < best[0]:
+            best = (e, delta, r)
+    e, delta, r = best
+    return {"delta": delta, "train_mse": e, "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
+
+
+def no_change_end(d: ExperimentData, margin: float = 10.0) -> np.ndarray:
+    """Per run, the end [s] of the data known to hold no change: the whole TI run, and a TV run
+    up to ``margin`` s before M (used only for the threshold on training subjects)."""
+    return np.where(d.tv, d.M - margin, np.inf)
+
+
+def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfig = CUSUM_BASE,
+               grid=CUSUM_GRID) -> dict:
+    """Grid over (k, Tb); for each, h for a false-alarm rate ``fa`` on the training subjects'
+    no-change data; the configuration with the best training accuracy wins."""
+    tr = {p: d.est[p][train] for p in base.params}
+    t_end = no_change_end(d)[train]
+    best = None
+    for k in grid["k"]:
+        for Tb in grid["Tb"]:
+            cfg = base.with_(k=k, Tb=Tb)
+            h = calibrate_h(tr, cfg, fa, d.dt, t_end=t_end)
+            r = cusum_run({p: d.est[p] for p in base.params}, cfg.with_(h=h), d.dt)
+            acc = score(d, r.t_d(), mask=train)["all"]["acc"]
+            if best is None or acc > best[0]:
+                best = (acc, cfg.with_(h=h), r)
+    acc, cfg, r = best
+    return {"config": cfg, "train_acc": acc, "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
+
+
+def analyse(d: ExperimentData) -> dict:
+    """Everything the report shows."""
+    train, val = split(d)
+    out = {"paper": paper_detectors(d), "sensitivity": sensitivity(d), "train": train, "val": val}
+    tuned = {}
+    for method in ("TICA", "MA"):
+        t = tune_band(d, method, "Kedot", train)
+        t["score_train"] = score(d, t["t_d"], t["t_alarm"], train)
+        t["score_val"] = score(d, t["t_d"], t["t_alarm"], val)
+        tuned[f"{method}-Kedot"] = t
+    c = tune_cusum(d, train)
+    c["score_train"] = score(d, c["t_d"], c["t_alarm"], train)
+    c["score_val"] = score(d, c["t_d"], c["t_alarm"], val)
+    tuned["CUSUM-logKedot"] = c
+    out["tuned"] = tuned
+    # the paper's detectors at the paper's hyperparameters on the validation subjects (same runs)
+    out["paper_val"] = {k: score(d, v["t_d"], v["t_alarm"], val) for k, v in out["paper"].items()}
+    return out
