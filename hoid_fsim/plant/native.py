@@ -42,6 +42,8 @@ class NativeCE:
         self.n, self.dt = int(n), float(dt)
         self.y = np.zeros(self.n)
         self.yd = np.zeros(self.n)
+        self._wc = None  # gains are recomputed only when wc changes (a TI run: never)
+        self._gains = None
 
     def reset(self) -> None:
         self.y[:] = 0.0
@@ -50,7 +52,10 @@ class NativeCE:
     def step(self, u, Kc, wc) -> None:
         """Advance one step with ``u``, ``Kc``, ``wc`` (arrays of length n) held over it."""
         u = np.asarray(u, dtype=float)
-        E, g1, g2 = ce_zoh_gains(wc, self.dt)
+        if self._wc is None or not np.array_equal(wc, self._wc):
+            self._wc = np.array(wc, dtype=float)
+            self._gains = ce_zoh_gains(self._wc, self.dt)
+        E, g1, g2 = self._gains
         Kc = np.asarray(Kc, dtype=float)
         y = self.y + g1 * self.yd + Kc * g2 * u
         self.yd = E * self.yd + Kc * g1 * u
