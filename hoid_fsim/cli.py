@@ -28,7 +28,9 @@ def cmd_run(a) -> int:
         from .monitor import monitor_factory
 
         try:
-            factory = monitor_factory(nk=a.nk, lam=a.lam)
+            from .detect.registry import parse_names
+
+            factory = monitor_factory(nk=a.nk, lam=a.lam, detectors=parse_names(a.detect))
         except ValueError as exc:
             return _err(str(exc))
     try:
@@ -56,15 +58,50 @@ def _expand_inputs(items: list[str]) -> list[Path]:
     return out
 
 
+class _Rows:
+    """Per-sample views of estimate traces with attribute access (for detectors)."""
+
+    class _Row:
+        __slots__ = ("Ke", "Kedot", "wnm", "zeta_nm")
+
+    def __init__(self, tr):
+        self.tr = tr
+
+    def __getitem__(self, i):
+        r = self._Row()
+        for k in self._Row.__slots__:
+            setattr(r, k, float(self.tr[k][i]))
+        return r
+
+
 def cmd_identify(a) -> int:
     from .io import RecordingError, read_recording, write_columns
     from .ident.replay import TRACE_COLUMNS, identify_arrays
     from .monitor import parse_nk
 
+    from .detect.registry import make_detector, parse_names
+
     try:
         nk = parse_nk(a.nk)
+        names = parse_names(a.detect) if a.detect else []
     except ValueError as exc:
         return _err(str(exc))
+    reference = None
+    if any(n.startswith("TICA") for n in names):
+        if not a.reference:
+            return _err("TICA detectors need --reference FILE... (time-invariant runs of the pilot)")
+        reference = {}
+        try:
+            refs = [read_recording(f) for f in _expand_inputs(a.reference)]
+        except RecordingError as exc:
+            return _err(f"reference: {exc}")
+        import numpy as np
+
+        trs = [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs]
+        n = min(t["Ke"].size for t in trs)
+        for p in ("Ke", "Kedot"):
+            with np.errstate(invalid="ignore"):
+                reference[p] = np.nanmean(np.stack([t[p][:n] for t in trs]), axis=0)
     files = _expand_inputs(a.files)
     if not files:
         return _err("no input files (a folder is searched for *.csv)")
@@ -83,6 +120,16 @@ def cmd_identify(a) -> int:
             continue
         tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
         s = {"file": str(f), **s}
+        if names:
+            dets = [make_detector(n, dt, reference) for n in names]
+            rows = _Rows(tr)
+            for i in range(tr["t"].size):
+                x = rows[i]
+                for d in dets:
+                    d.update(tr["t"][i], x)
+            s["detections"] = {d.name: (None if d.t_d is None else round(d.t_d, 6)) for d in dets}
+            s["alarms"] = {d.name: (None if d.t_alarm is None else round(d.t_alarm, 6)) for d in dets}
+            s["time_origin"] = "seconds from the file's first sample"
         if out:
             name = f.stem if len(files) == 1 or f.parent == files[0].parent else \
                 "_".join(f.with_suffix("").parts[-2:])
@@ -160,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
     r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
+    r.add_argument("--detect", default="CUSUM,MA-Kedot",
+                   help="detectors in the monitor, comma-separated (default CUSUM,MA-Kedot)")
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
@@ -168,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
+    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: CUSUM, "
+                   "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)")
+    i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=cmd_identify)
 
     x = sub.add_parser("experiment", help="the paper's whole experiment with simulated subjects, and its report")

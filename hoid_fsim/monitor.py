@@ -80,16 +80,26 @@ class Monitor:
                           "tau_convention": "tau = (nk - 1) dt"}
         res.summary["estimates"] = s
         res.extra["estimate_traces"] = tr
-        for d in self.detectors:
-            d.finish(res)
+        if self.detectors:
+            res.summary["detections"] = {d.name: d.t_d for d in self.detectors}
+            res.summary["alarms"] = {d.name: d.t_alarm for d in self.detectors}
+            res.extra["detector_traces"] = {
+                d.name: (np.array(d.levels) == 2).astype(int) if hasattr(d, "levels")
+                else (np.array(d.stats) > d.cfg.h).astype(int) for d in self.detectors}
 
 
-def monitor_factory(nk=NK, lam: float = LAMBDA, detectors_factory=None):
-    """A ``scenario -> Monitor`` factory for :func:`hoid_fsim.experiment.single.run_scenario`."""
+def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=("CUSUM", "MA-Kedot")):
+    """A ``scenario -> Monitor`` factory for :func:`hoid_fsim.experiment.single.run_scenario`;
+    ``detectors``: names from :mod:`hoid_fsim.detect.registry` (they start with the run)."""
+    from .detect.registry import make_detector
+
     nk = parse_nk(nk)
+    names = list(detectors)
+    for n in names:
+        make_detector(n) if not n.startswith("TICA") else None  # fail early on a bad name
 
     def make(scenario):
-        dets = detectors_factory(scenario) if detectors_factory else None
+        dets = [make_detector(n, scenario.dt) for n in names]
         return Monitor(nk=nk, lam=lam, dt=scenario.dt, detectors=dets)
 
     return make

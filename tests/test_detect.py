@@ -153,3 +153,24 @@ def test_experiment_cli_writes_the_report(tmp_path):
               "fig08_tv12s_traces.png", "fig11_tica_example.png", "fig12_ma_example.png",
               "fig13_lags.png", "sensitivity.png"):
         assert (tmp_path / f).stat().st_size > 1000, f
+
+
+def test_run_and_identify_report_the_same_detections(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine",
+                          "native", "--out", str(tmp_path), "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    s = json.loads(run.stdout)
+    assert set(s["detections"]) == {"CUSUM", "MA-Kedot"}
+    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
+                        str(tmp_path / "recording.csv"), "--detect", "CUSUM,MA-Kedot", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    for name in ("CUSUM", "MA-Kedot"):
+        assert r["detections"][name] == pytest.approx(s["detections"][name], abs=1e-9)
+        assert r["alarms"][name] == pytest.approx(s["alarms"][name], abs=1e-9)
+    bad = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
+                          str(tmp_path / "recording.csv"), "--detect", "TICA-Kedot"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--reference" in bad.stderr
