@@ -279,12 +279,8 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
         if run["engine"] == "airframe":
             raise ScenarioError(f"{file}: run.engine = 'airframe' needs an [airframe] table")
     elif "airframe" in data:
-        from ..plant.airframe import parse_airframe  # local: keeps task free of plant at import
-
-        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration)
-        if run["engine"] not in (None, "airframe"):
-            raise ScenarioError(f"{file}: run.engine must be 'airframe' for an [airframe] scenario")
-        run["engine"] = "airframe"
+        # reserved for the real-airframe damage / mode-switch scenarios (issue #5, not built yet)
+        raise ScenarioError(f"{file}: [airframe] scenarios are not supported yet (only [ce])")
     else:
         raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")
     if "event" in data and airframe is None:
