@@ -58,28 +58,12 @@ def _expand_inputs(items: list[str]) -> list[Path]:
     return out
 
 
-class _Rows:
-    """Per-sample views of estimate traces with attribute access (for detectors)."""
-
-    class _Row:
-        __slots__ = ("Ke", "Kedot", "wnm", "zeta_nm")
-
-    def __init__(self, tr):
-        self.tr = tr
-
-    def __getitem__(self, i):
-        r = self._Row()
-        for k in self._Row.__slots__:
-            setattr(r, k, float(self.tr[k][i]))
-        return r
-
-
 def cmd_identify(a) -> int:
     from .io import RecordingError, read_recording, write_columns
     from .ident.replay import TRACE_COLUMNS, identify_arrays
     from .monitor import parse_nk
 
-    from .detect.registry import make_detector, parse_names
+    from .detect.registry import detect_on_traces, parse_names, reference_from_traces
 
     try:
         nk = parse_nk(a.nk)
@@ -90,18 +74,12 @@ def cmd_identify(a) -> int:
     if any(n.startswith("TICA") for n in names):
         if not a.reference:
             return _err("TICA detectors need --reference FILE... (time-invariant runs of the pilot)")
-        reference = {}
         try:
             refs = [read_recording(f) for f in _expand_inputs(a.reference)]
         except RecordingError as exc:
             return _err(f"reference: {exc}")
-        import numpy as np
-
-        trs = [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs]
-        n = min(t["Ke"].size for t in trs)
-        for p in ("Ke", "Kedot"):
-            with np.errstate(invalid="ignore"):
-                reference[p] = np.nanmean(np.stack([t[p][:n] for t in trs]), axis=0)
+        reference = reference_from_traces(
+            [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs])
     files = _expand_inputs(a.files)
     if not files:
         return _err("no input files (a folder is searched for *.csv)")
@@ -121,14 +99,10 @@ def cmd_identify(a) -> int:
         tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
         s = {"file": str(f), **s}
         if names:
-            dets = [make_detector(n, dt, reference) for n in names]
-            rows = _Rows(tr)
-            for i in range(tr["t"].size):
-                x = rows[i]
-                for d in dets:
-                    d.update(tr["t"][i], x)
-            s["detections"] = {d.name: (None if d.t_d is None else round(d.t_d, 6)) for d in dets}
-            s["alarms"] = {d.name: (None if d.t_alarm is None else round(d.t_alarm, 6)) for d in dets}
+            det, alarm = detect_on_traces(tr, names, dt, reference)
+            rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
+            s["detections"] = {k: rnd(v) for k, v in det.items()}
+            s["alarms"] = {k: rnd(v) for k, v in alarm.items()}
             s["time_origin"] = "seconds from the file's first sample"
         if out:
             name = f.stem if len(files) == 1 or f.parent == files[0].parent else \

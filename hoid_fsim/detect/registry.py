@@ -39,3 +39,32 @@ def parse_names(spec: str) -> list[str]:
         if n not in NAMES:
             raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")
     return names
+
+
+class _Row:
+    """One sample of estimate traces with attribute access (what detectors read)."""
+
+    __slots__ = ("Ke", "Kedot", "wnm", "zeta_nm")
+
+
+def reference_from_traces(traces: list[dict]) -> dict:
+    """TICA reference: the sample-by-sample mean of time-invariant runs' Ke and Kedot traces."""
+    import warnings
+
+    n = min(t["Ke"].size for t in traces)
+    with warnings.catch_warnings():  # a sample with no estimate in any run stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {p: np.nanmean(np.stack([t[p][:n] for t in traces]), axis=0) for p in ("Ke", "Kedot")}
+
+
+def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | None = None):
+    """Feed recorded estimate traces sample by sample through the named online detectors.
+    Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None."""
+    dets = [make_detector(n, dt, reference) for n in names]
+    row = _Row()
+    for i in range(tr["Ke"].size):
+        for k in _Row.__slots__:
+            setattr(row, k, float(tr[k][i]))
+        for d in dets:
+            d.update(i * dt, row)
+    return ({d.name: d.t_d for d in dets}, {d.name: d.t_alarm for d in dets})
