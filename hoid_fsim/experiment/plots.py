@@ -65,7 +65,8 @@ def plot_run(res, path: Path) -> None:
         ax3 = ax.twinx()
         ax3.plot(t, c["zeta_true"], color="C1", lw=1.0)
         ax3.plot(est["t"], est["zeta_nm"], color="C1", lw=0.6, alpha=0.6)
-        ax3.set_ylim(0, 2.0)
+        z = est["zeta_nm"][np.isfinite(est["zeta_nm"])]
+        ax3.set_ylim(0, max(2.0, 1.1 * np.percentile(z, 95)) if z.size else 2.0)  # show the bias
         ax3.set_ylabel("zeta_nm", color="C1")
         ax.legend(loc="upper left", fontsize=8)
         ax = axs[5]
