@@ -13,8 +13,6 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
-
 import numpy as np
 
 from hoid_fsim.experiment.closedloop import RunSpec, simulate

@@ -88,7 +88,6 @@ def sensitivity(d: ExperimentData, param: str = "Kedot") -> dict:
     grids = {"delta": np.round(d0 * np.array([0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5]), 4),
              "dT": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0), "ns": (500, 1000, 1500, 2000, 3000)}
     out = {}
-    tv = d.tv
     for method in ("TICA", "MA"):
         for hp, values in grids.items():
             if hp == "ns" and method == "TICA":

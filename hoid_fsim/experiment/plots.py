@@ -72,7 +72,7 @@ def plot_run(res, path: Path) -> None:
         ax = axs[5]
         for name, d in res.extra.get("detector_traces", {}).items():
             ax.step(est["t"], d, where="post", lw=1.0, label=name)
-        for name, td in (s.get("detections") or {}).items():
+        for td in (s.get("detections") or {}).values():
             if td is not None:
                 ax.axvline(td, lw=0.8, ls=":", color="k")
         ax.set_ylabel("detected")

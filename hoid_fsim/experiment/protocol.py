@@ -75,7 +75,7 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
     truth = {k: np.empty((n, T)) for k in TRUTH}
     rms = np.empty(n)
     done = 0
-    for N, idx in sorted(groups.items()):
+    for _, idx in sorted(groups.items()):
         lr = simulate([specs[i] for i in idx], engine=engine)
         w = lr.window(0)
         e[idx], u[idx] = lr["e"][:, w], lr["u"][:, w]

@@ -15,9 +15,9 @@ import numpy as np  # noqa: E402
 import warnings  # noqa: E402
 
 from ..detect.metrics import lags  # noqa: E402
+from ..pilot.model import PARAMS  # noqa: E402
 from .protocol import ExperimentData  # noqa: E402
 
-PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 PAPER_TABLE5 = {  # the paper's real pilots, time-varying conditions
     ("TV12F", "TICA-Ke"): (16, 41, 15, 22), ("TV12F", "TICA-Kedot"): (41, 24, 7, 57),
     ("TV12F", "MA-Ke"): (9, 50, 13, 12), ("TV12F", "MA-Kedot"): (31, 30, 11, 43),
@@ -99,7 +99,7 @@ def fig_detection(d: ExperimentData, run: int, res, param: str, delta: float, me
     axs[1].step(d.t, (lv >= 1).astype(int), where="post", color="C3")
     axs[1].set_ylabel("unfiltered")
     axs[2].step(d.t, (lv == 2).astype(int), where="post", color="C1")
-    axs[2].set_ylabel(f"> dT")
+    axs[2].set_ylabel("> dT")
     axs[3].step(d.t, res.step[run].astype(int), where="post", color="C0")
     axs[3].set_ylabel("step")
     td = res.t_d()[run]

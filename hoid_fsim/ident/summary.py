@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..pilot.model import PARAMS as _PILOT
 from .d2c import Status
 
-PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm", "tau")
+PARAMS = (*_PILOT, "tau")
 
 
 def _f(x) -> float | None:

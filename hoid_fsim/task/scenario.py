@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
+from ..plant import ENGINES
 from .forcing import T_M, Forcing, sigmoid
 
-ENGINES = ("jsbsim", "native")
 
 
 class ScenarioError(ValueError):
@@ -95,7 +95,7 @@ _RUN = {
     "run_in": (NUM, _all(_finite, _nonneg), 5.0),
     "T_m": (NUM, _all(_finite, _positive), T_M),
     "duration": (NUM, _all(_finite, _positive), None),
-    "engine": (str, _one_of(*ENGINES, "airframe"), None),
+    "engine": (str, _one_of(*ENGINES), None),
 }
 _FORCING = {
     "shift": (NUM, _finite, 10.5),
@@ -276,8 +276,6 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
                 f"{file}: ce.M = {c['M']} s must lie inside the measurement window (0, {run['T_m']})"
             )
         ce = CESchedule(**c)
-        if run["engine"] == "airframe":
-            raise ScenarioError(f"{file}: run.engine = 'airframe' needs an [airframe] table")
     elif "airframe" in data:
         # reserved for the real-airframe damage / mode-switch scenarios (issue #5, not built yet)
         raise ScenarioError(f"{file}: [airframe] scenarios are not supported yet (only [ce])")
