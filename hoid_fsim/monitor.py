@@ -78,14 +78,36 @@ class Monitor:
         s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in truth.items()}
         s["estimator"] = {"model": "ARX(2,2) RLS", "nk": self.nk, "lam": self.lam,
                           "tau_convention": "tau = (nk - 1) dt"}
+        M = res.summary.get("M")
+        if M is not None:  # what the estimator saw around the event / transition
+            s["around_M"] = around(tr, res.columns, M)
         res.summary["estimates"] = s
         res.extra["estimate_traces"] = tr
         if self.detectors:
             res.summary["detections"] = {d.name: d.t_d for d in self.detectors}
             res.summary["alarms"] = {d.name: d.t_alarm for d in self.detectors}
-            res.extra["detector_traces"] = {
-                d.name: (np.array(d.levels) == 2).astype(int) if hasattr(d, "levels")
-                else (np.array(d.stats) > d.cfg.h).astype(int) for d in self.detectors}
+            t = tr["t"]
+            res.extra["detector_traces"] = {  # the latched step of each detector (Figs. 11-12 g)
+                d.name: ((t >= d.t_alarm) if d.t_alarm is not None else np.zeros(t.size, bool)
+                         ).astype(int) for d in self.detectors}
+
+
+def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 30.0)) -> dict:
+    """Median estimates (status OK) and truth in a window before M and one after it."""
+    t = tr["t"]
+    ok = tr["status"] == 0
+    out = {}
+    for label, (a, b) in (("before", before), ("after", after)):
+        m = (t >= M + a) & (t < M + b)
+        w = {"window": [M + a, M + b]}
+        for k, truth in (("Ke", "Ke_true"), ("Kedot", "Kedot_true"), ("wnm", "wnm_true"),
+                         ("zeta_nm", "zeta_true")):
+            v = tr[k][m & ok]
+            w[k] = float(np.median(v)) if v.size else None
+            w[f"{k}_true"] = float(np.median(columns[truth][m])) if m.any() else None
+        w["rms_e"] = float(np.sqrt(np.mean(columns["e"][m] ** 2))) if m.any() else None
+        out[label] = w
+    return out
 
 
 def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=("CUSUM", "MA-Kedot")):

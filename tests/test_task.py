@@ -116,7 +116,3 @@ def test_scenario_file_errors(tmp_path):
     with pytest.raises(ScenarioError, match="broken.toml: cannot read"):
         load_scenario(p)
 
-
-def test_airframe_scenarios_are_refused_clearly_until_they_exist():
-    with pytest.raises(ScenarioError, match="not supported yet"):
-        parse_scenario({"name": "x", "airframe": {"model": "c172x"}}, "af.toml")

@@ -88,6 +88,9 @@ def _check_batch(specs: list[RunSpec]) -> tuple[float, int]:
 def task_signals(specs: list[RunSpec], t: np.ndarray):
     """Forcing function and CE parameters per run, arrays (n, N)."""
     f = np.stack([s.scenario.forcing_at(t) for s in specs])
+    if specs[0].scenario.ce is None:  # an airframe: no CE parameters
+        nan = np.full(f.shape, np.nan)
+        return f, nan, nan.copy()
     Kc, wc = zip(*(s.scenario.ce_at(t) for s in specs))
     return f, np.stack(Kc), np.stack(wc)
 
@@ -98,12 +101,22 @@ def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.nda
     for s in specs:
         sc = s.scenario
         ce = sc.ce
-        k1 = behaviour_state_of(ce.Kc1, ce.wc1)
-        k2 = behaviour_state_of(ce.Kc2, ce.wc2) if ce.time_varying else k1
+        initial = None
+        if ce is not None:
+            k1 = behaviour_state_of(ce.Kc1, ce.wc1)
+            k2 = behaviour_state_of(ce.Kc2, ce.wc2) if ce.time_varying else k1
+            G, target = ce.G, None
+        else:  # airframe: state 1 scaled to the airframe, then the event's scaling
+            k1 = k2 = 1
+            af = sc.airframe
+            G = None
+            target = {"Ke": af.pilot_Ke0 * af.pilot_Ke, "Kedot": af.pilot_Kedot0 * af.pilot_Kedot}
+            initial = {"Ke": af.pilot_Ke0, "Kedot": af.pilot_Kedot0}
         params, r, frac = truth_for(
             s.subject, t, run_rng(s.seed, s.subject.id, sc.name, s.rep),
-            states=(k1, k2), M=sc.M_abs, G=ce.G, adapt=s.adapt and sc.pilot.get("adapt", True),
+            states=(k1, k2), M=sc.M_abs, G=G, adapt=s.adapt and sc.pilot.get("adapt", True),
             remnant=s.remnant if s.remnant is not None else sc.pilot.get("remnant"), drift=s.drift,
+            target=target, scale=initial,
         )
         items.append((params, r))
         fracs.append(frac)
@@ -168,14 +181,19 @@ def simulate(
         # calibration: forcing alone and unit remnant alone, one batch of 2n runs (native engine)
         t2 = truth.take(np.r_[np.arange(n), np.arange(n)])
         t2.Kn = np.r_[np.zeros(n), np.ones(n)]
-        _, u2, _ = loop(
-            NativeCE(2 * n, dt), SimulatedPilot(t2), np.r_[f, np.zeros_like(f)],
-            np.r_[Kc, Kc], np.r_[wc, wc],
-        )
+        sc0 = specs[0].scenario
+        # the CE loop is linear: exact on the native engine; an airframe is calibrated on itself
+        # (near-linear about trim, so the fraction is approximate; the achieved one is reported)
+        cal = NativeCE(2 * n, dt) if sc0.ce is not None else make_engine("airframe", 2 * n, dt, sc0)
+        try:
+            _, u2, _ = loop(cal, SimulatedPilot(t2), np.r_[f, np.zeros_like(f)],
+                            np.r_[Kc, Kc], np.r_[wc, wc])
+        finally:
+            cal.close()
         truth.Kn, clipped = solve_remnant_gain(truth.remnant_unit[:, w], u2[:n, w], u2[n:, w], frac)
     else:
         clipped = np.zeros(n, dtype=bool)
-    eng = make_engine(engine, n, dt)
+    eng = make_engine(engine, n, dt, specs[0].scenario)
     try:
         e, u, y = loop(eng, SimulatedPilot(truth), f, Kc, wc, monitor, progress)
     finally:

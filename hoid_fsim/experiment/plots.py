@@ -40,11 +40,18 @@ def plot_run(res, path: Path) -> None:
     axs[1].plot(t, c["u"], color="C2", lw=0.7)
     axs[1].set_ylabel("u [-]")
     ax = axs[2]
-    ax.plot(t, c["Kc"], color="C1")
-    ax.set_ylabel("Kc", color="C1")
-    ax2 = ax.twinx()
-    ax2.plot(t, c["wc"], color="C4")
-    ax2.set_ylabel("wc [rad/s]", color="C4")
+    if np.all(np.isnan(c["Kc"])):  # an airframe: show its events instead of CE parameters
+        for ev in getattr(res.scenario, "events", ()):
+            ax.axvline(ev.t, color="C1")
+            ax.text(ev.t, 0.5, f"  {ev.kind} {ev.value:g}", color="C1", va="center")
+        ax.set_yticks([])
+        ax.set_ylabel("events")
+    else:
+        ax.plot(t, c["Kc"], color="C1")
+        ax.set_ylabel("Kc", color="C1")
+        ax2 = ax.twinx()
+        ax2.plot(t, c["wc"], color="C4")
+        ax2.set_ylabel("wc [rad/s]", color="C4")
     ax = axs[3]
     ax.plot(t, c["Ke_true"], color="C0", lw=1.0, label="Ke true")
     ax.plot(t, c["Kedot_true"], color="C3", lw=1.0, label="Kedot true")

@@ -109,6 +109,14 @@ def format_summary(s: dict) -> str:
         f"  RMS(e) = {s['rms_e']:.3f} deg   RMS(u) = {s['rms_u']:.4f}   remnant "
         f"{100 * s['remnant_fraction']['achieved']:.1f} % of var(u)",
     ]
+    ar = (s.get("estimates") or {}).get("around_M")
+    if ar:
+        b, a = ar["before"], ar["after"]
+        lines.append("  around M: median estimate (truth) 20 s before  ->  10-30 s after")
+        for k in ("Ke", "Kedot"):
+            f = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+            lines.append(f"    {k:8s} {f(b[k])} ({f(b[k + '_true'])})  ->  {f(a[k])} ({f(a[k + '_true'])})")
+        lines.append(f"    RMS(e)   {b['rms_e']:.3f}  ->  {a['rms_e']:.3f} deg")
     est = s.get("estimates")
     if est:
         lines.append("  estimates (median over the last 20 s)  vs truth:")

@@ -149,17 +149,27 @@ def truth_for(
     adapt: bool = True,
     remnant: float | None = None,
     drift: bool = True,
+    target: dict | None = None,
+    scale: dict | None = None,
 ) -> tuple[dict, np.ndarray, float]:
     """Truth traces of one run.
 
     Returns ``(params, remnant_unit, remnant_fraction)`` where params has Ke, Kedot, wnm, zeta_nm
     arrays over ``t`` and tau. ``states = (k1, k2)``: the behaviour before and after the transition
-    at ``M`` [s from the run start] with CE rate ``G``.
+    at ``M`` [s from the run start] with CE rate ``G``; ``target`` overrides the parameters after
+    the transition; with ``scale`` both states are state 1 with its gains multiplied by ``scale``
+    and by ``target`` (airframes).
     """
     dt = float(t[1] - t[0])
     N = t.size
     s1, s2 = subject.state(states[0]), subject.state(states[1])
-    if M is not None and adapt and states[0] != states[1]:
+    if scale is not None:  # gains relative to state 1 (airframes): before and after the event
+        base = dict(s1)
+        s1 = {**base, **{k: base[k] * v for k, v in scale.items()}}
+        s2 = {**base, **{k: base[k] * v for k, v in (target or scale).items()}}
+    elif target is not None:
+        s2 = {**s1, **target}
+    if M is not None and adapt and s1 != s2:
         Gp = min(G if G is not None else np.inf, subject.G_max)
         w = expit(Gp * (t - (M + subject.lag)))
     else:

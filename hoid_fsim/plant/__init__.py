@@ -5,8 +5,13 @@ from __future__ import annotations
 ENGINES = ("jsbsim", "native")
 
 
-def make_engine(name: str, n: int, dt: float):
-    """Build the engine ``name`` for a batch of ``n`` runs at step ``dt``."""
+def make_engine(name: str, n: int, dt: float, scenario=None):
+    """Build the engine ``name`` for a batch of ``n`` runs at step ``dt`` (``airframe`` takes
+    its aircraft and events from ``scenario``)."""
+    if name == "airframe":
+        from .airframe import AirframeEngine
+
+        return AirframeEngine(n, dt, scenario.airframe, scenario.events)
     if name == "native":
         from .native import NativeCE
 

@@ -277,8 +277,13 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
             )
         ce = CESchedule(**c)
     elif "airframe" in data:
-        # reserved for the real-airframe damage / mode-switch scenarios (issue #5, not built yet)
-        raise ScenarioError(f"{file}: [airframe] scenarios are not supported yet (only [ce])")
+        from ..plant.airframe import parse_airframe
+
+        if run["engine"] is not None:
+            raise ScenarioError(f"{file}: an [airframe] scenario runs on its own engine; "
+                                "remove run.engine")
+        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration)
+        run["engine"] = "airframe"
     else:
         raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")
     if "event" in data and airframe is None:

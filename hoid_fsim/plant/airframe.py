@@ -1,0 +1,191 @@
+"""A real airframe from JSBSim's bundled aircraft, flown in pitch attitude, with damage events.
+
+What the pilot sees and does (the compensatory task of the paper on a real aircraft):
+
+- the display error is ``e = f_t - y`` with ``y = theta - theta_trim`` [deg], the pitch attitude
+  relative to its trimmed value (cruise trim by JSBSim's ``do_simple_trim``);
+- the stick ``u`` commands the elevator: ``fcs/elevator-cmd-norm = -stick_gain * eff * u + sas``
+  (positive elevator command pitches the nose down, so positive stick is nose up). Unlike the CE,
+  the aircraft's attitude response stays nearly flat (about 5-7 deg per stick unit at 0.32) from 2
+  to 6 rad/s, so a pilot with the CE's lead would cross over a second time near 5 rad/s and go
+  unstable (measured). As McRuer's crossover model predicts for this K/s-like response, the
+  simulated pilot flies it with little lead: its H_c1 state with Kedot scaled by
+  ``pilot_Kedot0`` = 0.1, with ``stick_gain`` = 0.35 (measured over the 8 subjects: 0.3-0.4 fly
+  stably, 0.5 destabilises three of them, a gain margin of only about 1.4);
+- ``sas`` is a simple stability augmentation (not part of the stock aircraft): pitch damper and
+  attitude stiffness ``kq q + ktheta (theta - theta_trim)``;
+- a wings-leveller ``fcs/aileron-cmd-norm = -(kphi phi + kp p)`` keeps the lateral axis from
+  wandering off; throttle stays at its trimmed value.
+
+Events (``[[event]]`` tables in the scenario), each at time ``t`` [s from the run start]:
+
+- ``elevator_effectiveness``: ``value`` is the remaining fraction of elevator effectiveness
+  (the command is scaled: equivalent to a smaller Cm_delta_e while the surface is not saturated);
+- ``cg_shift``: point mass ``mass`` (index) moves ``value`` inches aft (and gets ``weight`` lb
+  if given): a real aft CG shift, less static margin;
+- ``sas_off``: the stability augmentation disengages.
+
+The simulated pilot adapts after the first event with its own lag, scaling its gains again by
+``pilot_Ke`` and ``pilot_Kedot`` (defaults 1.0 and 2.0: more lead) at the fastest rate it can.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EVENT_KINDS = ("elevator_effectiveness", "cg_shift", "sas_off")
+
+
+@dataclass(frozen=True)
+class AirframeSpec:
+    model: str = "c172r"
+    altitude_ft: float = 5000.0
+    speed_kts: float = 100.0
+    stick_gain: float = 0.35
+    sas_kq: float = 0.0  # elevator-cmd-norm per rad/s of pitch rate
+    sas_ktheta: float = 0.0  # elevator-cmd-norm per deg of attitude deviation
+    kphi: float = 0.03  # aileron-cmd-norm per deg of bank
+    kp: float = 0.3  # aileron-cmd-norm per rad/s of roll rate
+    pilot_Ke0: float = 1.0  # the pilot's behaviour on this airframe: state 1 scaled by these
+    pilot_Kedot0: float = 0.1
+    pilot_Ke: float = 1.0  # and after adapting to the event: the scalings multiply again
+    pilot_Kedot: float = 2.0
+
+
+@dataclass(frozen=True)
+class Event:
+    t: float
+    kind: str
+    value: float = 0.0
+    mass: int = -1
+    weight: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def parse_airframe(table: dict, events: list, file: str, duration: float):
+    """Validate ``[airframe]`` and ``[[event]]`` tables; raise ScenarioError naming the key."""
+    from ..task.scenario import ScenarioError
+
+    spec_keys = AirframeSpec.__dataclass_fields__
+    for k, v in table.items():
+        if k not in spec_keys:
+            raise ScenarioError(f"{file}: unknown key airframe.{k} (allowed: {', '.join(spec_keys)})")
+        if k == "model":
+            if not isinstance(v, str):
+                raise ScenarioError(f"{file}: airframe.model must be a string")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ScenarioError(f"{file}: airframe.{k} must be a finite number, got {v!r}")
+    spec = AirframeSpec(**{k: (float(v) if k != "model" else v) for k, v in table.items()})
+    if spec.speed_kts <= 0 or spec.stick_gain <= 0:
+        raise ScenarioError(f"{file}: airframe.speed_kts and airframe.stick_gain must be > 0")
+    if not isinstance(events, list) or not events:
+        raise ScenarioError(f"{file}: an [airframe] scenario needs at least one [[event]]")
+    out = []
+    for j, ev in enumerate(events):
+        where = f"event[{j}]"
+        if not isinstance(ev, dict):
+            raise ScenarioError(f"{file}: {where} must be a table")
+        unknown = set(ev) - {"t", "kind", "value", "mass", "weight"}
+        if unknown:
+            raise ScenarioError(f"{file}: unknown key {where}.{sorted(unknown)[0]}")
+        kind = ev.get("kind")
+        if kind not in EVENT_KINDS:
+            raise ScenarioError(f"{file}: {where}.kind must be one of {', '.join(EVENT_KINDS)}")
+        t = ev.get("t")
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < duration:
+            raise ScenarioError(f"{file}: {where}.t = {t!r} must lie inside the run (0, {duration})")
+        value = float(ev.get("value", 0.0))
+        if kind == "elevator_effectiveness" and not 0 < value <= 1:
+            raise ScenarioError(f"{file}: {where}.value = {value} must be a fraction in (0, 1]")
+        out.append(Event(float(t), kind, value, int(ev.get("mass", -1)),
+                         None if ev.get("weight") is None else float(ev["weight"])))
+    return spec, tuple(sorted(out, key=lambda e: e.t))
+
+
+class AirframeEngine:
+    """A batch of ``n`` trimmed JSBSim airframes with the CE engine interface (``y``, ``step``);
+    ``Kc``, ``wc`` passed to :meth:`step` are ignored."""
+
+    name = "airframe"
+
+    def __init__(self, n: int, dt: float, spec: AirframeSpec, events=()):
+        from .jsbsim_ce import EngineError, captured_stdout, new_fdm
+
+        self.n, self.dt, self.spec, self.events = int(n), float(dt), spec, tuple(events)
+        self.fdms, self.nodes, self.theta0 = [], [], []
+        for _ in range(self.n):
+            fdm = new_fdm(spec.model, dt)
+            fdm["ic/h-sl-ft"] = spec.altitude_ft
+            fdm["ic/vc-kts"] = spec.speed_kts
+            fdm["ic/gamma-deg"] = 0.0
+            fdm["propulsion/set-running"] = -1
+            with captured_stdout() as log:
+                ok = fdm.run_ic()
+                try:
+                    fdm["simulation/do_simple_trim"] = 1
+                except Exception as exc:  # JSBSim raises TrimFailureError
+                    ok = False
+                    log.append(str(exc))
+            if not ok:
+                raise EngineError(f"could not trim {spec.model} at {spec.speed_kts} kts, "
+                                  f"{spec.altitude_ft} ft: {' '.join(''.join(log).split())[-300:]}")
+            pm = fdm.get_property_manager()
+            self.nodes.append({k: pm.get_node(p) for k, p in (
+                ("theta", "attitude/theta-deg"), ("q", "velocities/q-rad_sec"),
+                ("phi", "attitude/phi-deg"), ("p", "velocities/p-rad_sec"),
+                ("elev", "fcs/elevator-cmd-norm"), ("ail", "fcs/aileron-cmd-norm"))})
+            self.theta0.append(fdm["attitude/theta-deg"])
+            self.fdms.append(fdm)
+        self.theta0 = np.array(self.theta0)
+        self.eff = 1.0
+        self.sas = spec.sas_kq != 0.0 or spec.sas_ktheta != 0.0
+        self.i = 0
+        self.next_event = 0
+        self.applied: list[tuple[float, str]] = []  # (time applied, kind)
+        self.y = np.zeros(self.n)
+
+    def _apply(self, ev: Event) -> None:
+        if ev.kind == "elevator_effectiveness":
+            self.eff = ev.value
+        elif ev.kind == "sas_off":
+            self.sas = False
+        elif ev.kind == "cg_shift":
+            for fdm in self.fdms:
+                m = ev.mass if ev.mass >= 0 else _n_pointmasses(fdm) - 1
+                key = f"inertia/pointmass-location-X-inches[{m}]"
+                fdm[key] = fdm[key] + ev.value
+                if ev.weight is not None:
+                    fdm[f"inertia/pointmass-weight-lbs[{m}]"] = ev.weight
+        self.applied.append((self.i * self.dt, ev.kind))
+
+    def step(self, u, Kc=None, wc=None) -> None:
+        t = self.i * self.dt
+        while self.next_event < len(self.events) and self.events[self.next_event].t <= t + 1e-9:
+            self._apply(self.events[self.next_event])
+            self.next_event += 1
+        sp = self.spec
+        y = np.empty(self.n)
+        for k, (fdm, nd) in enumerate(zip(self.fdms, self.nodes)):
+            th = nd["theta"].get_double_value()
+            cmd = -sp.stick_gain * self.eff * float(u[k])
+            if self.sas:
+                cmd += sp.sas_kq * nd["q"].get_double_value() + sp.sas_ktheta * (th - self.theta0[k])
+            nd["elev"].set_double_value(float(np.clip(cmd, -1.0, 1.0)))
+            nd["ail"].set_double_value(float(np.clip(
+                -(sp.kphi * nd["phi"].get_double_value() + sp.kp * nd["p"].get_double_value()),
+                -1.0, 1.0)))
+            fdm.run()
+            y[k] = nd["theta"].get_double_value() - self.theta0[k]
+        self.y = y
+        self.i += 1
+
+    def close(self) -> None:
+        self.fdms.clear()
+        self.nodes.clear()
+
+
+def _n_pointmasses(fdm) -> int:
+    cat = fdm.query_property_catalog("inertia/pointmass-weight-lbs")
+    return sum(1 for line in cat.splitlines() if line.strip())

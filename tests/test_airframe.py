@@ -1,0 +1,88 @@
+"""The real airframe (JSBSim c172r) with damage / mode-switch events, in the loop."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.pilot.population import population
+from hoid_fsim.plant.airframe import AirframeEngine, AirframeSpec
+from hoid_fsim.plant.jsbsim_ce import EngineError
+from hoid_fsim.task.scenario import ScenarioError, load_scenario, parse_scenario
+
+SCENARIOS = ["c172-elevator-loss", "c172-aft-cg", "c172-sas-off"]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_damage_scenarios_run_to_the_end_and_stay_stable(name):
+    sc = load_scenario(name)
+    assert sc.engine == "airframe" and sc.M_abs == pytest.approx(45.0)
+    r = simulate([RunSpec(sc, population(0)[k], seed=1) for k in (0, 4)], engine="airframe")
+    e, t = r["e"], r.t
+    assert np.all(np.isfinite(e))
+    rms_f = np.sqrt(sc.forcing.power)
+    after = np.sqrt(np.mean(e[:, t > 50] ** 2, axis=1))
+    assert np.all(after < rms_f), after  # still tracking after the event, not diverging
+    assert np.all(np.abs(e[:, t > 50]).max(axis=1) < 6.0)
+
+
+def test_events_are_applied_at_their_time():
+    sc = load_scenario("c172-sas-off")
+    eng = AirframeEngine(1, sc.dt, sc.airframe, sc.events)
+    for _ in range(5000):
+        eng.step(np.zeros(1))
+    assert eng.applied == [(pytest.approx(45.0), "sas_off")] and not eng.sas
+    eng.close()
+
+
+def test_elevator_effectiveness_scales_the_response():
+    spec = AirframeSpec()
+    ys = []
+    for eff in (1.0, 0.4):
+        eng = AirframeEngine(1, 0.01, spec, ())
+        eng.eff = eff
+        for _ in range(100):
+            eng.step(np.array([0.05]))
+        ys.append(eng.y[0])
+        eng.close()
+    assert ys[0] > 0 and ys[1] / ys[0] == pytest.approx(0.4, rel=0.05)
+
+
+def test_trim_failure_is_a_clear_error():
+    with pytest.raises(EngineError, match="could not trim c172r at 5.0 kts"):
+        AirframeEngine(1, 0.01, AirframeSpec(speed_kts=5.0), ())
+
+
+@pytest.mark.parametrize("patch, words", [
+    ({"event": [{"t": 45.0, "kind": "wing_off"}]}, ["event[0].kind"]),
+    ({"event": [{"t": 500.0, "kind": "sas_off"}]}, ["event[0].t", "inside the run"]),
+    ({"event": [{"t": 45.0, "kind": "elevator_effectiveness", "value": 1.5}]}, ["event[0].value"]),
+    ({"event": []}, ["at least one [[event]]"]),
+    ({"airframe": {"model": "c172r", "wing": 1.0}}, ["unknown key airframe.wing"]),
+    ({"run": {"engine": "native"}}, ["own engine"]),
+])
+def test_airframe_scenario_validation(patch, words):
+    data = {"name": "x", "airframe": {"model": "c172r"}, "event": [{"t": 45.0, "kind": "sas_off"}]}
+    data.update(patch)
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(data, "af.toml")
+    for w in words:
+        assert w in str(ei.value)
+
+
+def test_run_cli_reports_what_the_monitor_saw_around_the_event(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "c172-elevator-loss", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    ar = s["estimates"]["around_M"]
+    assert s["engine"] == "airframe" and s["M"] == pytest.approx(45.0)
+    # the pilot doubles its gain after the elevator loss, and the estimate sees it
+    assert ar["after"]["Ke_true"] / ar["before"]["Ke_true"] > 1.7
+    assert ar["after"]["Ke"] / ar["before"]["Ke"] > 1.4
+    bad = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "c172-sas-off", "--engine",
+                          "native"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "its own engine" in bad.stderr
