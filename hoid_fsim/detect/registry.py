@@ -12,7 +12,7 @@ import numpy as np
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
 
-CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.2, Tb=10.0, h=192.07, scale=1.0, freeze=0.05,
+CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.3, Tb=20.0, h=114.79, scale=1.0, freeze=0.05,
                             log=True)
 NAMES = ("CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 

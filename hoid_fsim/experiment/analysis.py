@@ -19,7 +19,7 @@ DT_PAPER = 3.0
 NS_PAPER = 1500
 TRAIN_SUBJECTS = (1, 2, 3, 4)
 FA_TARGET = 0.05
-CUSUM_GRID = {"k": (0.05, 0.1, 0.15, 0.2), "Tb": (10.0, 20.0)}
+CUSUM_GRID = {"k": (0.05, 0.1, 0.15, 0.2, 0.3), "Tb": (10.0, 20.0, 40.0)}
 CUSUM_BASE = CusumConfig(params=("Kedot",), Tb=20.0, scale=1.0, freeze=0.05, log=True)
 
 
