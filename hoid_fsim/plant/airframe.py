@@ -31,7 +31,7 @@ The simulated pilot adapts after the first event with its own lag, scaling its g
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -61,7 +61,6 @@ class Event:
     value: float = 0.0
     mass: int = -1
     weight: float | None = None
-    extra: dict = field(default_factory=dict)
 
 
 def parse_airframe(table: dict, events: list, file: str, duration: float):
