@@ -163,6 +163,76 @@ def cmd_experiment(a) -> int:
     return 0
 
 
+def _scenario(arg: str):
+    from .task.scenario import load_scenario
+
+    return load_scenario(arg)
+
+
+def cmd_node(a) -> int:
+    """hub / sim / pilot / monitor / recorder."""
+    from .bus.session import BusError
+    from .nodes import commands
+    from .task.scenario import ScenarioError
+
+    try:
+        if a.cmd == "hub":
+            return commands.run_hub(a)
+        if a.cmd == "sim":
+            return commands.run_sim(a, _scenario(a.scenario))
+        if a.cmd == "pilot":
+            return commands.run_pilot(a, _scenario(a.scenario))
+        if a.cmd == "monitor":
+            return commands.run_monitor(a)
+        if a.cmd == "recorder":
+            return commands.run_recorder(a)
+    except (ScenarioError, BusError, ValueError) as exc:
+        return _err(str(exc))
+    raise AssertionError(a.cmd)
+
+
+def cmd_stack(a) -> int:
+    from .bus.session import BusError
+    from .nodes.stack import run_stack
+    from .task.scenario import ScenarioError
+
+    try:
+        _scenario(a.scenario)  # fail early on a bad file
+        out = Path(a.out or "out/stack")
+        summ = run_stack(a.scenario, out, seed=a.seed, subject=a.subject, engine=a.engine,
+                         realtime=a.realtime, station=a.station, endpoint=a.listen,
+                         detect=a.detect, nk=a.nk, lam=a.lam,
+                         config_dir=Path(a.secure) if a.secure else None,
+                         log=lambda m: print(m, file=sys.stderr))
+    except (ScenarioError, BusError, RuntimeError, ValueError) as exc:
+        return _err(str(exc))
+    except KeyboardInterrupt:
+        return 130
+    if a.json:
+        print(json.dumps(summ, default=str))
+        return 0
+    sim = summ["sim"]
+    print(f"{summ['scenario']} over the bus ({summ['mode']}, {summ['engine']}): {sim['samples']} samples "
+          f"in {sim['wall_s']:.1f} s, {sim['resent']} displays re-sent")
+    for name, td in summ["detections"].items():
+        print(f"  {name:14s} t_d = {td:.2f} s   t_alarm = {summ['alarms'][name]:.2f} s")
+    if not summ["detections"]:
+        print("  no adaptation detected")
+    ms = summ.get("monitor_status") or {}
+    print(f"  monitor: {ms.get('accepted')} samples accepted, missing {ms.get('missing')}, "
+          f"rejected {sum((ms.get('rejected') or {}).values())}")
+    print(f"  wrote {out / 'bus.jsonl'}, {out / 'recording.csv'}, {out / 'summary.json'}")
+    return 0
+
+
+def _bus_args(p, station=True) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument("--config", metavar="FILE", help="zenoh config file (JSON5), e.g. a secure profile")
+    if station:
+        p.add_argument("--station", default="s1", help="station id (default s1)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -203,6 +273,67 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CE engine (default native: the 192 runs in seconds; jsbsim gives the same numbers to ~1e-12)")
     x.add_argument("--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object")
     x.set_defaults(func=cmd_experiment)
+
+    h = sub.add_parser("hub", help="the bus's zenoh router (default listens on tcp/127.0.0.1:7447 only)")
+    h.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeatable)")
+    h.add_argument("--config", metavar="FILE", help="zenoh config file (JSON5)")
+    h.add_argument("--connect", action="append", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    h.set_defaults(func=cmd_node)
+
+    sm = sub.add_parser("sim", help="node: the scenario's plant and forcing function on the bus")
+    sm.add_argument("scenario")
+    _bus_args(sm)
+    sm.add_argument("--engine", choices=("jsbsim", "native"), default=None)
+    mode = sm.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", default=True,
+                      help="wait for each stick sample: deterministic (default)")
+    mode.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock (100 Hz)")
+    sm.add_argument("--speed", type=float, default=1.0, help="realtime: wall-clock speed factor")
+    sm.add_argument("--retry", type=float, default=0.25, help="lockstep: re-send a display after this many s")
+    sm.add_argument("--wait-for", default="pilot", help="nodes to wait for before starting (default pilot)")
+    sm.add_argument("--wait-timeout", type=float, default=None, help="give up waiting after this many s")
+    sm.set_defaults(func=cmd_node)
+
+    pl = sub.add_parser("pilot", help="node: the simulated pilot answering the display with the stick")
+    pl.add_argument("scenario")
+    _bus_args(pl)
+    pl.add_argument("--subject", type=int, default=1)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.set_defaults(func=cmd_node)
+
+    mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
+    _bus_args(mo, station=False)
+    mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
+    mo.add_argument("--detect", default="CUSUM,MA-Kedot", help="detectors (default CUSUM,MA-Kedot)")
+    mo.add_argument("--nk", default="28")
+    mo.add_argument("--lam", type=float, default=0.99609)
+    mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
+    mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
+    mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
+    mo.set_defaults(func=cmd_node)
+
+    rc = sub.add_parser("recorder", help="node: every key of a station to OUT/bus.jsonl")
+    _bus_args(rc)
+    rc.add_argument("--out", default="out/recording", help="folder (default out/recording)")
+    rc.add_argument("--exit-on-end", action="store_true", help="stop after the run's end event")
+    rc.add_argument("--drain", type=float, default=0.5, help="seconds to keep recording after the end")
+    rc.set_defaults(func=cmd_node)
+
+    st = sub.add_parser("stack", help="hub, sim, pilot, monitor and recorder as processes, for one run")
+    st.add_argument("scenario")
+    st.add_argument("--out", metavar="DIR", help="default out/stack")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--subject", type=int, default=1)
+    st.add_argument("--engine", choices=("jsbsim", "native"), default=None)
+    st.add_argument("--realtime", action="store_true", help="wall-clock loop instead of lockstep")
+    st.add_argument("--station", default="s1")
+    st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
+    st.add_argument("--detect", default="CUSUM,MA-Kedot")
+    st.add_argument("--nk", default="28")
+    st.add_argument("--lam", type=float, default=0.99609)
+    st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_stack)
     return p
 
 

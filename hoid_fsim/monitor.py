@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .ident.d2c import Status
 from .ident.estimator import NK, LAMBDA, DelayBank, Estimate, OnlineEstimator
 from .ident.rls import FIELDS, NF
 from .ident.summary import summarize_traces
@@ -29,9 +30,14 @@ def parse_nk(nk) -> int | str:
 class Monitor:
     """Estimator (+ detectors) for one stream with a growing trace of every estimate."""
 
-    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=None):
+    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=None,
+                 keep: bool = True, t0: float = 0.0):
+        """``keep``: store every estimate (for :meth:`traces`); a long-running bus monitor does
+        not. ``t0``: the time of the first sample (detection times count from it)."""
         self.nk = parse_nk(nk)
         self.dt = dt
+        self.keep = keep
+        self.t0 = float(t0)
         if self.nk == "auto":
             self.bank = DelayBank(1, lam=lam, dt=dt)
             self.est = None
@@ -40,8 +46,13 @@ class Monitor:
             self.est = OnlineEstimator(nk=self.nk, lam=lam, dt=dt)
         self.lam = lam
         self.detectors = list(detectors or [])
-        self._rows = np.empty((4096, NF))
+        for d in self.detectors:
+            d.t0 = self.t0
+            d.keep = keep
+        self.det_states: list = [None] * len(self.detectors)  # each detector's last output
+        self._rows = np.empty((4096 if keep else 1, NF))
         self.i = 0
+        self.last: Estimate | None = None
 
     def update(self, e: float, u: float) -> Estimate:
         if self.bank is not None:
@@ -50,20 +61,41 @@ class Monitor:
         else:
             x = self.est.update(e, u)
             row = self.est.batch._out[0]
-        if self.i == self._rows.shape[0]:
-            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
-        self._rows[self.i] = row
-        t = self.i * self.dt
-        for d in self.detectors:
-            d.update(t, x)
-        self.i += 1
+        self._advance(row, x)
         return x
 
+    def _advance(self, row, x) -> None:
+        if self.keep:
+            if self.i == self._rows.shape[0]:
+                self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+            self._rows[self.i] = row
+        t = self.t0 + self.i * self.dt
+        for j, d in enumerate(self.detectors):
+            self.det_states[j] = d.update(t, x)
+        self.i += 1
+        self.last = x
+
+    def skip(self, k: int = 1) -> None:
+        """``k`` samples that never arrived (or were rejected): the estimator refills its
+        history before it updates again (theta and P kept); the detectors see no estimate, so
+        their sample clock stays on the stream's."""
+        if self.bank is not None:
+            self.bank.est.gap()
+        else:
+            self.est.gap()
+        row = np.full(NF, np.nan)
+        row[FIELDS.index("status")] = Status.WARMUP.value
+        x = Estimate.from_row(row)
+        for _ in range(int(k)):
+            self._advance(row, x)
+
     def traces(self) -> dict[str, np.ndarray]:
+        if not self.keep:
+            raise RuntimeError("this Monitor keeps no traces (keep=False)")
         rows = self._rows[: self.i]
         tr = {k: rows[:, j].copy() for j, k in enumerate(FIELDS)}
         tr["status"] = tr["status"].astype(int)
-        tr["t"] = np.arange(self.i) * self.dt
+        tr["t"] = self.t0 + np.arange(self.i) * self.dt
         return tr
 
     def finish(self, res) -> None:
@@ -125,3 +157,14 @@ def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=("CUSUM", "MA-Kedot"))
         return Monitor(nk=nk, lam=lam, dt=scenario.dt, detectors=dets)
 
     return make
+
+
+def detector_view(d, state) -> dict:
+    """One detector's state after a sample, as plain values (what the bus publishes)."""
+    out = {"alarm": d.t_alarm is not None, "t_alarm": d.t_alarm, "t_d": d.t_d}
+    if hasattr(state, "center"):  # band detectors (TICA / MA): the three levels of Figs. 11-12
+        out.update(center=state.center, delta=state.delta,
+                   level=2 if state.filtered else (1 if state.unfiltered else 0))
+    elif state is not None:  # CUSUM: the statistic and its threshold
+        out.update(stat=float(state), h=float(d.cfg.h))
+    return out

@@ -185,6 +185,7 @@ class BandDetector:
         self._c = np.empty(1)
         self._l = np.empty(1, dtype=np.int8)
         self.n_dT = n_persist(dT, dt)
+        self.keep = True  # False: no per-sample history (a long-running monitor)
         self.levels: list[int] = []
         self.centers: list[float] = []
 
@@ -197,8 +198,9 @@ class BandDetector:
         _band_stream(0, self._x, self._r, 0, 1, self.mode, self.ns, self.delta, self.n_dT, self.dt,
                      self.ring, self.ist, self.fst, self._c, self._l, 0)
         lev = int(self._l[0])
-        self.levels.append(lev)
-        self.centers.append(float(self._c[0]))
+        if self.keep:
+            self.levels.append(lev)
+            self.centers.append(float(self._c[0]))
         i_d, i_a = int(self.ist[0, 2]), int(self.ist[0, 3])
         return BandState(float(self._c[0]), self.delta, lev >= 1, lev == 2, i_a >= 0,
                          self.t0 + i_d * self.dt if i_d >= 0 else None,

@@ -234,6 +234,7 @@ class CusumDetector:
         self.ist, self.fst, self.ring = _new_state(1, self.P)
         self.X = np.empty((self.P, 1))
         self.s = np.empty(1)
+        self.keep = True  # False: no per-sample history (a long-running monitor)
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
@@ -242,7 +243,8 @@ class CusumDetector:
         _cusum_stream(0, self.X, 0, 1, self.P, float(self.cfg.k), float(self.cfg.h), self.alpha,
                       self.n_skip, self.n_init, float(self.cfg.freeze), float(self.cfg.scale),
                       self.signs, self.ist, self.fst, self.ring, self.s, 0)
-        self.stats.append(float(self.s[0]))
+        if self.keep:
+            self.stats.append(float(self.s[0]))
         return float(self.s[0])
 
     @property

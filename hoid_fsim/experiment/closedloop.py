@@ -161,13 +161,24 @@ def solve_remnant_gain(r, u_f, u_n, frac):
     return np.where(frac > 0, Kn, 0.0), clipped
 
 
-def simulate(
-    specs: list[RunSpec],
-    engine: str = "native",
-    monitor: Monitor | None = None,
-    progress=None,
-) -> LoopResult:
-    """Simulate a batch of closed-loop runs (same dt and length) on ``engine``."""
+@dataclass
+class Prepared:
+    """Everything a batch of runs needs before its first sample: task signals (n, N), the pilot's
+    ground truth with its remnant gain solved, and the measurement window."""
+
+    t: np.ndarray
+    f: np.ndarray
+    Kc: np.ndarray
+    wc: np.ndarray
+    truth: PilotTruth
+    frac: np.ndarray
+    clipped: np.ndarray
+    window: slice
+
+
+def prepare(specs: list[RunSpec]) -> Prepared:
+    """Task signals and pilot truth for a batch (same dt and length); solves the remnant gain Kn
+    with a calibration pass (see the module docstring). Deterministic from the specs."""
     from ..plant import make_engine
 
     dt, N = _check_batch(specs)
@@ -193,17 +204,38 @@ def simulate(
         truth.Kn, clipped = solve_remnant_gain(truth.remnant_unit[:, w], u2[:n, w], u2[n:, w], frac)
     else:
         clipped = np.zeros(n, dtype=bool)
-    eng = make_engine(engine, n, dt, specs[0].scenario)
+    return Prepared(t, f, Kc, wc, truth, frac, clipped, w)
+
+
+def simulate(
+    specs: list[RunSpec],
+    engine: str = "native",
+    monitor: Monitor | None = None,
+    progress=None,
+) -> LoopResult:
+    """Simulate a batch of closed-loop runs (same dt and length) on ``engine``."""
+    from ..plant import make_engine
+
+    p = prepare(specs)
+    t, f, Kc, wc, truth, w = p.t, p.f, p.Kc, p.wc, p.truth, p.window
+    N = t.size
+    eng = make_engine(engine, len(specs), float(t[1] - t[0]), specs[0].scenario)
     try:
         e, u, y = loop(eng, SimulatedPilot(truth), f, Kc, wc, monitor, progress)
     finally:
         eng.close()
+    return loop_result(specs, p, e, u, y, engine)
+
+
+def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
+    """Bundle a finished loop's signals with the truth (shared by :func:`simulate` and the bus)."""
+    truth, w, N = p.truth, p.window, p.t.size
     rem = truth.Kn[:, None] * truth.remnant_unit
     achieved = rem[:, w].var(axis=1) / u[:, w].var(axis=1)
     signals = dict(
-        e=e, u=u, ft=f, y=y, Kc=Kc, wc=wc, n=rem,
+        e=e, u=u, ft=p.f, y=y, Kc=p.Kc, wc=p.wc, n=rem,
         Ke_true=truth.Ke, Kedot_true=truth.Kedot, wnm_true=truth.wnm, zeta_true=truth.zeta_nm,
         tau_true=np.repeat(truth.tau[:, None], N, axis=1),
     )
-    return LoopResult(specs, t, signals, truth, frac, achieved, engine,
-                      extra={"remnant_clipped": clipped})
+    return LoopResult(specs, p.t, signals, truth, p.frac, achieved, engine,
+                      extra={"remnant_clipped": p.clipped})

@@ -1,0 +1,152 @@
+"""Message schemas of the bus: JSON objects with a common envelope (no I/O).
+
+Every payload is one JSON object::
+
+    {"schema": "hoid.loop", "version": 1, "seq": 42, "stamp": 1765745040.123, "run": "a1b2c3",
+     ... the schema's fields ...}
+
+``seq`` counts the messages of one publisher on one key from 0; ``stamp`` is the sender's wall
+clock [s since the Unix epoch]; ``run`` names the run a message belongs to (a new ``run`` resets
+sequence tracking). Non-finite numbers are written as ``null`` (strict JSON, readable by any
+zenoh client); a reader gets ``None``. The zenoh encoding is ``application/json;SCHEMA/VERSION``.
+
+:func:`decode` checks everything and raises :class:`MessageError` with a ``reason`` that the
+monitor counts: ``malformed`` (not a JSON object), ``schema`` (unknown schema name), ``version``,
+``field`` (a missing or mistyped field), ``nonfinite`` (NaN / Inf / null where a number is needed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+VERSION = 1
+REASONS = ("malformed", "schema", "version", "field", "nonfinite")
+
+# field -> (kind, required). kind: "num" finite float, "num?" float or None (non-finite allowed),
+# "int" non-negative int, "bool", "str", "obj" (dict), "any"
+SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
+    "hoid.stick": {"u": ("num", True), "button": ("bool", False), "ref": ("int", False),
+                   "truth": ("obj", False)},
+    "hoid.display": {"i": ("int", True), "t": ("num", True), "e": ("num", True)},
+    "hoid.loop": {"t": ("num", True), "e": ("num", True), "u": ("num", True), "ft": ("num?", False),
+                  "y": ("num?", False), "Kc": ("num?", False), "wc": ("num?", False),
+                  "button": ("bool", False), "truth": ("obj", False)},
+    "hoid.estimate": {"sample": ("int", True), "t": ("num", True), "status": ("str", True),
+                      "Ke": ("num?", True), "Kedot": ("num?", True), "wnm": ("num?", True),
+                      "zeta_nm": ("num?", True), "tau": ("num?", True),
+                      "detectors": ("obj", False)},
+    "hoid.alert": {"kind": ("str", True), "severity": ("str", True), "text": ("str", True),
+                   "t": ("num?", False), "detector": ("any", False), "t_d": ("num?", False),
+                   "t_alarm": ("num?", False)},
+    "hoid.event": {"kind": ("str", True), "t": ("num?", False)},
+    "hoid.status": {},
+}
+SEVERITIES = ("info", "notice", "warning", "critical")
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message; ``reason`` is one of :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason, self.detail = reason, detail
+
+
+def _clean(v):
+    """Non-finite floats -> None, recursively (strict JSON)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if hasattr(v, "item"):  # numpy scalar
+        return _clean(v.item())
+    return v
+
+
+def make(schema: str, seq: int, run: str = "", stamp: float | None = None, **fields) -> dict:
+    if schema not in SCHEMAS:
+        raise ValueError(f"unknown schema {schema!r}")
+    msg = {"schema": schema, "version": VERSION, "seq": int(seq),
+           "stamp": time.time() if stamp is None else float(stamp), "run": run}
+    msg.update(fields)
+    return msg
+
+
+def encode(msg: dict) -> bytes:
+    """A message dict -> strict JSON bytes (NaN / Inf become null)."""
+    try:
+        return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
+    except ValueError:  # a non-finite number somewhere: clean (slower path)
+        return json.dumps(_clean(msg), allow_nan=False, separators=(",", ":")).encode()
+
+
+def encoding_for(schema: str) -> str:
+    return f"application/json;{schema}/{VERSION}"
+
+
+def _bad_float(v) -> bool:
+    return isinstance(v, bool) or not isinstance(v, (int, float))
+
+
+def check(msg, schema: str | None = None) -> dict:
+    """Validate a decoded message (a dict); returns it; raises :class:`MessageError`."""
+    if not isinstance(msg, dict):
+        raise MessageError("malformed", f"a message is a JSON object, got {type(msg).__name__}")
+    name = msg.get("schema")
+    if name not in SCHEMAS:
+        raise MessageError("schema", f"unknown schema {name!r}")
+    if schema is not None and name != schema:
+        raise MessageError("schema", f"expected {schema!r} on this key, got {name!r}")
+    v = msg.get("version")
+    if v != VERSION or isinstance(v, bool):
+        raise MessageError("version", f"{name} version {v!r} not supported (this reader: {VERSION})")
+    seq = msg.get("seq")
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise MessageError("field", f"seq must be a non-negative integer, got {seq!r}")
+    st = msg.get("stamp")
+    if _bad_float(st) or not math.isfinite(st):
+        raise MessageError("field", f"stamp must be a finite number, got {st!r}")
+    if not isinstance(msg.get("run", ""), str):
+        raise MessageError("field", "run must be a string")
+    for f, (kind, required) in SCHEMAS[name].items():
+        if f not in msg:
+            if required:
+                raise MessageError("field", f"{name}: missing field {f!r}")
+            continue
+        x = msg[f]
+        if kind == "num":
+            if x is None:
+                raise MessageError("nonfinite", f"{name}.{f} is null")
+            if _bad_float(x):
+                raise MessageError("field", f"{name}.{f} must be a number, got {x!r}")
+            if not math.isfinite(x):
+                raise MessageError("nonfinite", f"{name}.{f} = {x!r}")
+        elif kind == "num?":
+            if x is not None and _bad_float(x):
+                raise MessageError("field", f"{name}.{f} must be a number or null, got {x!r}")
+        elif kind == "int":
+            if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+                raise MessageError("field", f"{name}.{f} must be a non-negative integer, got {x!r}")
+        elif kind == "bool":
+            if not isinstance(x, bool) and x not in (0, 1):
+                raise MessageError("field", f"{name}.{f} must be true/false, got {x!r}")
+        elif kind == "str":
+            if not isinstance(x, str):
+                raise MessageError("field", f"{name}.{f} must be a string, got {x!r}")
+        elif kind == "obj":
+            if not isinstance(x, dict):
+                raise MessageError("field", f"{name}.{f} must be an object, got {x!r}")
+    return msg
+
+
+def decode(payload: bytes | str, schema: str | None = None) -> dict:
+    """Bytes from the bus -> a checked message dict (see :func:`check`)."""
+    try:
+        msg = json.loads(payload)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise MessageError("malformed", f"not JSON ({exc.__class__.__name__}: {str(exc)[:60]})") from None
+    return check(msg, schema)

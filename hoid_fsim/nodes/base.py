@@ -1,0 +1,113 @@
+"""What every node shares: its session, publishers with sequence numbers, its liveliness token,
+and a stop flag set by SIGINT / SIGTERM (no numerics here)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+from ..bus import keys
+from ..bus.schema import encode, encoding_for, make
+
+
+class Outlet:
+    """A publisher on one key for one schema; numbers its messages ``seq = 0, 1, ...``."""
+
+    def __init__(self, session, key: str, schema: str, block: bool = True):
+        import zenoh
+
+        self.key, self.schema = key, schema
+        self.seq = 0
+        self.run = ""
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._pub = session.declare_publisher(
+            key, encoding=zenoh.Encoding(encoding_for(schema)), congestion_control=cc)
+
+    def put(self, stamp: float | None = None, **fields) -> dict:
+        msg = make(self.schema, self.seq, self.run, stamp, **fields)
+        self._pub.put(encode(msg))
+        self.seq += 1
+        return msg
+
+    def close(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # the session may already be closed
+            pass
+
+
+class Node:
+    """A bus node: ``open`` -> declare -> loop until :attr:`stop` -> ``close``."""
+
+    name = "node"
+
+    def __init__(self, session, station: str | None = None):
+        self.session = session
+        self.station = keys.check_station(station) if station is not None else None
+        self.stop = threading.Event()
+        self._token = None
+        self._outlets: list[Outlet] = []
+
+    def outlet(self, topic: str, schema: str, station: str | None = None, block=True) -> Outlet:
+        o = Outlet(self.session, keys.key(station or self.station, topic), schema, block)
+        self._outlets.append(o)
+        return o
+
+    def announce(self, name: str | None = None) -> None:
+        """Declare the liveliness token ``hoid/S/node/NAME`` (after the node is ready)."""
+        self._token = self.session.liveliness().declare_token(
+            keys.node_token(self.station or "_", name or self.name))
+
+    def wait_for_nodes(self, names, timeout: float | None = None) -> bool:
+        """Block until every ``hoid/S/node/NAME`` token is alive (or stop / timeout)."""
+        want = set(names)
+        if not want:
+            return True
+        seen: set[str] = set()
+        cond = threading.Condition()
+
+        def on_token(sample):
+            import zenoh
+
+            station, rest = keys.split(str(sample.key_expr))
+            if station not in (self.station, keys.ANY_STATION):
+                return
+            n = rest.rsplit("/", 1)[-1]
+            with cond:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    seen.add(n)
+                else:
+                    seen.discard(n)
+                cond.notify_all()
+
+        sub = self.session.liveliness().declare_subscriber(
+            f"{keys.ROOT}/*/node/*", on_token, history=True)
+        t_end = None if timeout is None else time.monotonic() + timeout
+        try:
+            with cond:
+                while not want <= seen and not self.stop.is_set():
+                    left = None if t_end is None else t_end - time.monotonic()
+                    if left is not None and left <= 0:
+                        return False
+                    cond.wait(0.1 if left is None else min(0.1, left))
+            return want <= seen
+        finally:
+            sub.undeclare()
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT / SIGTERM ask the node to stop cleanly (main thread only)."""
+        def handler(signum, frame):
+            self.stop.set()
+
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, handler)
+
+    def close(self) -> None:
+        for o in self._outlets:
+            o.close()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass

@@ -1,0 +1,396 @@
+"""The monitor node: one :class:`~hoid_fsim.monitor.Monitor` per station, fed from
+``hoid/*/loop``, publishing ``hoid/S/estimate`` and ``hoid/S/alert``, answering
+``hoid/S/monitor/status``.
+
+:class:`StationMonitor` is the per-station core without any zenoh: it checks every payload,
+keeps the sequence bookkeeping and decides what to publish; the node only moves bytes. What it
+does with bad input (everything is counted in the status):
+
+=================  ===========================================================================
+input              handling
+=================  ===========================================================================
+malformed, wrong   rejected (reason ``malformed`` / ``schema`` / ``version`` / ``field``);
+schema / version   the estimator never sees it
+NaN / Inf / null   rejected (``nonfinite``); the sample counts as missing: the estimator
+in e or u          refills its history, the detectors' clock moves on
+duplicate seq      dropped (``duplicate``)
+older seq          dropped (``out_of_order``): the ARX regression is causal
+missing seqs       ``missing`` += gap; the estimator refills its history (theta, P kept); a
+                   gap longer than ``max_gap`` samples restarts the station's estimator
+new ``run``        a new run: fresh estimator and detectors (``runs`` += 1)
+no sample for      ``stream_lost`` alert (also at once when the sim's or pilot's liveliness
+``timeout`` s      token goes); ``stream_resumed`` when samples come back
+flood              the node's queue is bounded: what does not fit is dropped (``overflow``)
+=================  ===========================================================================
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+
+from ..bus import keys
+from ..bus.schema import REASONS, MessageError, decode
+from ..ident.d2c import Status
+from ..monitor import Monitor, detector_view
+
+HEALTHY = (Status.OK, Status.IDLE)
+
+
+class StationMonitor:
+    """Sequencing, rejection and alerts for one station's loop stream (no I/O)."""
+
+    def __init__(self, station: str, make_monitor, timeout: float = 1.0, max_gap: int = 500,
+                 health_after: float = 2.0, estimate_every: int = 1):
+        self.station = station
+        self.make_monitor = make_monitor  # t0 -> Monitor
+        self.timeout, self.max_gap = float(timeout), int(max_gap)
+        self.health_after, self.estimate_every = float(health_after), max(1, int(estimate_every))
+        self.rejected = {r: 0 for r in REASONS}
+        self.rejected.update(duplicate=0, out_of_order=0)
+        self.received = self.accepted = self.missing = self.gaps = self.runs = self.restarts = 0
+        self.run: str | None = None
+        self.monitor: Monitor | None = None
+        self.last_seq: int | None = None
+        self.last_t: float | None = None
+        self.last_rx: float | None = None
+        self.recent: deque = deque(maxlen=256)
+        self.lost = False
+        self.ended = False
+        self.alerted: set[str] = set()
+        self.alerts: deque = deque(maxlen=50)
+        self.bad_since: float | None = None  # sample time the estimate went unhealthy
+        self.health_alerted = False
+        self.seen_ok = False
+
+    # ------------------------------------------------------------------ helpers
+    def _alert(self, out, kind, severity, text, **fields):
+        a = dict(kind=kind, severity=severity, text=text, **fields)
+        self.alerts.append(a)
+        out.append(("alert", a))
+
+    def _new_run(self, run: str, t: float) -> None:
+        self.run = run
+        self.runs += 1
+        self.monitor = self.make_monitor(t)
+        self.last_seq = None
+        self.recent.clear()
+        self.alerted.clear()
+        self.ended = False
+        self.bad_since, self.health_alerted, self.seen_ok = None, False, False
+
+    # ------------------------------------------------------------------ input
+    def on_loop(self, payload: bytes, now: float) -> list[tuple[str, dict]]:
+        """One ``hoid/S/loop`` payload -> messages to publish ``[(topic, fields)]``."""
+        out: list[tuple[str, dict]] = []
+        self.received += 1
+        try:
+            msg = decode(payload, "hoid.loop")
+        except MessageError as exc:
+            if exc.reason != "nonfinite":
+                self.rejected[exc.reason] += 1
+                return out
+            msg = _loose(payload)  # a NaN sample still has a valid envelope: a missing sample
+            if msg is None:
+                self.rejected["malformed"] += 1
+                return out
+            self.rejected["nonfinite"] += 1
+            bad = True
+        else:
+            bad = False
+        run, seq = msg["run"], msg["seq"]
+        if run != self.run:
+            self._new_run(run, float(msg["t"]) if not bad else 0.0)
+        if self.last_seq is not None:
+            if seq <= self.last_seq:
+                self.rejected["duplicate" if seq in self.recent else "out_of_order"] += 1
+                return out
+            gap = seq - self.last_seq - 1
+            if gap > 0:
+                self.missing += gap
+                self.gaps += 1
+                if gap > self.max_gap:  # too long to bridge: start the estimator again
+                    self.restarts += 1
+                    self.monitor = self.make_monitor(float(msg["t"]) if not bad else 0.0)
+                else:
+                    self.monitor.skip(gap)
+        self.last_seq = seq
+        self.recent.append(seq)
+        self.last_rx = now
+        if self.lost:
+            self.lost = False
+            self._alert(out, "stream_resumed", "info", f"{self.station}: loop stream resumed",
+                        t=None if bad else msg["t"])
+        if bad:
+            self.monitor.skip(1)
+            return out
+        self.accepted += 1
+        self.last_t = msg["t"]
+        m = self.monitor
+        x = m.update(msg["e"], msg["u"])
+        self._health(out, x, msg["t"])
+        for d, st in zip(m.detectors, m.det_states):
+            if d.t_alarm is not None and d.name not in self.alerted:
+                self.alerted.add(d.name)
+                self._alert(out, "adaptation", "warning",
+                            f"{d.name} adaptation t_d={d.t_d:.2f}s alarm={d.t_alarm:.2f}s",
+                            t=msg["t"], detector=d.name, t_d=d.t_d, t_alarm=d.t_alarm)
+        if seq % self.estimate_every == 0:
+            out.append(("estimate", dict(
+                sample=seq, t=msg["t"], status=x.status.name, Ke=x.Ke, Kedot=x.Kedot, wnm=x.wnm,
+                zeta_nm=x.zeta_nm, tau=x.tau,
+                detectors={d.name: detector_view(d, st) for d, st in zip(m.detectors, m.det_states)})))
+        return out
+
+    def _health(self, out, x, t: float) -> None:
+        """Estimator health: an alert when no usable estimate for ``health_after`` s (after the
+        first one), another when it recovers."""
+        if x.status in HEALTHY:
+            self.seen_ok = True
+            self.bad_since = None
+            if self.health_alerted:
+                self.health_alerted = False
+                self._alert(out, "estimator_health", "info",
+                            f"{self.station}: estimates usable again", t=t)
+            return
+        if not self.seen_ok:
+            return
+        if self.bad_since is None:
+            self.bad_since = t
+        elif not self.health_alerted and t - self.bad_since >= self.health_after:
+            self.health_alerted = True
+            self._alert(out, "estimator_health", "warning",
+                        f"{self.station}: no usable estimate for {t - self.bad_since:.1f}s "
+                        f"({x.status.name})", t=t, status=x.status.name)
+
+    def on_event(self, msg: dict) -> list:
+        out: list = []
+        if msg.get("kind") == "start" and msg.get("run") != self.run:
+            self._new_run(msg["run"], float(msg.get("t") or 0.0))
+        elif msg.get("kind") == "end" and msg.get("run") == self.run:
+            self.ended = True
+        return out
+
+    def node_left(self, name: str, now: float) -> list:
+        """A liveliness token of this station went away."""
+        out: list = []
+        if name in ("sim", "pilot", "display") and self.run is not None and not self.ended \
+                and not self.lost:
+            self.lost = True
+            self._alert(out, "stream_lost", "critical",
+                        f"{self.station}: loop stream lost ({name} node left)", t=self.last_t,
+                        reason=f"{name} left")
+        return out
+
+    def watchdog(self, now: float) -> list:
+        out: list = []
+        if self.run is None or self.ended or self.lost or self.last_rx is None:
+            return out
+        if now - self.last_rx > self.timeout:
+            self.lost = True
+            self._alert(out, "stream_lost", "critical",
+                        f"{self.station}: loop stream lost (no sample for {now - self.last_rx:.1f}s)",
+                        t=self.last_t, reason="timeout")
+        return out
+
+    def status(self) -> dict:
+        m = self.monitor
+        est = None
+        if m is not None:
+            b = m.est.batch if m.est is not None else m.bank.est
+            x = m.last
+            est = {"samples": m.i, "status": x.status.name if x is not None else None,
+                   "rejected": dict(b.rejected), "nk": m.nk,
+                   "healthy": not self.health_alerted,
+                   "last": None if x is None else {k: getattr(x, k) for k in
+                                                   ("Ke", "Kedot", "wnm", "zeta_nm", "tau")}}
+        return dict(
+            station=self.station, run=self.run, received=self.received, accepted=self.accepted,
+            rejected=dict(self.rejected), missing=self.missing, gaps=self.gaps, runs=self.runs,
+            restarts=self.restarts, last_seq=self.last_seq, last_t=self.last_t, lost=self.lost,
+            ended=self.ended, estimator=est,
+            detections={d.name: {"t_d": d.t_d, "t_alarm": d.t_alarm}
+                        for d in (m.detectors if m is not None else [])},
+            alerts=list(self.alerts))
+
+
+def _loose(payload: bytes) -> dict | None:
+    """The envelope of a sample whose numbers are not finite (None if even that is broken)."""
+    import json
+
+    try:
+        msg = json.loads(payload)
+    except ValueError:
+        return None
+    if not isinstance(msg, dict):
+        return None
+    seq, run = msg.get("seq"), msg.get("run", "")
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0 or not isinstance(run, str):
+        return None
+    msg.setdefault("run", "")
+    return msg
+
+
+class MonitorNode:
+    """Serves every station on the bus (``hoid/<pattern>/loop``) from one process."""
+
+    name = "monitor"
+
+    def __init__(self, session, make_monitor, stations: str = "*", timeout: float = 1.0,
+                 max_stations: int = 1024, max_queue: int = 100_000, estimate_every: int = 1):
+        import zenoh
+
+        self.session, self.make_monitor = session, make_monitor
+        self.timeout, self.max_stations, self.max_queue = timeout, max_stations, max_queue
+        self.estimate_every = estimate_every
+        self.stations: dict[str, StationMonitor] = {}
+        self.pubs: dict[tuple[str, str], object] = {}
+        self.seqs: dict[tuple[str, str], int] = {}
+        self.unroutable = 0
+        self.overflow = 0
+        self.over_limit = 0
+        self.stop = threading.Event()
+        self._lock = threading.Lock()
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.processed = 0
+        self.queries = 0
+        pat = f"{keys.ROOT}/{stations}"
+        self._subs = [
+            session.declare_subscriber(f"{pat}/loop", self._enqueue("loop")),
+            session.declare_subscriber(f"{pat}/event", self._enqueue("event")),
+            session.liveliness().declare_subscriber(f"{pat}/node/*", self._on_token, history=True),
+            session.declare_queryable(f"{pat}/monitor/status", self._on_query),
+        ]
+        self._zenoh = zenoh
+        self._token = session.liveliness().declare_token(
+            keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor"))
+        self._tokens = {}
+
+    # -------------------------------------------------------------- zenoh threads
+    def _enqueue(self, topic):
+        def cb(sample):
+            if self._q.qsize() >= self.max_queue:
+                self.overflow += 1
+                return
+            self._q.put((topic, str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+        return cb
+
+    def _on_token(self, sample) -> None:
+        try:
+            station, rest = keys.split(str(sample.key_expr))
+        except ValueError:
+            return
+        if sample.kind == self._zenoh.SampleKind.DELETE:
+            self._q.put(("left", str(sample.key_expr), rest.rsplit("/", 1)[-1].encode(),
+                         time.monotonic()))
+
+    def _on_query(self, query) -> None:
+        from ..bus.schema import encode
+
+        with self._lock:
+            for name, st in list(self.stations.items()):
+                k = keys.status_key(name)
+                if self._zenoh.KeyExpr(k).intersects(query.key_expr):
+                    body = dict(schema="hoid.status", version=1, seq=self.queries,
+                                stamp=time.time(), node=self.node_status())
+                    body.update(st.status())
+                    body["run"] = st.run or ""
+                    self.queries += 1
+                    query.reply(k, encode(body),
+                                encoding=self._zenoh.Encoding("application/json;hoid.status/1"))
+
+    # -------------------------------------------------------------- worker
+    def station(self, name: str) -> StationMonitor | None:
+        st = self.stations.get(name)
+        if st is None:
+            if len(self.stations) >= self.max_stations:
+                self.over_limit += 1
+                return None
+            st = StationMonitor(name, self.make_monitor, self.timeout,
+                                estimate_every=self.estimate_every)
+            self.stations[name] = st
+        return st
+
+    def node_status(self) -> dict:
+        return {"stations": len(self.stations), "unroutable": self.unroutable,
+                "overflow": self.overflow, "station_limit": self.over_limit,
+                "queue": self._q.qsize(), "processed": self.processed}
+
+    def _publish(self, station: str, items) -> None:
+        from ..bus.schema import encode, encoding_for, make
+
+        for topic, fields in items:
+            schema = f"hoid.{topic}"
+            k = (station, topic)
+            pub = self.pubs.get(k)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    keys.key(station, topic), encoding=self._zenoh.Encoding(encoding_for(schema)),
+                    congestion_control=self._zenoh.CongestionControl.BLOCK)
+                self.pubs[k] = pub
+                self.seqs[k] = 0
+            st = self.stations.get(station)
+            pub.put(encode(make(schema, self.seqs[k], (st.run if st else "") or "", **fields)))
+            self.seqs[k] += 1
+
+    def handle(self, topic: str, key_expr: str, payload: bytes, now: float) -> None:
+        try:
+            station, _ = keys.split(key_expr)
+        except ValueError:
+            self.unroutable += 1
+            return
+        with self._lock:
+            st = self.station(station) if topic != "left" else self.stations.get(station)
+            if st is None:
+                return
+            if topic == "loop":
+                out = st.on_loop(payload, now)
+            elif topic == "event":
+                try:
+                    out = st.on_event(decode(payload, "hoid.event"))
+                except MessageError:
+                    out = []
+            else:  # "left"
+                out = st.node_left(payload.decode(), now)
+            self.processed += 1
+        if out:
+            self._publish(station, out)
+
+    def serve(self, until=None, tick: float = 0.1) -> None:
+        """Process messages until :attr:`stop` (or ``until()`` is true); the watchdog runs every
+        ``tick`` seconds."""
+        next_tick = time.monotonic() + tick
+        while not self.stop.is_set() and not (until and until()):
+            try:
+                item = self._q.get(timeout=tick)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self.handle(*item)
+            now = time.monotonic()
+            if now >= next_tick:
+                next_tick = now + tick
+                with self._lock:
+                    due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
+                for s, out in due:
+                    if out:
+                        self._publish(s, out)
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        for p in self.pubs.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+

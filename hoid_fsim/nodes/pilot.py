@@ -1,0 +1,75 @@
+"""The pilot node: the simulated pilot behind the same stick interface a human device uses.
+
+It answers each ``hoid/S/display`` sample ``i`` with one ``hoid/S/stick`` message
+``{u, button, ref: i, truth}`` (``truth``: the simulated pilot's true parameters at that
+sample, so a recording carries its own ground truth; a human's stick has none). A display sent
+again for the same ``i`` (the sim re-asks after a loss) gets the same answer again; a new
+``run`` restarts the pilot.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ..bus import keys
+from ..bus.schema import MessageError, decode
+from ..experiment.closedloop import RunSpec, prepare
+from ..experiment.single import pick_subject
+from ..pilot.model import SimulatedPilot
+from ..task.scenario import Scenario
+from .base import Node
+
+
+class SimulatedPilotNode(Node):
+    name = "pilot"
+
+    def __init__(self, session, station: str, scenario: Scenario, subject: int = 1, seed: int = 0):
+        super().__init__(session, station)
+        sub = pick_subject(subject, seed)
+        self.prep = prepare([RunSpec(scenario, sub, seed=seed, rep=0)])  # truth + remnant gain
+        self.N = self.prep.t.size
+        self.rejected: dict[str, int] = {}
+        self.answered = 0
+        self._lock = threading.Lock()
+        self._reset("")
+        self.stick = self.outlet("stick", "hoid.stick")
+        self._sub = session.declare_subscriber(keys.key(station, "display"), self._on_display)
+        self.announce()
+
+    def _reset(self, run: str) -> None:
+        self.run = run
+        self.pilot = SimulatedPilot(self.prep.truth)
+        self.next_i = 0
+        self.last: dict | None = None
+
+    def truth_at(self, i: int) -> dict:
+        tr = self.prep.truth
+        return {"Ke": float(tr.Ke[0, i]), "Kedot": float(tr.Kedot[0, i]),
+                "wnm": float(tr.wnm[0, i]), "zeta_nm": float(tr.zeta_nm[0, i]),
+                "tau": float(tr.tau[0])}
+
+    def _on_display(self, sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), "hoid.display")
+        except MessageError as exc:
+            with self._lock:
+                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return
+        with self._lock:
+            i, run = msg["i"], msg["run"]
+            if run != self.run:
+                self._reset(run)
+            if self.last is not None and i == self.next_i - 1:  # asked again: same answer
+                self.stick.put(**self.last)
+                return
+            if i != self.next_i or i >= self.N:
+                self.rejected["out_of_order"] = self.rejected.get("out_of_order", 0) + 1
+                return
+            u = float(self.pilot.act(i, np.array([msg["e"]]))[0])
+            self.stick.run = run
+            self.last = dict(u=u, button=False, ref=i, truth=self.truth_at(i))
+            self.stick.put(**self.last)
+            self.next_i += 1
+            self.answered += 1

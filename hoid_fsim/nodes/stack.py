@@ -1,0 +1,168 @@
+"""``hoid-fsim stack SCENARIO``: hub, monitor, recorder, pilot and sim as separate processes on
+one machine; waits for the run, collects the monitor's status and shuts everything down (also
+on Ctrl-C). Each child's log goes to ``OUT/logs/NAME.log``."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(host: str, port: int, timeout: float = 10.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def endpoint_port(ep: str) -> tuple[str, int]:
+    """``tcp/127.0.0.1:7447`` -> ``('127.0.0.1', 7447)``."""
+    hostport = ep.split("/", 1)[1]
+    host, port = hostport.rsplit(":", 1)
+    return host.strip("[]"), int(port)
+
+
+class Stack:
+    """Child processes of one station's run; ``start`` / ``wait`` / ``shutdown``."""
+
+    def __init__(self, out: Path, endpoint: str, station: str = "s1", config_dir: Path | None = None):
+        self.out, self.endpoint, self.station = Path(out), endpoint, station
+        self.config_dir = config_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+
+    def _cmd(self, node: str, *args: str) -> list[str]:
+        cmd = [sys.executable, "-m", "hoid_fsim.cli", node, *args]
+        if self.config_dir is not None and node != "hub":
+            cmd += ["--config", str(self.config_dir / f"{node}.json5")]
+        elif node != "hub":
+            cmd += ["--connect", self.endpoint]
+        return cmd
+
+    def spawn(self, name: str, node: str, *args: str) -> subprocess.Popen:
+        if node == "hub":
+            cmd = [sys.executable, "-m", "hoid_fsim.cli", "hub", *args]
+            cmd += (["--config", str(self.config_dir / "hub.json5")] if self.config_dir
+                    else ["--listen", self.endpoint])
+        else:
+            cmd = self._cmd(node, *args)
+        log = open(self.out / "logs" / f"{name}.log", "w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE if name == "sim" else log, stderr=log,
+                             env=env, text=True)
+        self.procs[name] = p
+        return p
+
+    def shutdown(self, order=("sim", "pilot", "bridge", "monitor", "recorder", "hub"),
+                 timeout: float = 10.0) -> dict[str, int | None]:
+        codes = {}
+        for name in order:
+            p = self.procs.get(name)
+            if p is None:
+                continue
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            codes[name] = p.returncode
+        return codes
+
+
+def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0) -> dict | None:
+    from ..bus import keys
+    from ..bus.session import open_session
+
+    s = open_session("client", connect=[endpoint] if config is None else None, config_file=config)
+    try:
+        for r in s.get(keys.status_key(station), timeout=timeout):
+            if r.ok is not None:
+                return json.loads(r.ok.payload.to_bytes())
+        return None
+    finally:
+        s.close()
+
+
+def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, realtime=False,
+              station="s1", endpoint=None, detect="CUSUM,MA-Kedot", nk="28", lam=0.99609,
+              bridge_args=None, config_dir=None, log=print) -> dict:
+    """Run one scenario over the bus; returns the summary (also written to ``out``)."""
+    from .commands import export
+
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    host, port = endpoint_port(endpoint)
+    st = Stack(out, endpoint, station, config_dir)
+    (out / "bus.jsonl").unlink(missing_ok=True)
+    interrupted = False
+    prev = signal.getsignal(signal.SIGINT)
+
+    def on_int(signum, frame):
+        nonlocal interrupted
+        interrupted = True
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_int)
+    t0 = time.perf_counter()
+    try:
+        st.spawn("hub", "hub")
+        if not wait_port(host, port):
+            raise RuntimeError(f"the hub did not open {endpoint} (see {out}/logs/hub.log)")
+        common = ["--station", station]
+        st.spawn("monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam))
+        st.spawn("recorder", "recorder", *common, "--out", str(out))
+        st.spawn("pilot", "pilot", scenario_arg, *common, "--seed", str(seed), "--subject", str(subject))
+        wait = ["pilot", "monitor", "recorder"]
+        if bridge_args is not None:
+            st.spawn("bridge", "bridge", *common, *bridge_args)
+            wait.append("bridge")
+        sim_args = [scenario_arg, *common, "--wait-for", ",".join(wait), "--wait-timeout", "120"]
+        if engine:
+            sim_args += ["--engine", engine]
+        if realtime:
+            sim_args.append("--realtime")
+        log(f"stack: hub on {endpoint}; hub, monitor, recorder, pilot{', bridge' if bridge_args is not None else ''} "
+            f"and sim started (logs in {out / 'logs'})")
+        sim = st.spawn("sim", "sim", *sim_args)
+        sim_out, _ = sim.communicate()
+        if sim.returncode != 0:
+            raise RuntimeError(f"the sim exited with {sim.returncode} (see {out}/logs/sim.log)")
+        sim_stats = json.loads(sim_out.strip().splitlines()[-1])
+        status = None
+        end = time.monotonic() + 30
+        while time.monotonic() < end:  # the monitor drains its queue
+            status = query_status(endpoint, station, config=(config_dir / "stack.json5") if config_dir else None)
+            if status and status.get("last_seq") == sim_stats["samples"] - 1:
+                break
+            time.sleep(0.2)
+        time.sleep(0.3)  # the recorder receives the monitor's last estimates
+    except KeyboardInterrupt:
+        log("stack: interrupted, stopping every node")
+        st.shutdown()
+        raise
+    finally:
+        codes = st.shutdown()
+        signal.signal(signal.SIGINT, prev)
+    summary = export(out)
+    summary.update(sim=sim_stats, monitor_status=status, exit_codes=codes,
+                   wall_time_s=round(time.perf_counter() - t0, 2), endpoint=endpoint)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    del interrupted
+    return summary
