@@ -100,7 +100,7 @@ class StationMonitor:
             bad = True
         else:
             bad = False
-        run, seq = msg["run"], msg["seq"]
+        run, seq = msg.get("run", ""), msg["seq"]
         if run != self.run:
             self._new_run(run, float(msg["t"]) if not bad else 0.0)
         if self.last_seq is not None:
@@ -184,14 +184,17 @@ class StationMonitor:
                         reason=f"{name} left")
         return out
 
-    def watchdog(self, now: float) -> list:
+    def watchdog(self, now: float, last_arrival: float | None = None) -> list:
+        """``last_arrival``: when the node last received a sample of this station (it may still
+        be queued behind others: a busy monitor is not a lost stream)."""
         out: list = []
         if self.run is None or self.ended or self.lost or self.last_rx is None:
             return out
-        if now - self.last_rx > self.timeout:
+        last = self.last_rx if last_arrival is None else max(self.last_rx, last_arrival)
+        if now - last > self.timeout:
             self.lost = True
             self._alert(out, "stream_lost", "critical",
-                        f"{self.station}: loop stream lost (no sample for {now - self.last_rx:.1f}s)",
+                        f"{self.station}: loop stream lost (no sample for {now - last:.1f}s)",
                         t=self.last_t, reason="timeout")
         return out
 
@@ -256,6 +259,8 @@ class MonitorNode:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.processed = 0
         self.queries = 0
+        self._arrival: dict[str, float] = {}  # key -> last arrival (monotonic), set on arrival
+        self._warm_up()
         pat = f"{keys.ROOT}/{stations}"
         self._subs = [
             session.declare_subscriber(f"{pat}/loop", self._enqueue("loop")),
@@ -268,13 +273,25 @@ class MonitorNode:
             keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor"))
         self._tokens = {}
 
+    def _warm_up(self) -> None:
+        """Compile the numerical kernels before the node is announced (the first real sample
+        must not wait seconds for the JIT)."""
+        m = self.make_monitor(0.0)
+        for i in range(64):
+            m.update(0.01 * (i % 7), 0.001 * (i % 5))
+        m.skip(2)
+
     # -------------------------------------------------------------- zenoh threads
     def _enqueue(self, topic):
+        arrivals = self._arrival
+
         def cb(sample):
+            k, now = str(sample.key_expr), time.monotonic()
+            arrivals[k] = now
             if self._q.qsize() >= self.max_queue:
                 self.overflow += 1
                 return
-            self._q.put((topic, str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+            self._q.put((topic, k, sample.payload.to_bytes(), now))
         return cb
 
     def _on_token(self, sample) -> None:
@@ -373,7 +390,8 @@ class MonitorNode:
             if now >= next_tick:
                 next_tick = now + tick
                 with self._lock:
-                    due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
+                    due = [(s, st.watchdog(now, self._arrival.get(keys.key(s, "loop"))))
+                           for s, st in self.stations.items()]
                 for s, out in due:
                     if out:
                         self._publish(s, out)

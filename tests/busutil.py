@@ -1,0 +1,105 @@
+"""Helpers for bus tests: real hubs and nodes as processes on 127.0.0.1, a listening client."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from hoid_fsim.nodes.stack import free_port, wait_port
+
+
+def node(*args, log=None) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL, env=env, text=True)
+
+
+class Hub:
+    def __init__(self, port: int | None = None, config=None):
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.config = config
+        self.start()
+
+    def start(self):
+        args = ["hub", "--listen", self.endpoint] if self.config is None else ["hub", "--config", self.config]
+        self.proc = node(*args)
+        assert wait_port("127.0.0.1", self.port), "hub did not start"
+
+    def kill(self):
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait()
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def stop(*procs, timeout=10):
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.terminate()
+    for p in procs:
+        if p is None:
+            continue
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+class Listener:
+    """A client session collecting (monotonic time, key, message) on a key expression."""
+
+    def __init__(self, endpoint: str, key_expr: str, config=None):
+        from hoid_fsim.bus.session import open_session
+
+        self.session = open_session("client", connect=None if config else [endpoint], config_file=config)
+        self.items: list[tuple[float, str, dict]] = []
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber(key_expr, self._cb)
+
+    def _cb(self, sample):
+        try:
+            msg = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            msg = {"raw": sample.payload.to_bytes()}
+        with self.lock:
+            self.items.append((time.monotonic(), str(sample.key_expr), msg))
+
+    def messages(self, topic=None, kind=None):
+        with self.lock:
+            it = list(self.items)
+        return [(t, m) for t, k, m in it if (topic is None or k.endswith("/" + topic))
+                and (kind is None or m.get("kind") == kind)]
+
+    def wait(self, pred, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            r = pred()
+            if r:
+                return r
+            time.sleep(0.02)
+        return pred()
+
+    def close(self):
+        self.session.close()
+
+
+def status(session, station="s1", timeout=2.0):
+    from hoid_fsim.bus import keys
+
+    for r in session.get(keys.status_key(station), timeout=timeout):
+        if r.ok is not None:
+            return json.loads(r.ok.payload.to_bytes())
+    return None

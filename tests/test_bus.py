@@ -1,0 +1,221 @@
+"""The bus with real zenoh sessions on 127.0.0.1: nodes as processes, bad input and faults."""
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from busutil import Hub, Listener, node, status, stop
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.bus.session import open_session
+from hoid_fsim.experiment.single import run_scenario
+from hoid_fsim.io import read_recording
+from hoid_fsim.monitor import monitor_factory
+from hoid_fsim.nodes.recorder import columns_from_log, read_log
+from hoid_fsim.nodes.stack import run_stack
+from hoid_fsim.task.scenario import load_scenario
+
+
+def test_stack_reproduces_run_bit_for_bit(tmp_path):
+    """``hoid-fsim stack`` (five processes, lockstep) == ``hoid-fsim run``, same seed."""
+    summ = run_stack("tv12f-t5", tmp_path / "stack", seed=0, subject=1, log=lambda m: None)
+    res = run_scenario(load_scenario("tv12f-t5"), subject=1, seed=0,
+                       monitor_factory=monitor_factory(detectors=("CUSUM", "MA-Kedot")))
+    got, _ = read_recording(tmp_path / "stack" / "recording.csv")
+    for k, v in res.columns.items():
+        np.testing.assert_array_equal(got[k], v, err_msg=k)
+    assert summ["detections"] == res.summary["detections"]
+    assert summ["alarms"] == res.summary["alarms"]
+    assert summ["detections"]["CUSUM"] is not None
+    assert summ["monitor_status"]["missing"] == 0
+    assert all(c == 0 for c in summ["exit_codes"].values()), summ["exit_codes"]
+
+
+@pytest.fixture
+def hub():
+    h = Hub()
+    yield h
+    h.stop()
+
+
+def _put(pub, msg):
+    pub.put(msg if isinstance(msg, bytes) else encode(msg))
+
+
+def test_monitor_survives_bad_input_and_counts_it(hub):
+    """Malformed, wrong schema / version, NaN, duplicates, out of order, a gap and a flood."""
+    import zenoh
+
+    mon = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot")
+    s = open_session("client", connect=[hub.endpoint])
+    lst = Listener(hub.endpoint, "hoid/fz/estimate")
+    try:
+        assert Listener.wait(lst, lambda: _alive(s, "monitor"), 20)
+        pub = s.declare_publisher("hoid/fz/loop", congestion_control=zenoh.CongestionControl.BLOCK)
+        rng = np.random.default_rng(1)
+        e, u = rng.standard_normal(30000) * 0.5, rng.standard_normal(30000) * 0.05
+        seq = 0
+
+        def sample(i, **kw):
+            return make("hoid.loop", i, "run-fz", t=i * 0.01, e=float(e[i]), u=float(u[i]), **kw)
+
+        for i in range(200):
+            _put(pub, sample(i))
+        bad = [b"\x00\x01garbage", b"{", b"[]", b'"str"',
+               encode({**sample(200), "schema": "hoid.other"}),
+               encode({**sample(200), "version": 7}),
+               encode({**sample(200), "e": "text"}),
+               json.dumps({**sample(200), "seq": -3}).encode()]
+        for b in bad * 10:
+            _put(pub, b)
+        _put(pub, json.dumps({**sample(200), "e": math.nan}).encode())  # a NaN sample
+        _put(pub, encode({**sample(201), "u": None}))  # null
+        _put(pub, sample(150))  # duplicate (seen)
+        for i in range(222, 300):  # 20 missing: 202..221
+            _put(pub, sample(i))
+        _put(pub, sample(210))  # out of order: one of the missing ones, too late
+        t0 = time.monotonic()
+        for i in range(300, 30000):  # a flood: 29 700 samples as fast as the bus takes them
+            _put(pub, sample(i))
+        t_flood = time.monotonic() - t0
+        st = Listener.wait(lst, lambda: (lambda x: x if x and x["last_seq"] == 29999 else None)(
+            status(s, "fz")), 60)
+        assert st is not None, status(s, "fz")
+        assert st["received"] == 200 + len(bad) * 10 + 2 + 2 + 78 + 29700
+        r = st["rejected"]
+        assert r["malformed"] == 40 and r["schema"] == 10 and r["version"] == 10 and r["field"] == 20
+        assert r["nonfinite"] == 2 and r["duplicate"] == 1 and r["out_of_order"] == 1
+        assert st["missing"] == 20 and st["accepted"] == 200 + 78 + 29700
+        assert st["estimator"]["samples"] == 30000 and st["node"]["overflow"] == 0
+        assert mon.poll() is None  # still running
+        est = lst.messages("estimate")
+        assert est and est[-1][1]["sample"] == 29999
+        print(f"flood: 29 700 samples published in {t_flood:.2f} s, all estimated")
+    finally:
+        lst.close()
+        s.close()
+        stop(mon)
+
+
+def _alive(session, name, station=None):
+    got = []
+    for r in session.liveliness().get(f"hoid/{station or '*'}/node/{name}", timeout=1.0):
+        if r.ok is not None:
+            got.append(str(r.ok.key_expr))
+    return got
+
+
+def _start_run(hub, tmp_path, scenario="tv12f-t5", recorder=False):
+    procs = {"monitor": node("monitor", "--connect", hub.endpoint)}
+    if recorder:
+        procs["recorder"] = node("recorder", "--connect", hub.endpoint, "--out", tmp_path / "rec")
+    procs["pilot"] = node("pilot", scenario, "--connect", hub.endpoint)
+    wait = "pilot,monitor" + (",recorder" if recorder else "")
+    procs["sim"] = node("sim", scenario, "--connect", hub.endpoint, "--engine", "native",
+                        "--wait-for", wait, "--wait-timeout", "60")
+    return procs
+
+
+@pytest.mark.parametrize("victim", ["sim", "pilot", "sim-frozen"])
+def test_killing_sim_or_pilot_raises_stream_lost_within_1_5_s(hub, tmp_path, victim):
+    """SIGKILL: the node's liveliness token goes at once. SIGSTOP (a hung sim, token still
+    alive): the monitor's 1 s timeout; SIGCONT then brings a stream_resumed alert."""
+    lst = Listener(hub.endpoint, "hoid/s1/**")
+    procs = _start_run(hub, tmp_path)
+    frozen = victim == "sim-frozen"
+    try:
+        assert lst.wait(lambda: len(lst.messages("estimate")) > 300, 60), "run did not start"
+        t_kill = time.monotonic()
+        procs[victim.split("-")[0]].send_signal(signal.SIGSTOP if frozen else signal.SIGKILL)
+        got = lst.wait(lambda: lst.messages("alert", "stream_lost"), 5)
+        assert got, "no stream_lost alert"
+        lag = got[0][0] - t_kill
+        print(f"{victim} -> stream_lost alert after {lag * 1e3:.0f} ms: {got[0][1]['text']}")
+        assert 0 < lag < 1.5
+        if frozen:
+            assert lag > 0.9  # the timeout, not a spurious alert
+            procs["sim"].send_signal(signal.SIGCONT)
+            assert lst.wait(lambda: lst.messages("alert", "stream_resumed"), 5)
+    finally:
+        lst.close()
+        stop(*procs.values())
+
+
+def test_monitor_restart_resumes_on_the_next_samples(hub, tmp_path):
+    lst = Listener(hub.endpoint, "hoid/s1/**")
+    procs = _start_run(hub, tmp_path)
+    try:
+        assert lst.wait(lambda: len(lst.messages("estimate")) > 300, 60)
+        procs["monitor"].send_signal(signal.SIGKILL)
+        procs["monitor"].wait()
+        last_before = lst.messages("estimate")[-1][1]["sample"]
+        n_before = len(lst.messages("estimate"))
+        procs["monitor2"] = node("monitor", "--connect", hub.endpoint)
+        assert lst.wait(lambda: len(lst.messages("estimate")) > n_before + 500, 30)
+        new = [m for _, m in lst.messages("estimate")[n_before:]]
+        assert new[0]["sample"] > last_before and new[0]["seq"] == 0  # a new monitor numbering
+        samples = [m["sample"] for m in new]
+        assert samples == list(range(samples[0], samples[0] + len(samples)))  # no hole after it
+        assert any(m["status"] == "OK" for m in new[-200:])  # estimating again
+    finally:
+        lst.close()
+        stop(*procs.values())
+
+
+def test_recorder_sigkill_loses_at_most_half_a_second(hub, tmp_path):
+    lst = Listener(hub.endpoint, "hoid/s1/loop")
+    procs = _start_run(hub, tmp_path, recorder=True)
+    try:
+        assert lst.wait(lambda: len(lst.messages("loop")) > 2000, 60)
+        t_kill = time.time()
+        procs["recorder"].send_signal(signal.SIGKILL)
+        procs["recorder"].wait()
+        entries, bad = read_log(tmp_path / "rec" / "bus.jsonl")
+        assert bad <= 1  # at most the line the kill cut
+        have = {m["msg"]["seq"] for m in entries if m.get("key") == "hoid/s1/loop"}
+        # every sample the listener had 0.5 s before the kill is in the file
+        due = [m["seq"] for t, m in lst.messages("loop") if m["stamp"] < t_kill - 0.5]
+        assert due and set(due) <= have
+        lost = len(set(m["seq"] for _, m in lst.messages("loop") if m["stamp"] < t_kill) - have)
+        cols = columns_from_log(entries)
+        print(f"recorder SIGKILL: {lost} samples of the last instant not in the file; "
+              f"{np.count_nonzero(np.isfinite(cols['e']))} samples readable")
+        assert np.count_nonzero(np.isfinite(cols["e"])) >= len(due)
+    finally:
+        lst.close()
+        stop(*procs.values())
+
+
+def test_every_node_survives_a_hub_restart(hub, tmp_path):
+    lst = Listener(hub.endpoint, "hoid/s1/**")
+    procs = _start_run(hub, tmp_path, recorder=True)
+    try:
+        assert lst.wait(lambda: len(lst.messages("estimate")) > 500, 60)
+        hub.kill()
+        time.sleep(1.0)
+        hub.start()
+        n0 = len(lst.messages("estimate"))
+        assert lst.wait(lambda: len(lst.messages("estimate")) > n0 + 500, 40), "no estimates after restart"
+        out, _ = procs["sim"].communicate(timeout=120)
+        stats = json.loads(out.strip().splitlines()[-1])
+        assert procs["sim"].returncode == 0 and stats["reason"] == "complete", stats
+        assert stats["resent"] >= 1  # the sim re-asked through the outage
+        s = open_session("client", connect=[hub.endpoint])
+        try:
+            st = lst.wait(lambda: (lambda x: x if x and x["ended"] else None)(status(s)), 20)
+        finally:
+            s.close()
+        assert st["last_seq"] == stats["samples"] - 1
+        assert procs["pilot"].poll() is None and procs["monitor"].poll() is None
+        assert procs["recorder"].poll() is None
+        print(f"hub restart: sim re-sent {stats['resent']} displays; monitor missed "
+              f"{st['missing']} samples in {st['gaps']} gap(s); run completed")
+    finally:
+        lst.close()
+        stop(*procs.values())
+    entries, bad = read_log(tmp_path / "rec" / "bus.jsonl")
+    seqs = sorted(m["msg"]["seq"] for m in entries if m.get("key") == "hoid/s1/loop")
+    assert seqs[-1] == stats["samples"] - 1  # the recorder kept recording after the restart

@@ -1,0 +1,185 @@
+"""Messages and the monitor's per-station core, without the network: every kind of bad input is
+rejected or handled, counted, and never reaches (or corrupts) the estimator."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hoid_fsim.bus import keys
+from hoid_fsim.bus.schema import MessageError, decode, encode, make
+from hoid_fsim.detect.registry import make_detector
+from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.monitor import Monitor
+from hoid_fsim.nodes.monitor import StationMonitor
+from hoid_fsim.pilot.population import population
+from hoid_fsim.task.scenario import load_scenario
+
+
+def loop_msg(seq, e, u, run="r1", t=None, **kw):
+    return encode(make("hoid.loop", seq, run, t=seq * 0.01 if t is None else t, e=e, u=u, **kw))
+
+
+def new_station(**kw):
+    def factory(t0):
+        return Monitor(nk=28, dt=0.01, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")],
+                       keep=True, t0=t0)
+    return StationMonitor("s1", factory, **kw)
+
+
+@pytest.fixture(scope="module")
+def stream():
+    sc = load_scenario("tv12f-t5")
+    lr = simulate([RunSpec(sc, population(0)[0], seed=3)], engine="native")
+    return lr["e"][0], lr["u"][0]
+
+
+def test_roundtrip_and_strict_json():
+    m = make("hoid.estimate", 3, "r", sample=3, t=0.03, status="WARMUP", Ke=float("nan"),
+             Kedot=np.float64(0.1), wnm=None, zeta_nm=math.inf, tau=0.27)
+    b = encode(m)
+    assert b"NaN" not in b and b"Infinity" not in b  # strict JSON for any client
+    d = decode(b, "hoid.estimate")
+    assert d["Ke"] is None and d["zeta_nm"] is None and d["Kedot"] == 0.1 and d["seq"] == 3
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\xff\xfe", "malformed"),
+    (b"{not json", "malformed"),
+    (b"[1, 2]", "malformed"),
+    (b'{"schema": "hoid.alert", "version": 1, "seq": 0, "stamp": 1, "kind": "x", "severity": "info", "text": ""}', "schema"),
+    (b'{"schema": "nope", "version": 1}', "schema"),
+    (b'{"schema": "hoid.loop", "version": 2, "seq": 0, "stamp": 1, "t": 0, "e": 0, "u": 0}', "version"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": -1, "stamp": 1, "t": 0, "e": 0, "u": 0}', "field"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": "1", "u": 0}', "field"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "u": 0}', "field"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": NaN, "u": 0}', "nonfinite"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": null, "u": 0}', "nonfinite"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1, "u": -Infinity}', "nonfinite"),
+    (b"[" * 100000, "malformed"),
+])
+def test_decode_reasons(payload, reason):
+    with pytest.raises(MessageError) as ei:
+        decode(payload, "hoid.loop")
+    assert ei.value.reason == reason
+
+
+def test_keys():
+    assert keys.key("s1", "loop") == "hoid/s1/loop"
+    assert keys.split("hoid/s1/monitor/status") == ("s1", "monitor/status")
+    for bad in ("", "a/b", "a*", "x" * 65):
+        with pytest.raises(ValueError):
+            keys.check_station(bad)
+    with pytest.raises(ValueError):
+        keys.split("other/s1/loop")
+
+
+def test_clean_stream_matches_the_in_process_monitor(stream):
+    e, u = stream
+    ref = Monitor(nk=28, dt=0.01, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")])
+    for a, b in zip(e, u):
+        ref.update(a, b)
+    st = new_station()
+    for i, (a, b) in enumerate(zip(e, u)):
+        st.on_loop(loop_msg(i, float(a), float(b)), now=i * 0.01)
+    assert st.accepted == e.size and sum(st.rejected.values()) == 0
+    np.testing.assert_array_equal(st.monitor.traces()["Kedot"], ref.traces()["Kedot"])
+    assert [d.t_alarm for d in st.monitor.detectors] == [d.t_alarm for d in ref.detectors]
+
+
+GARBAGE = st.one_of(
+    st.binary(max_size=64),
+    st.text(max_size=64).map(str.encode),
+    st.dictionaries(st.text(max_size=8), st.one_of(st.integers(), st.floats(), st.text(max_size=5),
+                                                  st.none()), max_size=6).map(lambda d: json.dumps(d).encode()),
+    st.builds(lambda v: json.dumps({"schema": "hoid.loop", "version": v, "seq": 5, "stamp": 1.0,
+                                    "t": 0.0, "e": 0.0, "u": 0.0}).encode(),
+              st.integers().filter(lambda v: v != 1)),
+    # a valid envelope with one field of a wrong type (a list is wrong for every field)
+    st.builds(lambda f, v: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
+                                       "t": 0.0, "e": 0.0, "u": 0.0, f: v}).encode(),
+              st.sampled_from(["e", "u", "t", "seq", "stamp", "run", "button", "truth", "ft"]),
+              st.lists(st.integers(), max_size=2)),
+    st.builds(lambda f: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
+                                    "t": 0.0, "e": 0.0, "u": 0.0, f: "x"}).encode(),
+              st.sampled_from(["e", "u", "t", "seq", "stamp", "button"])),
+)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(garbage=st.lists(st.tuples(st.integers(0, 3000), GARBAGE), min_size=50, max_size=200))
+def test_garbage_never_reaches_the_estimator(stream, garbage):
+    """Thousands of generated bad messages interleaved with a clean stream: the estimates are
+    those of the clean stream alone, every bad message is counted."""
+    e, u = stream
+    n = 3000
+    clean = new_station()
+    for i in range(n):
+        clean.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=0.0)
+    st_ = new_station()
+    by_pos: dict[int, list] = {}
+    for pos, g in garbage:
+        by_pos.setdefault(pos, []).append(g)
+    n_bad = 0
+    for i in range(n):
+        for g in by_pos.get(i, []):
+            before = st_.accepted
+            st_.on_loop(g, now=0.0)
+            n_bad += 1
+            assert st_.accepted == before
+        st_.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=0.0)
+    assert st_.received == n + n_bad
+    assert st_.accepted == n and st_.runs == 1
+    assert sum(st_.rejected.values()) == n_bad  # each one counted under exactly one reason
+    for k in ("Ke", "Kedot", "wnm", "zeta_nm"):
+        np.testing.assert_array_equal(st_.monitor.traces()[k], clean.monitor.traces()[k])
+
+
+def test_sequence_faults_are_counted_and_bridged(stream):
+    e, u = stream
+    st_ = new_station()
+    order = list(range(0, 1000)) + [999, 500] + list(range(1000, 1200)) + list(range(1230, 3000))
+    nan_at = {1500, 1501}
+    for i in order:
+        a = float("nan") if i in nan_at else float(e[i])
+        st_.on_loop(loop_msg(i, a, float(u[i])), now=0.0)
+    assert st_.rejected["duplicate"] == 1  # 999 again
+    assert st_.rejected["out_of_order"] == 1  # 500 long after
+    assert st_.rejected["nonfinite"] == 2
+    assert st_.missing == 30 and st_.gaps == 1
+    m = st_.monitor
+    assert m.i == 3000  # the detectors' clock stayed on the stream's
+    assert np.all(np.isfinite(m.est.theta)) and np.all(np.isfinite(m.est.P))
+    tr = m.traces()
+    assert np.all(tr["status"][1200:1230] != 0)  # the gap: no estimate
+    assert np.any(tr["status"][1240:1500] == 0) and np.any(tr["status"][1600:] == 0)  # recovered
+
+
+def test_long_gap_restarts_and_new_run_resets(stream):
+    e, u = stream
+    st_ = new_station(max_gap=100)
+    for i in range(500):
+        st_.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=0.0)
+    st_.on_loop(loop_msg(10_000_000, float(e[500]), float(u[500]), t=5.0), now=0.0)
+    assert st_.restarts == 1 and st_.monitor.i == 1
+    st_.on_loop(loop_msg(0, float(e[0]), float(u[0]), run="r2"), now=0.0)
+    assert st_.runs == 2 and st_.monitor.i == 1 and st_.missing == 10_000_000 - 500
+
+
+def test_stream_lost_and_resumed(stream):
+    e, u = stream
+    st_ = new_station(timeout=1.0)
+    for i in range(10):
+        st_.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=100.0 + i * 0.01)
+    assert st_.watchdog(100.5) == []
+    out = st_.watchdog(101.2)
+    assert [a["kind"] for _, a in out] == ["stream_lost"]
+    assert st_.watchdog(105.0) == []  # once
+    out = st_.on_loop(loop_msg(10, float(e[10]), float(u[10])), now=106.0)
+    assert [a["kind"] for t, a in out if t == "alert"] == ["stream_resumed"]
+    st_.on_event({"kind": "end", "run": "r1"})
+    assert st_.watchdog(200.0) == []  # a finished run is not a lost stream
