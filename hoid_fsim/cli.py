@@ -225,6 +225,17 @@ def cmd_stack(a) -> int:
     return 0
 
 
+def cmd_secure_profile(a) -> int:
+    from .bus.secure import generate
+
+    files = generate(a.folder, port=a.port)
+    print(f"secure profile for a hub on tls/127.0.0.1:{a.port} in {a.folder}:")
+    for role, f in files.items():
+        print(f"  {role:9s} --config {f}")
+    print("keys and passwords are mode 0600; keep the folder private")
+    return 0
+
+
 def _bus_args(p, station=True) -> None:
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)")
@@ -334,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_stack)
+
+    sp = sub.add_parser("secure-profile", help="write TLS certificates, passwords, ACL and zenoh "
+                        "configs for a secure bus (one --config file per role)")
+    sp.add_argument("folder")
+    sp.add_argument("--port", type=int, default=7448, help="the hub's TLS port (default 7448)")
+    sp.set_defaults(func=cmd_secure_profile)
     return p
 
 

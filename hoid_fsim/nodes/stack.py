@@ -107,6 +107,9 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
     """Run one scenario over the bus; returns the summary (also written to ``out``)."""
     from .commands import export
 
+    if config_dir is not None:  # the secure profile fixes the hub's endpoint
+        hub_cfg = json.loads((Path(config_dir) / "hub.json5").read_text())
+        endpoint = hub_cfg["listen"]["endpoints"][0]
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     host, port = endpoint_port(endpoint)
     st = Stack(out, endpoint, station, config_dir)
