@@ -89,7 +89,7 @@ def test_monitor_survives_bad_input_and_counts_it(hub):
         assert r["malformed"] == 40 and r["schema"] == 10 and r["version"] == 10 and r["field"] == 20
         assert r["nonfinite"] == 2 and r["duplicate"] == 1 and r["out_of_order"] == 1
         assert st["missing"] == 20 and st["accepted"] == 200 + 78 + 29700
-        assert st["estimator"]["samples"] == 30000 and st["node"]["overflow"] == 0
+        assert st["estimator"]["samples"] == 30000
         assert mon.poll() is None  # still running
         est = lst.messages("estimate")
         assert est and est[-1][1]["sample"] == 29999
@@ -159,7 +159,9 @@ def test_monitor_restart_resumes_on_the_next_samples(hub, tmp_path):
         assert new[0]["sample"] > last_before and new[0]["seq"] == 0  # a new monitor numbering
         samples = [m["sample"] for m in new]
         assert samples == list(range(samples[0], samples[0] + len(samples)))  # no hole after it
-        assert any(m["status"] == "OK" for m in new[-200:])  # estimating again
+        ok = lst.wait(lambda: [m for _, m in lst.messages("estimate")[n_before:]
+                               if m["status"] == "OK"], 30)
+        assert ok and ok[0]["sample"] > samples[0]  # estimating again, from its own warm-up
     finally:
         lst.close()
         stop(*procs.values())

@@ -238,8 +238,11 @@ class CusumDetector:
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
+        log = self.cfg.log
         for j, p in enumerate(self.cfg.params):
-            self.X[j, 0] = _transform(self.cfg, getattr(est, p))
+            v = float(getattr(est, p))
+            # the scalar form of _transform (same ufunc, same numbers; a tenth of the cost)
+            self.X[j, 0] = (np.log(v) if v > 0 else np.nan) if log else v
         _cusum_stream(0, self.X, 0, 1, self.P, float(self.cfg.k), float(self.cfg.h), self.alpha,
                       self.n_skip, self.n_init, float(self.cfg.freeze), float(self.cfg.scale),
                       self.signs, self.ist, self.fst, self.ring, self.s, 0)

@@ -20,7 +20,9 @@ missing seqs       ``missing`` += gap; the estimator refills its history (theta,
 new ``run``        a new run: fresh estimator and detectors (``runs`` += 1)
 no sample for      ``stream_lost`` alert (also at once when the sim's or pilot's liveliness
 ``timeout`` s      token goes); ``stream_resumed`` when samples come back
-flood              the node's queue is bounded: what does not fit is dropped (``overflow``)
+flood              samples wait in a bounded FIFO (``max_queue``); when it is full the hub feels
+                   the back-pressure (a publisher with congestion control DROP loses samples,
+                   which then count as ``missing``; one with BLOCK is slowed down)
 =================  ===========================================================================
 """
 
@@ -139,9 +141,10 @@ class StationMonitor:
                             t=msg["t"], detector=d.name, t_d=d.t_d, t_alarm=d.t_alarm)
         if seq % self.estimate_every == 0:
             out.append(("estimate", dict(
-                sample=seq, t=msg["t"], status=x.status.name, Ke=x.Ke, Kedot=x.Kedot, wnm=x.wnm,
-                zeta_nm=x.zeta_nm, tau=x.tau,
-                detectors={d.name: detector_view(d, st) for d, st in zip(m.detectors, m.det_states)})))
+                sample=seq, t=msg["t"], status=x.status.name, Ke=_fin(x.Ke), Kedot=_fin(x.Kedot),
+                wnm=_fin(x.wnm), zeta_nm=_fin(x.zeta_nm), tau=_fin(x.tau),
+                detectors={d.name: _clean(detector_view(d, st))
+                           for d, st in zip(m.detectors, m.det_states)})))
         return out
 
     def _health(self, out, x, t: float) -> None:
@@ -219,6 +222,15 @@ class StationMonitor:
             alerts=list(self.alerts))
 
 
+def _fin(x: float):
+    """A finite float, else None (so that the strict JSON encoder takes its fast path)."""
+    return x if x - x == 0.0 else None
+
+
+def _clean(d: dict) -> dict:
+    return {k: (_fin(v) if type(v) is float else v) for k, v in d.items()}
+
+
 def _loose(payload: bytes) -> dict | None:
     """The envelope of a sample whose numbers are not finite (None if even that is broken)."""
     import json
@@ -252,19 +264,21 @@ class MonitorNode:
         self.pubs: dict[tuple[str, str], object] = {}
         self.seqs: dict[tuple[str, str], int] = {}
         self.unroutable = 0
-        self.overflow = 0
         self.over_limit = 0
         self.stop = threading.Event()
         self._lock = threading.Lock()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.processed = 0
         self.queries = 0
-        self._arrival: dict[str, float] = {}  # key -> last arrival (monotonic), set on arrival
         self._warm_up()
         pat = f"{keys.ROOT}/{stations}"
+        # samples wait in zenoh's own FIFO (no Python callback per sample, no GIL ping-pong);
+        # when it is full the hub feels the back-pressure
+        self._loop_sub = session.declare_subscriber(
+            f"{pat}/loop", zenoh.handlers.FifoChannel(max_queue))
+        self._event_sub = session.declare_subscriber(f"{pat}/event", zenoh.handlers.FifoChannel(1024))
         self._subs = [
-            session.declare_subscriber(f"{pat}/loop", self._enqueue("loop")),
-            session.declare_subscriber(f"{pat}/event", self._enqueue("event")),
+            self._loop_sub, self._event_sub,
             session.liveliness().declare_subscriber(f"{pat}/node/*", self._on_token, history=True),
             session.declare_queryable(f"{pat}/monitor/status", self._on_query),
         ]
@@ -282,18 +296,6 @@ class MonitorNode:
         m.skip(2)
 
     # -------------------------------------------------------------- zenoh threads
-    def _enqueue(self, topic):
-        arrivals = self._arrival
-
-        def cb(sample):
-            k, now = str(sample.key_expr), time.monotonic()
-            arrivals[k] = now
-            if self._q.qsize() >= self.max_queue:
-                self.overflow += 1
-                return
-            self._q.put((topic, k, sample.payload.to_bytes(), now))
-        return cb
-
     def _on_token(self, sample) -> None:
         try:
             station, rest = keys.split(str(sample.key_expr))
@@ -332,8 +334,7 @@ class MonitorNode:
 
     def node_status(self) -> dict:
         return {"stations": len(self.stations), "unroutable": self.unroutable,
-                "overflow": self.overflow, "station_limit": self.over_limit,
-                "queue": self._q.qsize(), "processed": self.processed}
+                "station_limit": self.over_limit, "processed": self.processed}
 
     def _publish(self, station: str, items) -> None:
         from ..bus.schema import encode, encoding_for, make
@@ -378,23 +379,33 @@ class MonitorNode:
     def serve(self, until=None, tick: float = 0.1) -> None:
         """Process messages until :attr:`stop` (or ``until()`` is true); the watchdog runs every
         ``tick`` seconds."""
-        next_tick = time.monotonic() + tick
+        loop_sub, event_sub, ctl = self._loop_sub, self._event_sub, self._q
+        mono = time.monotonic
+        next_tick = mono() + tick
         while not self.stop.is_set() and not (until and until()):
-            try:
-                item = self._q.get(timeout=tick)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                self.handle(*item)
-            now = time.monotonic()
+            n = 0
+            while n < 2000:
+                sample = loop_sub.try_recv()
+                if sample is None:
+                    break
+                self.handle("loop", str(sample.key_expr), sample.payload.to_bytes(), mono())
+                n += 1
+            while (sample := event_sub.try_recv()) is not None:
+                self.handle("event", str(sample.key_expr), sample.payload.to_bytes(), mono())
+                n += 1
+            while not ctl.empty():
+                self.handle(*ctl.get_nowait())
+                n += 1
+            now = mono()
             if now >= next_tick:
                 next_tick = now + tick
                 with self._lock:
-                    due = [(s, st.watchdog(now, self._arrival.get(keys.key(s, "loop"))))
-                           for s, st in self.stations.items()]
+                    due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
                 for s, out in due:
                     if out:
                         self._publish(s, out)
+            if n == 0:
+                time.sleep(0.0005)
 
     def close(self) -> None:
         for s in self._subs:
