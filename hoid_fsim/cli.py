@@ -191,6 +191,17 @@ def cmd_node(a) -> int:
     raise AssertionError(a.cmd)
 
 
+def cmd_bridge(a) -> int:
+    from .bridge.mavlink import KeyFileError
+    from .bridge.node import run_bridge
+    from .bus.session import BusError
+
+    try:
+        return run_bridge(a)
+    except (KeyFileError, BusError, ValueError) as exc:
+        return _err(str(exc))
+
+
 def cmd_stack(a) -> int:
     from .bus.session import BusError
     from .nodes.stack import run_stack
@@ -203,6 +214,7 @@ def cmd_stack(a) -> int:
                          realtime=a.realtime, station=a.station, endpoint=a.listen,
                          detect=a.detect, nk=a.nk, lam=a.lam,
                          config_dir=Path(a.secure) if a.secure else None,
+                         bridge_args=_bridge_args(a),
                          log=lambda m: print(m, file=sys.stderr))
     except (ScenarioError, BusError, RuntimeError, ValueError) as exc:
         return _err(str(exc))
@@ -234,6 +246,17 @@ def cmd_secure_profile(a) -> int:
         print(f"  {role:9s} --config {f}")
     print("keys and passwords are mode 0600; keep the folder private")
     return 0
+
+
+def _bridge_args(a):
+    if not a.bridge:
+        return None
+    args = ["--mavlink", a.bridge]
+    if a.signing_key:
+        args += ["--signing-key", a.signing_key]
+    if a.tlog:
+        args += ["--tlog", a.tlog]
+    return args
 
 
 def _bus_args(p, station=True) -> None:
@@ -343,8 +366,26 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--nk", default="28")
     st.add_argument("--lam", type=float, default=0.99609)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
+    st.add_argument("--bridge", nargs="?", const="udpout:127.0.0.1:14550", metavar="MAVLINK",
+                    help="also run the MAVLink bridge (default udpout:127.0.0.1:14550)")
+    st.add_argument("--signing-key", metavar="FILE", help="bridge: MAVLink 2 signing passphrase file")
+    st.add_argument("--tlog", metavar="FILE", help="bridge: write a tlog of everything sent")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_stack)
+
+    br = sub.add_parser("bridge", help="node: alerts and estimates to ground stations over MAVLink 2")
+    _bus_args(br)
+    br.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
+                    help="MAVLink link (default udpout:127.0.0.1:14550, QGroundControl / MAVProxy's port)")
+    br.add_argument("--signing-key", metavar="FILE",
+                    help="sign MAVLink 2: FILE holds a passphrase, its SHA-256 is the key "
+                         "(MAVProxy: 'signing key PASSPHRASE')")
+    br.add_argument("--tlog", metavar="FILE", help="append every packet sent to this tlog")
+    br.add_argument("--rate", type=float, default=4.0, help="NAMED_VALUE_FLOAT sets per second (default 4)")
+    br.add_argument("--debug-array", action="store_true", help="also send DEBUG_FLOAT_ARRAY 'hoid_est'")
+    br.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    br.add_argument("--compid", type=int, default=191, help="component id (default 191, onboard computer)")
+    br.set_defaults(func=cmd_bridge)
 
     sp = sub.add_parser("secure-profile", help="write TLS certificates, passwords, ACL and zenoh "
                         "configs for a secure bus (one --config file per role)")

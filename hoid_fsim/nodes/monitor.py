@@ -123,7 +123,7 @@ class StationMonitor:
         self.last_rx = now
         if self.lost:
             self.lost = False
-            self._alert(out, "stream_resumed", "info", f"{self.station}: loop stream resumed",
+            self._alert(out, "stream_resumed", "info", "loop stream resumed",
                         t=None if bad else msg["t"])
         if bad:
             self.monitor.skip(1)
@@ -156,7 +156,7 @@ class StationMonitor:
             if self.health_alerted:
                 self.health_alerted = False
                 self._alert(out, "estimator_health", "info",
-                            f"{self.station}: estimates usable again", t=t)
+                            "estimates usable again", t=t)
             return
         if not self.seen_ok:
             return
@@ -165,7 +165,7 @@ class StationMonitor:
         elif not self.health_alerted and t - self.bad_since >= self.health_after:
             self.health_alerted = True
             self._alert(out, "estimator_health", "warning",
-                        f"{self.station}: no usable estimate for {t - self.bad_since:.1f}s "
+                        f"no usable estimate for {t - self.bad_since:.1f}s "
                         f"({x.status.name})", t=t, status=x.status.name)
 
     def on_event(self, msg: dict) -> list:
@@ -183,7 +183,7 @@ class StationMonitor:
                 and not self.lost:
             self.lost = True
             self._alert(out, "stream_lost", "critical",
-                        f"{self.station}: loop stream lost ({name} node left)", t=self.last_t,
+                        f"loop stream lost ({name} node left)", t=self.last_t,
                         reason=f"{name} left")
         return out
 
@@ -197,7 +197,7 @@ class StationMonitor:
         if now - last > self.timeout:
             self.lost = True
             self._alert(out, "stream_lost", "critical",
-                        f"{self.station}: loop stream lost (no sample for {now - last:.1f}s)",
+                        f"loop stream lost (no sample for {now - last:.1f}s)",
                         t=self.last_t, reason="timeout")
         return out
 

@@ -69,7 +69,7 @@ class Stack:
         self.procs[name] = p
         return p
 
-    def shutdown(self, order=("sim", "pilot", "bridge", "monitor", "recorder", "hub"),
+    def shutdown(self, order=("sim", "pilot", "monitor", "bridge", "recorder", "hub"),
                  timeout: float = 10.0) -> dict[str, int | None]:
         codes = {}
         for name in order:

@@ -1,0 +1,133 @@
+"""Bus messages -> MAVLink 2 message fields (no I/O): what the ground-station bridge sends.
+
+- each alert (``hoid/S/alert``) -> STATUSTEXT, severity by kind (table below), the text
+  ``"S: <alert text>"``; a text longer than one 50-byte chunk is split into chunks sharing a
+  non-zero ``id`` with ``chunk_seq`` 0, 1, ... (MAVLink's long-STATUSTEXT convention);
+- the latest estimate (``hoid/S/estimate``) -> NAMED_VALUE_FLOAT at a bounded rate, names of at
+  most 10 characters (MAVLink cuts longer ones silently):
+
+  ===========  ======================================================
+  name         value
+  ===========  ======================================================
+  ``HO_Ke``    Ke, pilot error gain
+  ``HO_Kedot`` Kedot, pilot error-rate gain [s]
+  ``HO_wnm``   wnm, neuromuscular natural frequency [rad/s]
+  ``HO_zeta``  zeta_nm, neuromuscular damping [-]
+  ``HO_tau``   tau, the estimate's time delay [s]
+  ``HO_ok``    1 when the estimate is usable (status OK), else 0
+  ``HO_alarm`` number of detectors in alarm (adaptation detected)
+  ``HO_cusum`` CUSUM statistic / threshold (alarm at 1), when present
+  ===========  ======================================================
+
+  and, optionally, one DEBUG_FLOAT_ARRAY ``name="hoid_est"``, ``array_id=1`` with
+  ``[Ke, Kedot, wnm, zeta_nm, tau, ok, alarms, cusum]`` (NaN where unknown).
+
+Severities (MAV_SEVERITY): adaptation WARNING (4), stream_lost CRITICAL (2), stream_resumed
+INFO (6), estimator_health WARNING (4) / INFO (6) when it recovers; an alert's own ``severity``
+field (info / notice / warning / critical) decides.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5,
+            "info": 6, "debug": 7}
+VALUE_NAMES = {"Ke": "HO_Ke", "Kedot": "HO_Kedot", "wnm": "HO_wnm", "zeta_nm": "HO_zeta",
+               "tau": "HO_tau", "ok": "HO_ok", "alarms": "HO_alarm", "cusum": "HO_cusum"}
+assert all(len(n) <= 10 for n in VALUE_NAMES.values())
+CHUNK = 50
+
+
+class KeyFileError(ValueError):
+    pass
+
+
+def passphrase_key(passphrase: str) -> bytes:
+    """The 32-byte MAVLink 2 signing secret of a passphrase: SHA-256 of its UTF-8 bytes (the
+    convention of MAVProxy's ``signing setup PASSPHRASE`` / ``signing key PASSPHRASE``)."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def read_key_file(path: str | Path) -> bytes:
+    """A key file holds one passphrase (first line; surrounding whitespace ignored)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KeyFileError(f"cannot read signing key file {p}: {exc}") from None
+    lines = text.strip().splitlines()
+    phrase = lines[0].strip() if lines else ""
+    if not phrase:
+        raise KeyFileError(f"signing key file {p} is empty (it holds one passphrase)")
+    return passphrase_key(phrase)
+
+
+def chunks(text: str, msg_id: int) -> list[tuple[bytes, int, int]]:
+    """``(text_bytes, id, chunk_seq)`` for STATUSTEXT: one chunk with id 0 when the text fits
+    50 bytes; else 50-byte chunks with ``id = msg_id`` (1..65535) and a terminating shorter (or
+    empty) chunk so that the receiver knows the end."""
+    b = text.encode("utf-8", "replace")
+    if len(b) <= CHUNK:
+        return [(b, 0, 0)]
+    out = [(b[i:i + CHUNK], msg_id, k) for k, i in enumerate(range(0, len(b), CHUNK))]
+    if len(out[-1][0]) == CHUNK:
+        out.append((b"", msg_id, len(out)))
+    return out
+
+
+def _num(v) -> float:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None \
+        else math.nan
+
+
+class BridgeCore:
+    """What to send, from bus messages; the node supplies the clock and the link."""
+
+    def __init__(self, station: str, rate: float = 4.0, debug_array: bool = False):
+        if not 0 < rate <= 50:
+            raise ValueError(f"--rate must be in (0, 50] Hz, got {rate}")
+        self.station, self.period, self.debug_array = station, 1.0 / rate, debug_array
+        self.latest: dict | None = None
+        self.next_values = 0.0
+        self._id = 0
+
+    def on_alert(self, msg: dict) -> list[tuple[str, dict]]:
+        sev = SEVERITY.get(str(msg.get("severity", "info")).lower(), SEVERITY["info"])
+        text = f"{self.station}: {msg.get('text', msg.get('kind', 'alert'))}"
+        self._id = self._id % 65535 + 1
+        return [("STATUSTEXT", {"severity": sev, "text": t, "id": i, "chunk_seq": k})
+                for t, i, k in chunks(text, self._id)]
+
+    def on_estimate(self, msg: dict) -> None:
+        self.latest = msg
+
+    def values(self) -> dict[str, float]:
+        m = self.latest or {}
+        dets = m.get("detectors") or {}
+        cusum = dets.get("CUSUM") or {}
+        stat, h = _num(cusum.get("stat")), _num(cusum.get("h"))
+        return {
+            "Ke": _num(m.get("Ke")), "Kedot": _num(m.get("Kedot")), "wnm": _num(m.get("wnm")),
+            "zeta_nm": _num(m.get("zeta_nm")), "tau": _num(m.get("tau")),
+            "ok": 1.0 if m.get("status") == "OK" else 0.0,
+            "alarms": float(sum(1 for d in dets.values() if isinstance(d, dict) and d.get("alarm"))),
+            "cusum": stat / h if h and math.isfinite(h) and h > 0 else math.nan,
+        }
+
+    def due(self, now: float, boot_ms: int) -> list[tuple[str, dict]]:
+        """The estimate messages due at ``now`` (monotonic s): at most one set per period,
+        none before the first estimate."""
+        if self.latest is None or now < self.next_values:
+            return []
+        self.next_values = now + self.period
+        v = self.values()
+        out = [("NAMED_VALUE_FLOAT", {"time_boot_ms": boot_ms, "name": VALUE_NAMES[k].encode(),
+                                      "value": v[k]}) for k in VALUE_NAMES]
+        if self.debug_array:
+            data = [v[k] for k in VALUE_NAMES] + [math.nan] * (58 - len(VALUE_NAMES))
+            out.append(("DEBUG_FLOAT_ARRAY", {"time_usec": boot_ms * 1000, "name": b"hoid_est",
+                                              "array_id": 1, "data": data}))
+        return out

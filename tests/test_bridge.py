@@ -1,0 +1,219 @@
+"""The MAVLink bridge: real pymavlink datagrams on loopback, signing, tlog, and MAVProxy."""
+
+import hashlib
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from busutil import Hub, node, stop
+from hoid_fsim.bridge.mavlink import VALUE_NAMES, BridgeCore, chunks, passphrase_key, read_key_file
+from hoid_fsim.bridge.node import mavlink2
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.bus.session import open_session
+from hoid_fsim.nodes.stack import run_stack
+
+
+def udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def receiver(port, key=None):
+    mavutil = mavlink2()
+    c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    if key is not None:
+        c.setup_signing(key, sign_outgoing=False)
+    return c
+
+
+def drain(conn, seconds, until=None):
+    """Every message received for ``seconds`` (or until ``until(msgs)``), with arrival times."""
+    out, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        m = conn.recv_match(blocking=True, timeout=0.2)
+        if m is not None and m.get_type() != "BAD_DATA":
+            out.append((time.time(), m))
+            if until and until(out):
+                break
+    return out
+
+
+def test_chunks_and_names():
+    assert chunks("short", 7) == [(b"short", 0, 0)]
+    long = "x" * 120
+    c = chunks(long, 9)
+    assert [len(t) for t, _, _ in c] == [50, 50, 20] and {i for _, i, _ in c} == {9}
+    assert [k for _, _, k in c] == [0, 1, 2]
+    c = chunks("y" * 100, 3)  # an exact multiple gets an empty terminating chunk
+    assert [len(t) for t, _, _ in c] == [50, 50, 0]
+    assert all(len(n) <= 10 for n in VALUE_NAMES.values())
+    assert passphrase_key("lab secret") == hashlib.sha256(b"lab secret").digest()
+
+
+def test_key_file(tmp_path):
+    (tmp_path / "k").write_text("  lab secret \n")
+    assert read_key_file(tmp_path / "k") == passphrase_key("lab secret")
+    (tmp_path / "e").write_text("\n")
+    with pytest.raises(ValueError, match="empty"):
+        read_key_file(tmp_path / "e")
+    with pytest.raises(ValueError, match="cannot read"):
+        read_key_file(tmp_path / "missing")
+
+
+def test_core_severity_and_rate():
+    core = BridgeCore("s1", rate=2.0)
+    (kind, f), = core.on_alert({"kind": "adaptation", "severity": "warning",
+                                "text": "CUSUM adaptation t_d=47.75s alarm=52.31s"})
+    assert kind == "STATUSTEXT" and f["severity"] == 4 and f["text"].startswith(b"s1: CUSUM")
+    assert core.on_alert({"kind": "stream_lost", "severity": "critical", "text": "x"})[0][1]["severity"] == 2
+    assert core.due(0.0, 0) == []  # nothing before the first estimate
+    core.on_estimate({"status": "OK", "Ke": 0.1, "Kedot": None, "wnm": 11.0, "zeta_nm": 0.3,
+                      "tau": 0.27, "detectors": {"CUSUM": {"alarm": True, "stat": 50.0, "h": 100.0}}})
+    v = {f["name"]: f["value"] for _, f in core.due(10.0, 1)}
+    assert v[b"HO_ok"] == 1.0 and v[b"HO_alarm"] == 1.0 and v[b"HO_cusum"] == 0.5
+    assert v[b"HO_Kedot"] != v[b"HO_Kedot"]  # NaN for unknown
+    assert core.due(10.2, 2) == [] and core.due(10.5, 3)  # 2 Hz
+
+
+@pytest.fixture
+def hub():
+    h = Hub()
+    yield h
+    h.stop()
+
+
+def _bridge(hub, port, *extra):
+    p = node("bridge", "--connect", hub.endpoint, "--station", "s1", "--mavlink",
+             f"udpout:127.0.0.1:{port}", "--rate", "10", *extra, log=subprocess.PIPE)
+    return p
+
+
+def _wait_token(session, name, timeout=20):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if [r for r in session.liveliness().get(f"hoid/s1/node/{name}", timeout=0.5) if r.ok]:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _publish_alerts(session, n=5):
+    pub = session.declare_publisher("hoid/s1/alert")
+    est = session.declare_publisher("hoid/s1/estimate")
+    sent = []
+    for i in range(n):
+        est.put(encode(make("hoid.estimate", i, "r", sample=i, t=i * 0.01, status="OK", Ke=0.1,
+                            Kedot=0.05, wnm=11.0, zeta_nm=0.3, tau=0.27)))
+        text = f"CUSUM adaptation t_d={40 + i:.2f}s alarm={42 + i:.2f}s"
+        pub.put(encode(make("hoid.alert", i, "r", kind="adaptation", severity="warning", text=text,
+                            detector="CUSUM", t_d=40.0 + i, t_alarm=42.0 + i)))
+        sent.append(f"s1: {text}")
+        time.sleep(0.05)
+    return sent
+
+
+@pytest.mark.parametrize("receiver_key", ["right", "wrong", "none"])
+def test_signing(hub, tmp_path, receiver_key):
+    (tmp_path / "key").write_text("correct horse battery staple\n")
+    port = udp_port()
+    rx = receiver(port, {"right": passphrase_key("correct horse battery staple"),
+                         "wrong": passphrase_key("wrong passphrase"), "none": None}[receiver_key])
+    br = _bridge(hub, port, "--signing-key", tmp_path / "key")
+    s = open_session("client", connect=[hub.endpoint])
+    try:
+        assert _wait_token(s, "bridge")
+        sent = _publish_alerts(s)
+        msgs = drain(rx, 3.0)
+    finally:
+        s.close()
+        stop(br)
+        rx.close()
+    types = {m.get_type() for _, m in msgs}
+    texts = [m.text for _, m in msgs if m.get_type() == "STATUSTEXT"]
+    if receiver_key == "right":
+        assert {"HEARTBEAT", "STATUSTEXT", "NAMED_VALUE_FLOAT"} <= types
+        assert texts == sent
+        assert all(m.get_signed() for _, m in msgs)
+    elif receiver_key == "wrong":
+        assert msgs == []  # a receiver holding another key accepts nothing
+    else:
+        # no signing set up: pymavlink (like MAVProxy by default) still reads signed packets
+        assert "STATUSTEXT" in types
+
+
+def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
+    """A scenario run through the whole stack; the alert names the detector and its time."""
+    port = udp_port()
+    rx = receiver(port)
+    got = []
+    import threading
+
+    done = threading.Event()
+
+    def listen():
+        while not done.is_set():
+            m = rx.recv_match(blocking=True, timeout=0.2)
+            if m is not None and m.get_type() != "BAD_DATA":
+                got.append((time.time(), m))
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    tlog = tmp_path / "sent.tlog"
+    try:
+        summ = run_stack("tv12f-t5", tmp_path / "run", engine="native", log=lambda m: None,
+                         bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)])
+    finally:
+        time.sleep(0.5)
+        done.set()
+        th.join()
+        rx.close()
+    types = {m.get_type() for _, m in got}
+    assert {"HEARTBEAT", "STATUSTEXT", "NAMED_VALUE_FLOAT"} <= types
+    hb = next(m for _, m in got if m.get_type() == "HEARTBEAT")
+    assert hb.get_srcComponent() == 191 and hb.type == 18
+    texts = [m.text for _, m in got if m.get_type() == "STATUSTEXT"]
+    for det, td in summ["detections"].items():
+        assert td is not None
+        assert any(t.startswith(f"s1: {det} adaptation t_d={td:.2f}s") for t in texts), (det, texts)
+    names = {m.name for _, m in got if m.get_type() == "NAMED_VALUE_FLOAT"}
+    assert names == set(VALUE_NAMES.values())
+    # the tlog holds every alert the bus carried
+    mavutil = mavlink2()
+    log = mavutil.mavlink_connection(str(tlog))
+    logged = []
+    while (m := log.recv_match(type="STATUSTEXT")) is not None:
+        logged.append(m.text)
+    bus_alerts = [f"s1: {a['text']}" for a in summ["alerts"]]
+    assert bus_alerts and logged == bus_alerts
+    assert texts == logged  # and every one arrived as a datagram
+
+
+@pytest.mark.skipif(shutil.which("mavproxy.py") is None,
+                    reason="MAVProxy is not installed (pip install MAVProxy): the real ground-station test is skipped")
+def test_mavproxy_shows_the_alert(tmp_path):
+    port = udp_port()
+    mp = subprocess.Popen(["mavproxy.py", f"--master=udpin:127.0.0.1:{port}", "--daemon",
+                           "--non-interactive", f"--state-basedir={tmp_path}",
+                           f"--logfile={tmp_path / 'mav.tlog'}"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        time.sleep(2.0)
+        summ = run_stack("tv12f-t5", tmp_path / "run", engine="native", log=lambda m: None,
+                         bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}"])
+        time.sleep(1.5)
+    finally:
+        mp.terminate()
+        try:
+            out, _ = mp.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            mp.kill()
+            out, _ = mp.communicate()
+    td = summ["detections"]["CUSUM"]
+    assert f"s1: CUSUM adaptation t_d={td:.2f}s" in out, out[-2000:]
+    assert "Detected vehicle 1:191" in out
