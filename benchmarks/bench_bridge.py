@@ -34,9 +34,9 @@ def run(n, hz, signed, tmp):
     key = None
     if signed:
         with open(os.path.join(tmp, "key"), "w") as f:
-            f.write("bench passphrase\n")
+            f.write("bench-passphrase\n")
         extra = ["--signing-key", os.path.join(tmp, "key")]
-        key = passphrase_key("bench passphrase")
+        key = passphrase_key("bench-passphrase")
     rx = receiver(port, key)
     br = node("bridge", "--connect", hub.endpoint, "--station", "s1", "--mavlink",
               f"udpout:127.0.0.1:{port}", *extra)

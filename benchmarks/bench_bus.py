@@ -84,7 +84,7 @@ def cpu_seconds(pid):
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def in_process_cost(n=8000):
+def in_process_cost(n=8000, estimate_every=1):
     from hoid_fsim.detect.registry import make_detector
     from hoid_fsim.monitor import Monitor
     from hoid_fsim.nodes.monitor import StationMonitor
@@ -96,10 +96,10 @@ def in_process_cost(n=8000):
         return Monitor(nk=28, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")],
                        keep=False, t0=t0)
 
-    st = StationMonitor("x", factory)
+    st = StationMonitor("x", factory, estimate_every=estimate_every)
     for m in msgs[:200]:  # JIT
         st.on_loop(m, 0.0)
-    st = StationMonitor("x", factory)
+    st = StationMonitor("x", factory, estimate_every=estimate_every)
     t = time.perf_counter()
     for m in msgs:
         st.on_loop(m, 0.0)
@@ -128,7 +128,7 @@ def main():
     if a.role == "generator":
         return generator(a.endpoint, a.n, a.seconds)
 
-    per, per_monitor = in_process_cost()
+    per, per_monitor = in_process_cost(estimate_every=a.estimate_every)
     print(f"in-process: StationMonitor.on_loop {per * 1e6:.1f} us/sample (decode, sequencing, "
           f"estimator, CUSUM + MA-Kedot, estimate message), Monitor.update alone "
           f"{per_monitor * 1e6:.1f} us -> {1 / (per * 100):.0f} stations at 100 Hz per core")
@@ -169,8 +169,8 @@ def main():
                 break
             time.sleep(0.05)
         with lock:
-            last_est = max(lat.values()) if lat else float("nan")
-        backlog_s = last_est - (t0 + (n - 1) * 0.01)
+            k_last = max(lat) if lat else None
+            backlog_s = lat[k_last] - (t0 + k_last * 0.01) if lat else float("nan")
         cores = (cpu_seconds(mon.pid) - c0) / (time.monotonic() - w0)
         sts = [status(s, f"b{k}", timeout=1.0) for k in range(0, n_st, max(1, n_st // 10))]
         accepted = sum(x["accepted"] for x in sts if x)

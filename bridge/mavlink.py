@@ -52,7 +52,8 @@ def passphrase_key(passphrase: str) -> bytes:
 
 
 def read_key_file(path: str | Path) -> bytes:
-    """A key file holds one passphrase (first line; surrounding whitespace ignored)."""
+    """A key file holds one passphrase: one ASCII word on the first line (surrounding
+    whitespace ignored)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -62,6 +63,11 @@ def read_key_file(path: str | Path) -> bytes:
     phrase = lines[0].strip() if lines else ""
     if not phrase:
         raise KeyFileError(f"signing key file {p} is empty (it holds one passphrase)")
+    if not phrase.isascii() or any(c.isspace() for c in phrase):
+        # MAVProxy's 'signing key' takes one word and encodes it as ASCII: anything else could
+        # never be typed at the other end
+        raise KeyFileError(f"signing key file {p}: the passphrase must be one ASCII word "
+                           "(no spaces), as MAVProxy's 'signing key PASSPHRASE' takes it")
     return passphrase_key(phrase)
 
 

@@ -57,8 +57,11 @@ def test_chunks_and_names():
 
 
 def test_key_file(tmp_path):
-    (tmp_path / "k").write_text("  lab secret \n")
-    assert read_key_file(tmp_path / "k") == passphrase_key("lab secret")
+    (tmp_path / "k").write_text("  lab-secret \n")
+    assert read_key_file(tmp_path / "k") == passphrase_key("lab-secret")
+    (tmp_path / "s").write_text("two words\n")
+    with pytest.raises(ValueError, match="one ASCII word"):
+        read_key_file(tmp_path / "s")
     (tmp_path / "e").write_text("\n")
     with pytest.raises(ValueError, match="empty"):
         read_key_file(tmp_path / "e")
@@ -120,9 +123,9 @@ def _publish_alerts(session, n=5):
 
 @pytest.mark.parametrize("receiver_key", ["right", "wrong", "none"])
 def test_signing(hub, tmp_path, receiver_key):
-    (tmp_path / "key").write_text("correct horse battery staple\n")
+    (tmp_path / "key").write_text("correct-horse-battery-staple\n")
     port = udp_port()
-    rx = receiver(port, {"right": passphrase_key("correct horse battery staple"),
+    rx = receiver(port, {"right": passphrase_key("correct-horse-battery-staple"),
                          "wrong": passphrase_key("wrong passphrase"), "none": None}[receiver_key])
     br = _bridge(hub, port, "--signing-key", tmp_path / "key")
     s = open_session("client", connect=[hub.endpoint])
