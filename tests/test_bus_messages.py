@@ -60,6 +60,9 @@ def test_roundtrip_and_strict_json():
     (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": null, "u": 0}', "nonfinite"),
     (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1, "u": -Infinity}', "nonfinite"),
     (b"[" * 100000, "malformed"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1' + b"0" * 400 + b', "u": 0}', "nonfinite"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1e999, "t": 0, "e": 1, "u": 0}', "field"),
+    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": true, "u": 0}', "field"),
 ])
 def test_decode_reasons(payload, reason):
     with pytest.raises(MessageError) as ei:
@@ -106,6 +109,10 @@ GARBAGE = st.one_of(
     st.builds(lambda f: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
                                     "t": 0.0, "e": 0.0, "u": 0.0, f: "x"}).encode(),
               st.sampled_from(["e", "u", "t", "seq", "stamp", "button"])),
+    # numbers no float can hold (a naive reader would crash converting them)
+    st.builds(lambda f, k: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
+                                       "t": 0.0, "e": 0.0, "u": 0.0, f: 10 ** k}).encode(),
+              st.sampled_from(["e", "u", "t", "stamp"]), st.integers(309, 2000)),
 )
 
 

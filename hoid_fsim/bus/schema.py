@@ -46,6 +46,18 @@ SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
 SEVERITIES = ("info", "notice", "warning", "critical")
 
 
+_FIELDS = {n: tuple((f, k, r) for f, (k, r) in fs.items()) for n, fs in SCHEMAS.items()}
+_MISSING = object()
+
+
+def _finite(x) -> bool:
+    """A finite float, or an int a float can hold (exact types: a bool is not a number)."""
+    t = type(x)
+    if t is float:
+        return x - x == 0.0
+    return t is int and -1e308 < x < 1e308
+
+
 class MessageError(ValueError):
     """A payload that is not a valid message; ``reason`` is one of :data:`REASONS`."""
 
@@ -105,26 +117,27 @@ def check(msg, schema: str | None = None) -> dict:
     if v != VERSION or isinstance(v, bool):
         raise MessageError("version", f"{name} version {v!r} not supported (this reader: {VERSION})")
     seq = msg.get("seq")
-    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+    if type(seq) is not int or seq < 0:
         raise MessageError("field", f"seq must be a non-negative integer, got {seq!r}")
     st = msg.get("stamp")
-    if _bad_float(st) or not math.isfinite(st):
+    if not _finite(st):
         raise MessageError("field", f"stamp must be a finite number, got {st!r}")
-    if not isinstance(msg.get("run", ""), str):
+    if type(msg.get("run", "")) is not str:
         raise MessageError("field", "run must be a string")
-    for f, (kind, required) in SCHEMAS[name].items():
-        if f not in msg:
+    for f, kind, required in _FIELDS[name]:
+        x = msg.get(f, _MISSING)
+        if x is _MISSING:
             if required:
                 raise MessageError("field", f"{name}: missing field {f!r}")
             continue
-        x = msg[f]
         if kind == "num":
+            if _finite(x):  # the common case
+                continue
             if x is None:
                 raise MessageError("nonfinite", f"{name}.{f} is null")
             if _bad_float(x):
                 raise MessageError("field", f"{name}.{f} must be a number, got {x!r}")
-            if not math.isfinite(x):
-                raise MessageError("nonfinite", f"{name}.{f} = {x!r}")
+            raise MessageError("nonfinite", f"{name}.{f} = {str(x)[:40]}")
         elif kind == "num?":
             if x is not None and _bad_float(x):
                 raise MessageError("field", f"{name}.{f} must be a number or null, got {x!r}")

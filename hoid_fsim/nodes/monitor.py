@@ -104,7 +104,9 @@ class StationMonitor:
             bad = False
         run, seq = msg.get("run", ""), msg["seq"]
         if run != self.run:
-            self._new_run(run, float(msg["t"]) if not bad else 0.0)
+            if bad:  # a rejected sample never starts a run (nor resets one)
+                return out
+            self._new_run(run, float(msg["t"]))
         if self.last_seq is not None:
             if seq <= self.last_seq:
                 self.rejected["duplicate" if seq in self.recent else "out_of_order"] += 1
@@ -115,7 +117,8 @@ class StationMonitor:
                 self.gaps += 1
                 if gap > self.max_gap:  # too long to bridge: start the estimator again
                     self.restarts += 1
-                    self.monitor = self.make_monitor(float(msg["t"]) if not bad else 0.0)
+                    self.monitor = self.make_monitor(float(msg["t"]) if not bad else
+                                                     self.monitor.t0 + seq * self.monitor.dt)
                 else:
                     self.monitor.skip(gap)
         self.last_seq = seq
