@@ -220,3 +220,61 @@ def test_mavproxy_shows_the_alert(tmp_path):
     td = summ["detections"]["CUSUM"]
     assert f"s1: CUSUM adaptation t_d={td:.2f}s" in out, out[-2000:]
     assert "Detected vehicle 1:191" in out
+
+
+class Collector:
+    """Reads a pymavlink connection continuously (an unread UDP socket overflows and drops)."""
+
+    def __init__(self, conn):
+        import threading
+
+        self.conn, self.got, self.done = conn, [], threading.Event()
+        self.th = threading.Thread(target=self._run, daemon=True)
+        self.th.start()
+
+    def _run(self):
+        while not self.done.is_set():
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is not None and m.get_type() != "BAD_DATA":
+                self.got.append((time.time(), m))
+
+    def since(self, t0, kind=None):
+        return [m for t, m in list(self.got) if t >= t0 and (kind is None or m.get_type() == kind)]
+
+    def close(self):
+        self.done.set()
+        self.th.join()
+        self.conn.close()
+
+
+def test_bridge_survives_hub_and_monitor_restarts(hub):
+    """Heartbeats go on while the hub is down; alerts published after its restart (by a new
+    monitor session) still reach the ground station."""
+    port = udp_port()
+    rx = Collector(receiver(port))
+    br = _bridge(hub, port)
+    s = open_session("client", connect=[hub.endpoint])
+    try:
+        assert _wait_token(s, "bridge")
+        _publish_alerts(s, 1)
+        s.close()
+        hub.kill()
+        t_down = time.time()
+        time.sleep(2.5)
+        t_up = time.time()
+        hub.start()
+        s = open_session("client", connect=[hub.endpoint])  # "the monitor restarted"
+        assert _wait_token(s, "bridge", 30)
+        t_pub = time.time()
+        sent = _publish_alerts(s, 3)
+        end = time.monotonic() + 5
+        while time.monotonic() < end and len(rx.since(t_pub, "STATUSTEXT")) < 3:
+            time.sleep(0.05)
+    finally:
+        s.close()
+        stop(br)
+        rx.close()
+    during = [m for t, m in rx.got if t_down <= t < t_up]
+    assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # alive without the bus
+    assert [m.text for m in rx.since(t_pub, "STATUSTEXT")] == sent
+    assert br.returncode == 0
