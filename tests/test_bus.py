@@ -221,3 +221,44 @@ def test_every_node_survives_a_hub_restart(hub, tmp_path):
     entries, bad = read_log(tmp_path / "rec" / "bus.jsonl")
     seqs = sorted(m["msg"]["seq"] for m in entries if m.get("key") == "hoid/s1/loop")
     assert seqs[-1] == stats["samples"] - 1  # the recorder kept recording after the restart
+
+
+SHORT = """
+name = "SHORT-TV"
+condition = "TV12F"
+[run]
+dt = 0.01
+run_in = 1.0
+T_m = 6.0
+[forcing]
+shift = 10.5
+[ce]
+Kc1 = 90.0
+wc1 = 6.0
+Kc2 = 30.0
+wc2 = 0.2
+G = 100.0
+M = 3.0
+"""
+
+
+def test_realtime_stack_keeps_the_wall_clock(tmp_path):
+    """--realtime: the sim ticks at 100 Hz on the wall clock, the stick is the latest answer."""
+    sc = tmp_path / "short.toml"
+    sc.write_text(SHORT)
+    t0 = time.monotonic()
+    summ = run_stack(str(sc), tmp_path / "rt", engine="native", realtime=True, log=lambda m: None)
+    wall = time.monotonic() - t0
+    sim = summ["sim"]
+    n = load_scenario(str(sc)).n_samples
+    assert sim["reason"] == "complete" and sim["samples"] == n
+    p = sim["period_ms"]
+    print(f"realtime: {n} samples, tick period p50 {p['p50']:.3f} ms, p99 {p['p99']:.3f} ms, "
+          f"max {p['max']:.2f} ms, {p['late']} late; sim wall {sim['wall_s']:.2f} s")
+    assert abs(p["p50"] - 10.0) < 0.5
+    assert p["late"] < 0.05 * n
+    assert sim["wall_s"] >= 0.99 * n * 0.01  # it did not run faster than the clock
+    assert summ["monitor_status"]["accepted"] == n
+    rec, _ = read_recording(tmp_path / "rt" / "recording.csv")
+    assert np.all(np.isfinite(rec["u"])) and np.count_nonzero(rec["u"]) > 0.9 * n
+    assert wall < 60
