@@ -121,6 +121,8 @@ def main():
     ap.add_argument("--stations", default="50,100,200,300")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estimate-every", type=int, default=1)
+    ap.add_argument("--pin", action="store_true",
+                    help="monitor alone on CPU 1; hub, generator and this process on CPU 0")
     ap.add_argument("--role", default="main")
     ap.add_argument("--endpoint")
     ap.add_argument("--n", type=int)
@@ -128,6 +130,8 @@ def main():
     if a.role == "generator":
         return generator(a.endpoint, a.n, a.seconds)
 
+    if a.pin:
+        os.sched_setaffinity(0, {0})  # children inherit: the hub and the generator
     per, per_monitor = in_process_cost(estimate_every=a.estimate_every)
     print(f"in-process: StationMonitor.on_loop {per * 1e6:.1f} us/sample (decode, sequencing, "
           f"estimator, CUSUM + MA-Kedot, estimate message), Monitor.update alone "
@@ -135,7 +139,12 @@ def main():
     rows = []
     for n_st in [int(x) for x in a.stations.split(",")]:
         hub = Hub()
-        mon = node("monitor", "--connect", hub.endpoint, "--estimate-every", a.estimate_every)
+        args = ["monitor", "--connect", hub.endpoint, "--estimate-every", str(a.estimate_every)]
+        if a.pin:  # every thread of the monitor on CPU 1 from its start
+            mon = subprocess.Popen(["taskset", "-c", "1", sys.executable, "-m", "hoid_fsim.cli", *args],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        else:
+            mon = node(*args)
         s = open_session("client", connect=[hub.endpoint])
         lat, lock = {}, threading.Lock()
 
