@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode
-from hoid_fsim.nodes.base import Node
+from hoid_fsim.nodes.base import Node, exit_guard
 
 from .mavlink import BridgeCore
 
@@ -155,6 +155,7 @@ def run_bridge(a) -> int:
     try:
         node.serve()
     finally:
+        exit_guard("bridge")
         print("[bridge] " + json.dumps(node.stats()), file=sys.stderr, flush=True)
         node.close()
         s.close()

@@ -277,4 +277,6 @@ def test_bridge_survives_hub_and_monitor_restarts(hub):
     during = [m for t, m in rx.got if t_down <= t < t_up]
     assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # alive without the bus
     assert [m.text for m in rx.since(t_pub, "STATUSTEXT")] == sent
-    assert br.returncode == 0
+    # it stops on SIGTERM: cleanly (0), or, if zenoh's session close stalls after the hub
+    # restart (seen once in CI), by its exit guard (3) within 5 s: never hangs to a SIGKILL
+    assert br.returncode in (0, 3), br.returncode

@@ -3,6 +3,7 @@
 import json
 import math
 import signal
+import subprocess
 import time
 
 import numpy as np
@@ -91,8 +92,9 @@ def test_monitor_survives_bad_input_and_counts_it(hub):
         assert st["missing"] == 20 and st["accepted"] == 200 + 78 + 29700
         assert st["estimator"]["samples"] == 30000
         assert mon.poll() is None  # still running
-        est = lst.messages("estimate")
-        assert est and est[-1][1]["sample"] == 29999
+        # the estimate of the last sample reaches a subscriber (a slow Python subscriber in a
+        # flood may lag behind or lose some in between: that is the bus, not the monitor)
+        assert lst.wait(lambda: any(m["sample"] == 29999 for _, m in lst.messages("estimate")), 20)
         print(f"flood: 29 700 samples published in {t_flood:.2f} s, all estimated")
     finally:
         lst.close()
@@ -262,3 +264,23 @@ def test_realtime_stack_keeps_the_wall_clock(tmp_path):
     rec, _ = read_recording(tmp_path / "rt" / "recording.csv")
     assert np.all(np.isfinite(rec["u"])) and np.count_nonzero(rec["u"]) > 0.9 * n
     assert wall < 60
+
+
+def test_stack_stops_every_node_on_ctrl_c(tmp_path):
+    from hoid_fsim.nodes.stack import free_port, wait_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    p = node("stack", "tv12f-t5", "--engine", "native", "--listen", ep, "--out", tmp_path / "s")
+    try:
+        assert wait_port("127.0.0.1", port, 30)
+        time.sleep(6.0)  # the run is under way
+        assert p.poll() is None
+        p.send_signal(signal.SIGINT)
+        p.wait(30)
+    finally:
+        stop(p)
+    assert p.returncode == 130
+    left = subprocess.run(["pgrep", "-f", ep], capture_output=True, text=True).stdout.split()
+    assert left == [], f"nodes still running: {left}"
+    assert not wait_port("127.0.0.1", port, 0.5)  # the hub is gone

@@ -11,6 +11,22 @@ from ..bus import keys
 from ..bus.schema import encode, encoding_for, make
 
 
+def exit_guard(name: str, seconds: float = 5.0) -> None:
+    """After a stop request: if the clean-up (zenoh's session close, mostly) has not finished in
+    ``seconds``, say so and leave with status 3 rather than hang (seen once after a hub restart)."""
+    import os
+    import sys
+
+    def force():
+        print(f"[{name}] clean-up still running after {seconds:.0f} s: exiting anyway",
+              file=sys.stderr, flush=True)
+        os._exit(3)
+
+    t = threading.Timer(seconds, force)
+    t.daemon = True
+    t.start()
+
+
 class Outlet:
     """A publisher on one key for one schema; numbers its messages ``seq = 0, 1, ...``."""
 

@@ -10,7 +10,8 @@ import threading
 import time
 from pathlib import Path
 
-from ..bus.session import BusError, open_session
+from ..bus.session import open_session
+from .base import exit_guard
 
 
 def _log(name: str, msg: str) -> None:
@@ -40,6 +41,7 @@ def run_hub(a) -> int:
         while not stop.wait(0.5):
             pass
     finally:
+        exit_guard("hub")
         s.close()
     return 0
 
@@ -73,6 +75,7 @@ def run_sim(a, scenario) -> int:
         _log("sim", str(exc))
         return 3
     finally:
+        exit_guard("sim")
         node.close()
         s.close()
     return 0 if node.stats.reason == "complete" else 1
@@ -89,6 +92,7 @@ def run_pilot(a, scenario) -> int:
         while not node.stop.wait(0.5):
             pass
     finally:
+        exit_guard("pilot")
         _log("pilot", f"answered {node.answered} displays, rejected {node.rejected}")
         node.close()
         s.close()
@@ -121,6 +125,7 @@ def run_monitor(a) -> int:
     try:
         node.serve()
     finally:
+        exit_guard("monitor")
         _log("monitor", json.dumps(node.node_status()))
         node.close()
         s.close()
@@ -141,12 +146,13 @@ def run_recorder(a) -> int:
                 time.sleep(a.drain)  # the monitor's last estimates and alerts
                 break
     finally:
-        node.close()
+        exit_guard("recorder", 15.0)  # the export of a long run takes a few seconds
+        node.close()  # the file is flushed and closed first
+        try:
+            export(out)
+        except ValueError as exc:
+            _log("recorder", f"no recording.csv written: {exc}")
         s.close()
-    try:
-        export(out)
-    except ValueError as exc:
-        _log("recorder", f"no recording.csv written: {exc}")
     return 0
 
 

@@ -190,13 +190,12 @@ class StationMonitor:
                         reason=f"{name} left")
         return out
 
-    def watchdog(self, now: float, last_arrival: float | None = None) -> list:
-        """``last_arrival``: when the node last received a sample of this station (it may still
-        be queued behind others: a busy monitor is not a lost stream)."""
+    def watchdog(self, now: float) -> list:
+        """A ``stream_lost`` alert when no sample for ``timeout`` s (of a run not ended)."""
         out: list = []
         if self.run is None or self.ended or self.lost or self.last_rx is None:
             return out
-        last = self.last_rx if last_arrival is None else max(self.last_rx, last_arrival)
+        last = self.last_rx
         if now - last > self.timeout:
             self.lost = True
             self._alert(out, "stream_lost", "critical",

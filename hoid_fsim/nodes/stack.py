@@ -114,15 +114,13 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
     host, port = endpoint_port(endpoint)
     st = Stack(out, endpoint, station, config_dir)
     (out / "bus.jsonl").unlink(missing_ok=True)
-    interrupted = False
     prev = signal.getsignal(signal.SIGINT)
 
-    def on_int(signum, frame):
-        nonlocal interrupted
-        interrupted = True
+    def on_signal(signum, frame):  # Ctrl-C or a SIGTERM to the stack: stop every node
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, on_int)
+    signal.signal(signal.SIGINT, on_signal)
+    prev_term = signal.signal(signal.SIGTERM, on_signal)
     t0 = time.perf_counter()
     try:
         st.spawn("hub", "hub")
@@ -163,9 +161,9 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
     finally:
         codes = st.shutdown()
         signal.signal(signal.SIGINT, prev)
+        signal.signal(signal.SIGTERM, prev_term)
     summary = export(out)
     summary.update(sim=sim_stats, monitor_status=status, exit_codes=codes,
                    wall_time_s=round(time.perf_counter() - t0, 2), endpoint=endpoint)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    del interrupted
     return summary
