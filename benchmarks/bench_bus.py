@@ -183,7 +183,6 @@ def main():
         cores = (cpu_seconds(mon.pid) - c0) / (time.monotonic() - w0)
         sts = [status(s, f"b{k}", timeout=1.0) for k in range(0, n_st, max(1, n_st // 10))]
         accepted = sum(x["accepted"] for x in sts if x)
-        node_st = sts[0]["node"] if sts[0] else {}
         sub.undeclare()
         with lock:
             d = np.array([lat[k] - (t0 + k * 0.01) for k in sorted(lat)]) * 1e3

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode
-from hoid_fsim.nodes.base import Node, exit_guard
+from hoid_fsim.nodes.base import Node, exit_guard, undeclare
 
 from .mavlink import BridgeCore
 
@@ -123,11 +123,7 @@ class BridgeNode(Node):
                  "p99": float(np.percentile(lat, 99))}}
 
     def close(self) -> None:
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:
-                pass
+        undeclare(*self._subs)
         super().close()
         if self.tlog is not None:
             self.tlog.close()

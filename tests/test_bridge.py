@@ -1,11 +1,9 @@
 """The MAVLink bridge: real pymavlink datagrams on loopback, signing, tlog, and MAVProxy."""
 
 import hashlib
-import json
 import shutil
 import socket
 import subprocess
-import sys
 import time
 
 import pytest

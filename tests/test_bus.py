@@ -58,7 +58,6 @@ def test_monitor_survives_bad_input_and_counts_it(hub):
         pub = s.declare_publisher("hoid/fz/loop", congestion_control=zenoh.CongestionControl.BLOCK)
         rng = np.random.default_rng(1)
         e, u = rng.standard_normal(30000) * 0.5, rng.standard_normal(30000) * 0.05
-        seq = 0
 
         def sample(i, **kw):
             return make("hoid.loop", i, "run-fz", t=i * 0.01, e=float(e[i]), u=float(u[i]), **kw)

@@ -217,11 +217,9 @@ def simulate(
     from ..plant import make_engine
 
     p = prepare(specs)
-    t, f, Kc, wc, truth, w = p.t, p.f, p.Kc, p.wc, p.truth, p.window
-    N = t.size
-    eng = make_engine(engine, len(specs), float(t[1] - t[0]), specs[0].scenario)
+    eng = make_engine(engine, len(specs), float(p.t[1] - p.t[0]), specs[0].scenario)
     try:
-        e, u, y = loop(eng, SimulatedPilot(truth), f, Kc, wc, monitor, progress)
+        e, u, y = loop(eng, SimulatedPilot(p.truth), p.f, p.Kc, p.wc, monitor, progress)
     finally:
         eng.close()
     return loop_result(specs, p, e, u, y, engine)

@@ -27,6 +27,18 @@ def exit_guard(name: str, seconds: float = 5.0) -> None:
     t.start()
 
 
+def undeclare(*entities) -> None:
+    """Undeclare zenoh subscribers, publishers, tokens... ignoring those already gone (the
+    session may be closed)."""
+    for e in entities:
+        if e is None:
+            continue
+        try:
+            e.undeclare()
+        except Exception:
+            pass
+
+
 class Outlet:
     """A publisher on one key for one schema; numbers its messages ``seq = 0, 1, ...``."""
 
@@ -47,10 +59,7 @@ class Outlet:
         return msg
 
     def close(self) -> None:
-        try:
-            self._pub.undeclare()
-        except Exception:  # the session may already be closed
-            pass
+        undeclare(self._pub)
 
 
 class Node:
@@ -122,8 +131,4 @@ class Node:
     def close(self) -> None:
         for o in self._outlets:
             o.close()
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception:
-                pass
+        undeclare(self._token)

@@ -28,15 +28,17 @@ flood              samples wait in a bounded FIFO (``max_queue``); when it is fu
 
 from __future__ import annotations
 
+import json
 import queue
 import threading
 import time
 from collections import deque
 
 from ..bus import keys
-from ..bus.schema import REASONS, MessageError, decode
+from ..bus.schema import REASONS, MessageError, decode, encode, encoding_for
 from ..ident.d2c import Status
 from ..monitor import Monitor, detector_view
+from .base import Outlet, undeclare
 
 HEALTHY = (Status.OK, Status.IDLE)
 
@@ -235,8 +237,6 @@ def _clean(d: dict) -> dict:
 
 def _loose(payload: bytes) -> dict | None:
     """The envelope of a sample whose numbers are not finite (None if even that is broken)."""
-    import json
-
     try:
         msg = json.loads(payload)
     except ValueError:
@@ -263,8 +263,7 @@ class MonitorNode:
         self.timeout, self.max_stations, self.max_queue = timeout, max_stations, max_queue
         self.estimate_every = estimate_every
         self.stations: dict[str, StationMonitor] = {}
-        self.pubs: dict[tuple[str, str], object] = {}
-        self.seqs: dict[tuple[str, str], int] = {}
+        self.pubs: dict[tuple[str, str], Outlet] = {}  # (station, topic) -> its publisher
         self.unroutable = 0
         self.over_limit = 0
         self.stop = threading.Event()
@@ -287,7 +286,6 @@ class MonitorNode:
         self._zenoh = zenoh
         self._token = session.liveliness().declare_token(
             keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor"))
-        self._tokens = {}
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -308,8 +306,6 @@ class MonitorNode:
                          time.monotonic()))
 
     def _on_query(self, query) -> None:
-        from ..bus.schema import encode
-
         with self._lock:
             for name, st in list(self.stations.items()):
                 k = keys.status_key(name)
@@ -320,7 +316,7 @@ class MonitorNode:
                     body["run"] = st.run or ""
                     self.queries += 1
                     query.reply(k, encode(body),
-                                encoding=self._zenoh.Encoding("application/json;hoid.status/1"))
+                                encoding=self._zenoh.Encoding(encoding_for("hoid.status")))
 
     # -------------------------------------------------------------- worker
     def station(self, name: str) -> StationMonitor | None:
@@ -339,21 +335,14 @@ class MonitorNode:
                 "station_limit": self.over_limit, "processed": self.processed}
 
     def _publish(self, station: str, items) -> None:
-        from ..bus.schema import encode, encoding_for, make
-
+        st = self.stations.get(station)
         for topic, fields in items:
-            schema = f"hoid.{topic}"
-            k = (station, topic)
-            pub = self.pubs.get(k)
-            if pub is None:
-                pub = self.session.declare_publisher(
-                    keys.key(station, topic), encoding=self._zenoh.Encoding(encoding_for(schema)),
-                    congestion_control=self._zenoh.CongestionControl.BLOCK)
-                self.pubs[k] = pub
-                self.seqs[k] = 0
-            st = self.stations.get(station)
-            pub.put(encode(make(schema, self.seqs[k], (st.run if st else "") or "", **fields)))
-            self.seqs[k] += 1
+            out = self.pubs.get((station, topic))
+            if out is None:
+                out = self.pubs[(station, topic)] = Outlet(self.session, keys.key(station, topic),
+                                                           f"hoid.{topic}")
+            out.run = (st.run if st else "") or ""
+            out.put(**fields)
 
     def handle(self, topic: str, key_expr: str, payload: bytes, now: float) -> None:
         try:
@@ -410,18 +399,6 @@ class MonitorNode:
                 time.sleep(0.0005)
 
     def close(self) -> None:
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:
-                pass
-        for p in self.pubs.values():
-            try:
-                p.undeclare()
-            except Exception:
-                pass
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
-
+        for o in self.pubs.values():
+            o.close()
+        undeclare(*self._subs, self._token)

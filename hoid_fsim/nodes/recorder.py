@@ -23,6 +23,7 @@ import numpy as np
 
 from ..bus import keys
 from ..ident.d2c import Status
+from .base import undeclare
 
 TRUTH = (("Ke", "Ke_true"), ("Kedot", "Kedot_true"), ("wnm", "wnm_true"), ("zeta_nm", "zeta_true"),
          ("tau", "tau_true"))
@@ -88,15 +89,7 @@ class RecorderNode:
 
     def close(self) -> None:
         self.stop.set()
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:
-                pass
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
+        undeclare(*self._subs, self._token)
         with self._lock:
             self._f.flush()
             self._f.close()
