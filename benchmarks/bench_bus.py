@@ -141,7 +141,7 @@ def main():
         hub = Hub()
         args = ["monitor", "--connect", hub.endpoint, "--estimate-every", str(a.estimate_every)]
         if a.pin:  # every thread of the monitor on CPU 1 from its start
-            mon = subprocess.Popen(["taskset", "-c", "1", sys.executable, "-m", "hoid_fsim.cli", *args],
+            mon = subprocess.Popen(["taskset", "-c", "1", sys.executable, "-P", "-m", "hoid_fsim.cli", *args],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         else:
             mon = node(*args)

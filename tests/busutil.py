@@ -10,12 +10,12 @@ import sys
 import threading
 import time
 
-from hoid_fsim.nodes.stack import free_port, wait_port
+from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port
 
 
 def node(*args, log=None) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", *map(str, args)],
+    return subprocess.Popen([*NODE_CMD, *map(str, args)],
                             stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL, env=env, text=True)
 
 

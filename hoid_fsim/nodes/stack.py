@@ -14,6 +14,11 @@ import time
 from pathlib import Path
 
 
+# -P: the current folder is not put on sys.path, so that a source checkout in it does not
+# shadow the installed package (whose scenarios/ and bridge/ are mapped in at install time)
+NODE_CMD = (sys.executable, "-P", "-m", "hoid_fsim.cli")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -48,7 +53,7 @@ class Stack:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
 
     def _cmd(self, node: str, *args: str) -> list[str]:
-        cmd = [sys.executable, "-m", "hoid_fsim.cli", node, *args]
+        cmd = [*NODE_CMD, node, *args]
         if self.config_dir is not None and node != "hub":
             cmd += ["--config", str(self.config_dir / f"{node}.json5")]
         elif node != "hub":
@@ -57,7 +62,7 @@ class Stack:
 
     def spawn(self, name: str, node: str, *args: str) -> subprocess.Popen:
         if node == "hub":
-            cmd = [sys.executable, "-m", "hoid_fsim.cli", "hub", *args]
+            cmd = [*NODE_CMD, "hub", *args]
             cmd += (["--config", str(self.config_dir / "hub.json5")] if self.config_dir
                     else ["--listen", self.endpoint])
         else:
