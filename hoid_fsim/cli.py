@@ -186,9 +186,88 @@ def cmd_node(a) -> int:
             return commands.run_monitor(a)
         if a.cmd == "recorder":
             return commands.run_recorder(a)
+        if a.cmd == "display":
+            return commands.run_display(a)
     except (ScenarioError, BusError, ValueError) as exc:
         return _err(str(exc))
     raise AssertionError(a.cmd)
+
+
+def cmd_report(a) -> int:
+    from .detect.registry import parse_names
+    from .human.report import evaluate, find_recordings, load_run, write_report
+
+    try:
+        names = parse_names(a.detect) if a.detect else None
+        files = find_recordings(a.recordings)
+    except (ValueError, FileNotFoundError) as exc:
+        return _err(str(exc))
+    if names and any(n.startswith("TICA") for n in names):
+        return _err("TICA needs reference runs; report --detect takes the reference-free detectors")
+    if not files:
+        return _err("no bus.jsonl recordings found")
+    runs, failed = [], 0
+    for f in files:
+        try:
+            runs.append(load_run(f, names))
+        except (ValueError, OSError) as exc:
+            failed += 1
+            print(f"hoid-fsim: skipped {f}: {exc}", file=sys.stderr)
+    if not runs:
+        return _err("no readable recording")
+    ev = evaluate(runs)
+    out = Path(a.out or "out/report")
+    md = write_report(ev, out)
+    if a.json:
+        print(json.dumps({k: ev[k] for k in ("table3", "table4", "lags")}))
+    else:
+        t4 = ev["table4"]
+        for s in ev["sources"]:
+            c = t4[s]["all"]
+            print(f"{'button push' if s == 'push' else s:>14}: TP {c['TP']} FP {c['FP']} FN {c['FN']} "
+                  f"TN {c['TN']}  accuracy {c['acc']:.0f} %")
+        print(f"report: {md}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def cmd_session(a) -> int:
+    from .human.session import PAPER_PLAN, PlanError, load_plan
+    from .nodes.session import run_session
+
+    if a.example:
+        print(PAPER_PLAN, end="")
+        return 0
+    if not a.plan:
+        return _err("give a PLAN.toml (or 'paper'; --example prints one)")
+    try:
+        plan = load_plan(a.plan)
+    except PlanError as exc:
+        return _err(str(exc))
+    out = Path(a.out or "out/sessions")
+    runs = plan.runs()
+    print(f"session: participant {plan.participant}, {len(runs)} runs ({plan.pilot} pilot, "
+          f"{'realtime' if plan.is_realtime else 'lockstep'}), Latin-square row {plan.row}, "
+          f"recorded under {out / plan.participant}", file=sys.stderr)
+    try:
+        state = run_session(plan, out, no_pause=a.no_pause, display_args=a.display_args or (),
+                            log=lambda m: print(m, file=sys.stderr, flush=True))
+    except KeyboardInterrupt:
+        return 130
+    except RuntimeError as exc:
+        return _err(str(exc))
+    print(json.dumps({"participant": plan.participant, "complete": state["complete"],
+                      "runs": len(state["runs"]), "folder": str(out / plan.participant)}))
+    return 0 if state["complete"] else 1
+
+
+def cmd_station(a) -> int:
+    from .bus.session import BusError
+    from .station.server import run_station
+
+    try:
+        return run_station(a)
+    except (BusError, ValueError, FileNotFoundError) as exc:
+        return _err(str(exc))
 
 
 def cmd_bridge(a) -> int:
@@ -323,6 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="wait for each stick sample: deterministic (default)")
     mode.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock (100 Hz)")
     sm.add_argument("--speed", type=float, default=1.0, help="realtime: wall-clock speed factor")
+    sm.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                    help="realtime: run the loop with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE)")
+    sm.add_argument("--periods", metavar="FILE", help="realtime: write every tick period [ms] to FILE")
     sm.add_argument("--retry", type=float, default=0.25, help="lockstep: re-send a display after this many s")
     sm.add_argument("--wait-for", default="pilot", help="nodes to wait for before starting (default pilot)")
     sm.add_argument("--wait-timeout", type=float, default=None, help="give up waiting after this many s")
@@ -333,7 +415,31 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(pl)
     pl.add_argument("--subject", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--push-after", type=float, metavar="S",
+                    help="press the button S seconds after the scenario's CE change (time-varying runs)")
+    pl.add_argument("--push-at", type=float, action="append", metavar="T",
+                    help="press the button at run time T [s] (repeatable; e.g. a false alarm)")
     pl.set_defaults(func=cmd_node)
+
+    dp = sub.add_parser("display", help="node: the compensatory display and the stick, for a human pilot")
+    _bus_args(dp)
+    dp.add_argument("--snapshot", metavar="FILE.png", help="render one frame offscreen and exit")
+    dp.add_argument("--e", type=float, default=0.0, help="--snapshot: the error to show [deg]")
+    dp.add_argument("--text", help="--snapshot: a message line, as between runs")
+    dp.add_argument("--calibrate", action="store_true",
+                    help="calibrate the stick axis (centre, range, sign) and save it to --calibration")
+    dp.add_argument("--calibration", metavar="FILE", help=f"stick calibration (default {'~/.config/hoid-fsim/stick.json'})")
+    dp.add_argument("--axis", type=int, default=1, help="joystick axis for pitch (default 1)")
+    dp.add_argument("--button", type=int, default=0, help="joystick button for the detection push (default 0)")
+    dp.add_argument("--joystick", type=int, default=0, help="joystick index (default 0; none attached: mouse / keyboard)")
+    dp.add_argument("--gain", type=float, default=0.4, help="stick output at full deflection (default 0.4)")
+    dp.add_argument("--dead-band", type=float, default=0.02, help="--calibrate: dead band, fraction of the half range")
+    dp.add_argument("--rate", type=float, default=100.0, help="stick samples per second (default 100)")
+    dp.add_argument("--fps", type=float, default=60.0, help="display frames per second (default 60)")
+    dp.add_argument("--size", default="800x600", help="window size WIDTHxHEIGHT (default 800x600)")
+    dp.add_argument("--px-per-deg", type=float, default=40.0, help="display scale (default 40 px/deg)")
+    dp.add_argument("--max-deg", type=float, default=7.0, help="scale range, +- deg (default 7)")
+    dp.set_defaults(func=cmd_node)
 
     mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
     _bus_args(mo, station=False)
@@ -372,6 +478,37 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tlog", metavar="FILE", help="bridge: write a tlog of everything sent")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_stack)
+
+    se = sub.add_parser("session", help="run a participant through a plan of runs (training, Latin-square blocks)")
+    se.add_argument("plan", nargs="?", metavar="PLAN.toml", help="the plan ('paper': the seed paper's)")
+    se.add_argument("--out", metavar="DIR", help="sessions folder (default out/sessions)")
+    se.add_argument("--no-pause", action="store_true", help="do not pause between runs")
+    se.add_argument("--example", action="store_true", help="print an example plan and exit")
+    se.add_argument("--display-args", nargs=argparse.REMAINDER,
+                    help="the rest of the line goes to the display node (e.g. --calibration FILE)")
+    se.set_defaults(func=cmd_session)
+
+    rp = sub.add_parser("report", help="button pushes and detectors on recorded runs (Tables 3-4, lags)")
+    rp.add_argument("recordings", nargs="+", metavar="RECORDING",
+                    help="recorder files (bus.jsonl) or folders searched for them")
+    rp.add_argument("--out", metavar="DIR", help="report folder (default out/report)")
+    rp.add_argument("--detect", metavar="NAMES",
+                    help="run these detectors again on the recorded e, u (default: the monitor's alerts)")
+    rp.add_argument("--json", action="store_true", help="print Tables 3-4 and the lags as one JSON object")
+    rp.set_defaults(func=cmd_report)
+
+    sn = sub.add_parser("station", help="the experimenter's live monitoring station, in the browser")
+    _bus_args(sn, station=False)
+    sn.add_argument("--listen", default="127.0.0.1:8765", metavar="HOST:PORT",
+                    help="web address (default 127.0.0.1:8765; another host requires a token)")
+    sn.add_argument("--token", help="access token (generated when bound beyond loopback)")
+    sn.add_argument("--stations", default="*", help="station pattern (default *: all)")
+    sn.add_argument("--replay", metavar="RECORDING", help="play a recorder file (bus.jsonl or its folder) instead of the bus")
+    sn.add_argument("--speed", type=float, default=1.0, help="--replay: speed factor (1-10 typical)")
+    sn.add_argument("--loop", action="store_true", help="--replay: start again at the end")
+    sn.add_argument("--fps", type=float, default=25.0, help="frames pushed to browsers per second (default 25)")
+    sn.add_argument("--history", type=float, default=60.0, help="seconds kept per station (default 60)")
+    sn.set_defaults(func=cmd_station)
 
     br = sub.add_parser("bridge", help="node: alerts and estimates to ground stations over MAVLink 2")
     _bus_args(br)

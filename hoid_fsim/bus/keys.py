@@ -3,7 +3,7 @@
 ==============================  =========  ==============================================
 key                             producer   payload schema
 ==============================  =========  ==============================================
-``hoid/S/stick``                pilot      ``hoid.stick``: u, button [, ref, truth]
+``hoid/S/stick``                pilot      ``hoid.stick``: u, button [, ref, truth, source, presses]
 ``hoid/S/display``              sim        ``hoid.display``: i, t, e
 ``hoid/S/loop``                 sim        ``hoid.loop``: t, e, u, ft, y, Kc, wc, button
 ``hoid/S/estimate``             monitor    ``hoid.estimate``: sample, t, status, Ke, ...

@@ -28,7 +28,7 @@ REASONS = ("malformed", "schema", "version", "field", "nonfinite")
 # "int" non-negative int, "bool", "str", "obj" (dict), "any"
 SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
     "hoid.stick": {"u": ("num", True), "button": ("bool", False), "ref": ("int", False),
-                   "truth": ("obj", False)},
+                   "truth": ("obj", False), "source": ("str", False), "presses": ("int", False)},
     "hoid.display": {"i": ("int", True), "t": ("num", True), "e": ("num", True)},
     "hoid.loop": {"t": ("num", True), "e": ("num", True), "u": ("num", True), "ft": ("num?", False),
                   "y": ("num?", False), "Kc": ("num?", False), "wc": ("num?", False),

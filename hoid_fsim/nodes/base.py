@@ -132,3 +132,14 @@ class Node:
         for o in self._outlets:
             o.close()
         undeclare(self._token)
+
+
+def sleep_until(deadline: float) -> float:
+    """Sleep to within ~0.3 ms of ``deadline`` (perf_counter), then spin; returns the time."""
+    while True:
+        now = time.perf_counter()
+        left = deadline - now
+        if left <= 0:
+            return now
+        if left > 0.0015:
+            time.sleep(left - 0.001)

@@ -46,10 +46,23 @@ def run_hub(a) -> int:
     return 0
 
 
+def _realtime_priority(prio: int) -> None:
+    """SCHED_FIFO for the sim's process (needs root or CAP_SYS_NICE; says so if refused)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        _log("sim", f"SCHED_FIFO priority {prio}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        _log("sim", f"could not get SCHED_FIFO priority {prio} ({exc}); running with normal priority")
+
+
 def run_sim(a, scenario) -> int:
     from .sim import SimNode
 
     s = _session(a)
+    if a.realtime and a.rt_priority:
+        _realtime_priority(a.rt_priority)
     node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime,
                    retry=a.retry, speed=a.speed)
     node.install_signal_handlers()
@@ -69,6 +82,8 @@ def run_sim(a, scenario) -> int:
             p = np.asarray(st.periods) * 1e3
             out["period_ms"] = {"p50": float(np.percentile(p, 50)), "p99": float(np.percentile(p, 99)),
                                 "max": float(p.max()), "late": st.late}
+            if a.periods:
+                np.savetxt(a.periods, p, fmt="%.4f", header="tick period [ms]")
         print(json.dumps(out), flush=True)
         del cols
     except TimeoutError as exc:
@@ -85,7 +100,10 @@ def run_pilot(a, scenario) -> int:
     from .pilot import SimulatedPilotNode
 
     s = _session(a)
-    node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed)
+    pushes = list(a.push_at or [])
+    if a.push_after is not None and scenario.time_varying:
+        pushes.append(scenario.M_abs + a.push_after)
+    node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes)
     node.install_signal_handlers()
     _log("pilot", f"simulated subject {a.subject} (seed {a.seed}) on station {a.station}, ready")
     try:
@@ -97,6 +115,52 @@ def run_pilot(a, scenario) -> int:
         node.close()
         s.close()
     return 0
+
+
+DEFAULT_CALIBRATION = Path.home() / ".config" / "hoid-fsim" / "stick.json"
+
+
+def run_display(a) -> int:
+    from ..human.render import Geometry, snapshot
+    from ..human.stick import Calibration, Calibrator
+
+    try:
+        w, h = (int(x) for x in a.size.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size must be WIDTHxHEIGHT, got {a.size!r}") from None
+    geom = Geometry(w, h, a.px_per_deg, a.max_deg)
+    if a.snapshot:
+        lines = [a.text] if a.text else None
+        snapshot(a.snapshot, a.e, geom, lines)
+        _log("display", f"snapshot e={a.e} deg -> {a.snapshot}")
+        return 0
+    from .display import DisplayNode
+
+    cal_path = Path(a.calibration) if a.calibration else DEFAULT_CALIBRATION
+    if a.calibrate:
+        cal, calibrator = Calibration(gain=a.gain, axis=a.axis), Calibrator(a.axis, a.dead_band, a.gain)
+    else:
+        cal = Calibration.load(cal_path) if cal_path.is_file() else Calibration(gain=a.gain, axis=a.axis)
+        calibrator = None
+    s = _session(a)
+    node = DisplayNode(s, a.station, cal, geom, rate=a.rate, fps=a.fps, button=a.button,
+                       joystick=a.joystick, calibrate=calibrator)
+    _stop_on_signals(node.stop)
+    _log("display", f"station {a.station}: stick from {node.source}"
+         + (f" ({node.joystick.get_name()})" if node.joystick is not None else "")
+         + ("; calibrating" if calibrator else f"; calibration {cal_path if cal_path.is_file() else 'default'}"))
+    try:
+        node.serve()
+    finally:
+        exit_guard("display")
+        if calibrator is not None and calibrator.result is not None:
+            calibrator.result.save(cal_path)
+            _log("display", f"calibration saved to {cal_path}: {calibrator.result}")
+        _log("display", json.dumps({"frames": node.frames, "sticks": node.sent,
+                                    "presses": node.stick.presses, "rejected": node.rejected}))
+        node.close()
+        s.close()
+    return 0 if calibrator is None or calibrator.result is not None else 1
 
 
 def make_monitor_factory(names, nk, lam, dt):

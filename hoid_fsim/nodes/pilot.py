@@ -1,7 +1,8 @@
 """The pilot node: the simulated pilot behind the same stick interface a human device uses.
 
 It answers each ``hoid/S/display`` sample ``i`` with one ``hoid/S/stick`` message
-``{u, button, ref: i, truth}`` (``truth``: the simulated pilot's true parameters at that
+``{u, button, ref: i, truth}`` (``button``: pressed for 0.3 s from each of ``pushes``, run times
+in seconds, so that push evaluation can be tested with known pushes) (``truth``: the simulated pilot's true parameters at that
 sample, so a recording carries its own ground truth; a human's stick has none). A display sent
 again for the same ``i`` (the sim re-asks after a loss) gets the same answer again; a new
 ``run`` restarts the pilot.
@@ -25,8 +26,12 @@ from .base import Node
 class SimulatedPilotNode(Node):
     name = "pilot"
 
-    def __init__(self, session, station: str, scenario: Scenario, subject: int = 1, seed: int = 0):
+    PUSH_S = 0.3  # a simulated push holds the button this long
+
+    def __init__(self, session, station: str, scenario: Scenario, subject: int = 1, seed: int = 0,
+                 pushes=()):
         super().__init__(session, station)
+        self.pushes = sorted(float(p) for p in pushes)  # run time [s] of each button push
         sub = pick_subject(subject, seed)
         self.prep = prepare([RunSpec(scenario, sub, seed=seed, rep=0)])  # truth + remnant gain
         self.N = self.prep.t.size
@@ -69,7 +74,9 @@ class SimulatedPilotNode(Node):
                 return
             u = float(self.pilot.act(i, np.array([msg["e"]]))[0])
             self.stick.run = run
-            self.last = dict(u=u, button=False, ref=i, truth=self.truth_at(i))
+            t = float(self.prep.t[i])
+            button = any(p <= t + 1e-9 < p + self.PUSH_S for p in self.pushes)
+            self.last = dict(u=u, button=button, ref=i, truth=self.truth_at(i))
             self.stick.put(**self.last)
             self.next_i += 1
             self.answered += 1

@@ -16,7 +16,9 @@ Scenario events with their ground truth go to ``hoid/S/event``.
 
 from __future__ import annotations
 
+import gc
 import queue
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -27,7 +29,7 @@ from ..bus import keys
 from ..bus.schema import MessageError, decode
 from ..experiment.closedloop import RunSpec, task_signals
 from ..task.scenario import Scenario
-from .base import Node
+from .base import Node, sleep_until
 
 
 @dataclass
@@ -55,12 +57,21 @@ class SimNode(Node):
         self.stats = SimStats()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._latest = (0.0, False, None)  # realtime: (u, button, truth) held between sticks
+        self._latch = threading.Lock()
+        self._pressed = False  # realtime: a press seen since the last tick
         self.display = self.outlet("display", "hoid.display")
         self.loop_out = self.outlet("loop", "hoid.loop")
         self.event = self.outlet("event", "hoid.event")
         for o in (self.display, self.loop_out, self.event):
             o.run = self.run_id
-        self._sub = session.declare_subscriber(keys.key(station, "stick"), self._on_stick)
+        if realtime:  # a channel drained by the loop itself: no callback thread competing for
+            # the GIL with the loop's timing (a callback at 100 Hz cost up to 5 ms of jitter)
+            import zenoh
+
+            self._sub = session.declare_subscriber(keys.key(station, "stick"),
+                                                   zenoh.handlers.FifoChannel(4096))
+        else:
+            self._sub = session.declare_subscriber(keys.key(station, "stick"), self._on_stick)
 
     # ------------------------------------------------------------------ input
     def _on_stick(self, sample) -> None:
@@ -70,8 +81,11 @@ class SimNode(Node):
             self.stats.rejected[exc.reason] = self.stats.rejected.get(exc.reason, 0) + 1
             return
         self.stats.sticks += 1
-        if self.realtime:
-            self._latest = (float(msg["u"]), bool(msg.get("button", False)), msg.get("truth"))
+        if self.realtime:  # the latest stick; a press shorter than a tick is kept until one sees it
+            b = bool(msg.get("button", False))
+            with self._latch:
+                self._latest = (float(msg["u"]), b, msg.get("truth"))
+                self._pressed = self._pressed or b
         else:
             self._q.put(msg)
 
@@ -126,6 +140,10 @@ class SimNode(Node):
                        i_window=sc.i_window, n_window=sc.n_window, condition=sc.condition,
                        M=sc.M_abs, mode="realtime" if self.realtime else "lockstep")
         u_arr = np.zeros(1)
+        if self.realtime:  # no garbage-collector pause inside the loop (it makes few cycles)
+            gc.collect()
+            gc.freeze()
+            gc.disable()
         t_wall0 = time.perf_counter()
         last_tick = None
         n_done = 0
@@ -138,7 +156,7 @@ class SimNode(Node):
                 e = float(f[i] - y)
                 if self.realtime:
                     deadline = t_wall0 + i * dt / self.speed
-                    now = _sleep_until(deadline)
+                    now = sleep_until(deadline)
                     if last_tick is not None:
                         self.stats.periods.append(now - last_tick)
                     if now - deadline > dt / self.speed:
@@ -149,8 +167,12 @@ class SimNode(Node):
                 if i in events:
                     self.event.put(**events[i])
                 if self.realtime:
-                    _sleep_until(t_wall0 + (i + 0.9) * dt / self.speed)
-                    u, button, truth = self._latest
+                    sleep_until(t_wall0 + (i + 0.9) * dt / self.speed)
+                    while (sample := self._sub.try_recv()) is not None:
+                        self._on_stick(sample)
+                    with self._latch:
+                        u, held, truth = self._latest
+                        button, self._pressed = held or self._pressed, False
                 else:
                     msg = self._await_stick(i, lambda: self.display.put(i=i, t=ti, e=e))
                     if msg is None:
@@ -169,18 +191,9 @@ class SimNode(Node):
                 eng.step(u_arr, Kc[i:i + 1], wc[i:i + 1])
                 n_done = i + 1
         finally:
+            gc.enable()
             eng.close()
             self.stats.samples = n_done
             self.event.put(kind="end", t=n_done * dt, reason=self.stats.reason, samples=n_done)
         return {k: v[:n_done] for k, v in cols.items()}
 
-
-def _sleep_until(deadline: float) -> float:
-    """Sleep to within ~0.3 ms of ``deadline`` (perf_counter), then spin; returns the time."""
-    while True:
-        now = time.perf_counter()
-        left = deadline - now
-        if left <= 0:
-            return now
-        if left > 0.0015:
-            time.sleep(left - 0.001)

@@ -108,7 +108,7 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
 
 def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, realtime=False,
               station="s1", endpoint=None, detect="CUSUM,MA-Kedot", nk="28", lam=0.99609,
-              bridge_args=None, config_dir=None, log=print) -> dict:
+              bridge_args=None, config_dir=None, pilot_args=(), log=print) -> dict:
     """Run one scenario over the bus; returns the summary (also written to ``out``)."""
     from .commands import export
 
@@ -134,7 +134,8 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
         common = ["--station", station]
         st.spawn("monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam))
         st.spawn("recorder", "recorder", *common, "--out", str(out))
-        st.spawn("pilot", "pilot", scenario_arg, *common, "--seed", str(seed), "--subject", str(subject))
+        st.spawn("pilot", "pilot", scenario_arg, *common, "--seed", str(seed), "--subject", str(subject),
+                 *pilot_args)
         wait = ["pilot", "monitor", "recorder"]
         if bridge_args is not None:
             st.spawn("bridge", "bridge", *common, *bridge_args)

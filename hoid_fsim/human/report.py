@@ -1,0 +1,238 @@
+"""Subjective (button push) and objective (detector) detection on recorded runs, evaluated as
+in the seed paper (Sec. III.E, Tables 3-4, Figs. 9 and 13). No bus, no window: input is the
+recorder's ``bus.jsonl`` (one run per file; a folder is searched for them).
+
+Times in the tables are seconds from the start of the measurement window (t_m = t - run_in),
+as in the paper; ``M`` is the CE change in the same time base (40.96 s in the paper's runs).
+
+- Pushes (t_push: the first sample of each press, from the loop's ``button`` column). The first
+  push of a run is its answer: on a time-varying run TP if ``t_push > M``, FP if earlier, FN
+  if none; on a time-invariant run FP if any, TN if none (the paper sets no upper limit).
+- Detectors: the t_d of each ``adaptation`` alert the monitor published during the run, or of
+  detectors run again on the recorded e and u (``detect=``); TP only for ``M < t_d < 60 s``
+  (:mod:`hoid_fsim.detect.metrics`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..detect.metrics import T_MAX, classify, counts
+
+PAPER_PUSH = {"accuracy_tv": 88.0, "lag_median_TV12F": 5.2, "lag_median_TV12S": 11.4}
+
+
+@dataclass
+class RecordedRun:
+    path: str
+    run: str
+    station: str | None
+    scenario: str
+    condition: str
+    time_varying: bool
+    t0_window: float  # run time of the measurement window's start [s]
+    M: float | None  # CE change, window time [s]
+    pushes: list[float]  # window time of each press [s]
+    rms_e: float | None  # over the measurement window [deg]
+    samples: int
+    detections: dict[str, float | None] = field(default_factory=dict)  # window time
+    alarms: dict[str, float | None] = field(default_factory=dict)
+
+    @property
+    def t_push(self) -> float | None:
+        return self.pushes[0] if self.pushes else None
+
+
+def push_times(t: np.ndarray, button: np.ndarray) -> list[float]:
+    """Times of the rising edges of the button column (a press held over many samples is one
+    push; a missing sample (NaN) neither starts nor ends a press)."""
+    b = np.asarray(button, dtype=float)
+    out, prev = [], False
+    for ti, bi in zip(np.asarray(t, dtype=float), b):
+        if not math.isfinite(bi):
+            continue
+        now = bi > 0.5
+        if now and not prev:
+            out.append(float(ti))
+        prev = now
+    return out
+
+
+def find_recordings(paths) -> list[Path]:
+    """``bus.jsonl`` files: given directly, or searched for under each folder (sorted)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found += sorted(p.rglob("bus.jsonl"))
+        elif p.is_file():
+            found.append(p)
+        else:
+            raise FileNotFoundError(f"no recording at {p}")
+    return found
+
+
+def load_run(path: str | Path, detect: list[str] | None = None, nk: int = 28,
+             lam: float = 0.99609) -> RecordedRun:
+    """One recorded run (the last run of the file)."""
+    from ..nodes.recorder import columns_from_log, read_log, summary_from_log
+
+    path = Path(path)
+    entries, _ = read_log(path)
+    cols = columns_from_log(entries)
+    summ = summary_from_log(entries)
+    start = next((e for e in summ["events"] if e.get("kind") == "start"), None)
+    if start is None:
+        raise ValueError(f"{path}: no start event (was the recorder started after the sim?)")
+    dt = float(start["dt"])
+    t0w = int(start.get("i_window") or 0) * dt
+    M_abs = start.get("M")
+    t = cols["t"]
+    pushes = [p - t0w for p in push_times(t, cols["button"])]
+    n_win = start.get("n_window")
+    i0 = int(start.get("i_window") or 0)
+    e = cols["e"][i0:i0 + int(n_win)] if n_win else cols["e"]
+    e = e[np.isfinite(e)]
+    rms = float(np.sqrt(np.mean(e ** 2))) if e.size else None
+    if detect:
+        from ..detect.registry import detect_on_traces
+        from ..ident.replay import identify_arrays
+
+        ok = np.isfinite(cols["e"]) & np.isfinite(cols["u"])
+        if not np.all(ok):  # a recording with holes: the estimator needs a contiguous stream
+            raise ValueError(f"{path}: {np.count_nonzero(~ok)} samples missing; cannot rerun detectors")
+        tr, _ = identify_arrays(t, cols["e"], cols["u"], nk=nk, lam=lam, dt=dt)
+        det, alarm = detect_on_traces(tr, detect, dt)
+    else:
+        det, alarm = summ["detections"], summ["alarms"]
+    shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
+    station = entries[0].get("station") if entries else None
+    return RecordedRun(
+        path=str(path), run=summ["run"], station=station, scenario=str(start.get("scenario")),
+        condition=str(start.get("condition") or start.get("scenario")),
+        time_varying=M_abs is not None, t0_window=t0w,
+        M=None if M_abs is None else float(M_abs) - t0w, pushes=pushes, rms_e=rms,
+        samples=int(np.count_nonzero(np.isfinite(cols["e"]))),
+        detections={k: shift(v) for k, v in det.items()},
+        alarms={k: shift(v) for k, v in alarm.items()})
+
+
+def _label(t: float | None, run: RecordedRun, t_max: float) -> str:
+    tv = run.time_varying
+    M = run.M if tv else 0.0
+    return str(classify(np.nan if t is None else t, tv, M=M, t_max=t_max))
+
+
+def evaluate(runs: list[RecordedRun]) -> dict:
+    """Per run the labels of the first push and of each detector; Tables 3-4 analogues (per
+    condition and overall) and TP lags per time-varying condition."""
+    detectors = sorted({k for r in runs for k in r.detections})
+    sources = ["push", *detectors]
+    per_run = []
+    for r in runs:
+        row = {"path": r.path, "scenario": r.scenario, "condition": r.condition,
+               "time_varying": r.time_varying, "M": r.M, "rms_e": r.rms_e,
+               "t_push": r.t_push, "pushes": r.pushes,
+               "labels": {"push": _label(r.t_push, r, math.inf)},
+               "t": {"push": r.t_push}}
+        for d in detectors:
+            row["labels"][d] = _label(r.detections.get(d), r, T_MAX)
+            row["t"][d] = r.detections.get(d)
+        per_run.append(row)
+    conditions = sorted({r.condition for r in runs})
+    scenarios = sorted({r.scenario for r in runs})
+    table3 = {s: {c: counts([p["labels"][s] for p in per_run if p["scenario"] == c])
+                  for c in scenarios} for s in sources}
+    table4 = {}
+    for s in sources:
+        tv = [p["labels"][s] for p in per_run if p["time_varying"]]
+        ti = [p["labels"][s] for p in per_run if not p["time_varying"]]
+        table4[s] = {"all": counts([p["labels"][s] for p in per_run]), "TV": counts(tv), "TI": counts(ti)}
+    lags = {s: {} for s in sources}
+    for s in sources:
+        for c in conditions:
+            v = [p["t"][s] - p["M"] for p in per_run
+                 if p["condition"] == c and p["time_varying"] and p["labels"][s] == "TP"]
+            if v:
+                lags[s][c] = {"n": len(v), "median": float(np.median(v)), "lags": v}
+    return {"runs": per_run, "sources": sources, "conditions": conditions, "scenarios": scenarios,
+            "table3": table3,
+            "table4": table4, "lags": lags}
+
+
+def _fig_lags(ev: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tv = [c for c in ev["conditions"] if any(c in ev["lags"][s] for s in ev["sources"])]
+    if not tv:
+        return
+    fig, axs = plt.subplots(1, len(tv), figsize=(5.5 * len(tv), 0.8 + 0.7 * len(ev["sources"])),
+                            constrained_layout=True, squeeze=False)
+    for ax, c in zip(axs[0], tv):
+        data, names = [], []
+        for s in ev["sources"]:
+            v = ev["lags"][s].get(c, {}).get("lags", [])
+            data.append(v if v else [np.nan])
+            names.append(f"{'button push' if s == 'push' else s}\n(n={len(v)})")
+        ax.boxplot(data, vert=False, tick_labels=names)
+        for k, v in enumerate(data):
+            ax.plot(v, np.full(len(v), k + 1), "k.", alpha=0.5)
+        med = ev["lags"]["push"].get(c, {}).get("median")
+        if med is not None:
+            ax.axvline(med, color="0.5", lw=4, alpha=0.5, label="button push median")
+            ax.legend(fontsize=8)
+        ax.set_title(f"{c}: detection lag of true positives")
+        ax.set_xlabel("t - M [s]")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _md_counts(name: str, c: dict) -> str:
+    acc = "-" if not c["sum"] else f"{c['acc']:.0f} %"
+    return f"| {name} | {c['TP']} | {c['FP']} | {c['FN']} | {c['TN']} | {c['sum']} | {acc} |"
+
+
+def write_report(ev: dict, out: Path) -> Path:
+    """``report.md``, ``report.json`` and ``lags.png`` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    _fig_lags(ev, out / "lags.png")
+    L = ["# Detection report: button pushes and detectors on recorded runs", "",
+         f"{len(ev['runs'])} runs. Times are seconds from the start of the measurement window; "
+         "a push is a TP when it comes after the change M (the first push of a run counts); a "
+         f"detector's t_d when M < t_d < {T_MAX:.0f} s.", "",
+         "## Table 3 analogue: button pushes per scenario", "",
+         "| scenario | TP | FP | FN | TN | runs | accuracy |", "|---|---|---|---|---|---|---|"]
+    for c in ev["scenarios"]:
+        L.append(_md_counts(c, ev["table3"]["push"][c]))
+    L += ["", "## Table 4 analogue: summary (pushes and detectors)", "",
+          "| source | TP | FP | FN | TN | runs | accuracy |", "|---|---|---|---|---|---|---|"]
+    for s in ev["sources"]:
+        for part in ("TV", "TI", "all"):
+            c = ev["table4"][s][part]
+            if c["sum"]:
+                L.append(_md_counts(f"{'button push' if s == 'push' else s} ({part})", c))
+    L += ["", "The paper's pilots: 88 % accuracy in the time-varying runs, median push lag 5.2 s "
+          "(TV12F) and 11.4 s (TV12S).", "", "## Detection lags (true positives)", ""]
+    for s in ev["sources"]:
+        for c, v in ev["lags"][s].items():
+            L.append(f"- {'button push' if s == 'push' else s}, {c}: median {v['median']:.2f} s (n = {v['n']})")
+    if (out / "lags.png").exists():
+        L += ["", "![lags](lags.png)"]
+    L += ["", "## Runs", "", "| run | condition | M [s] | first push [s] | RMS(e) [deg] | "
+          + " | ".join(s for s in ev["sources"] if s != "push") + " |",
+          "|---|---|---|---|---|" + "---|" * (len(ev["sources"]) - 1)]
+    f = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    for p in ev["runs"]:
+        cells = [f"{f(p['t'][s])} {p['labels'][s]}" for s in ev["sources"] if s != "push"]
+        L.append(f"| {Path(p['path']).parent.name} | {p['condition']} | {f(p['M'])} | "
+                 f"{f(p['t_push'])} {p['labels']['push']} | {f(p['rms_e'])} | " + " | ".join(cells) + " |")
+    (out / "report.md").write_text("\n".join(L) + "\n")
+    (out / "report.json").write_text(json.dumps(ev, indent=2) + "\n")
+    return out / "report.md"

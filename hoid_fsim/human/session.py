@@ -1,0 +1,169 @@
+"""An experimenter's session plan: training runs, then measurement blocks whose conditions are
+presented in a balanced Latin-square order (seed paper, Sec. III.D). No processes here: the plan
+and the order; :mod:`hoid_fsim.nodes.session` runs it.
+
+A plan is a TOML file::
+
+    participant = "P01"          # folder name under `out`
+    latin_row = 0                # row of the Latin square for block 1 (default: from participant)
+    pilot = "human"              # "human" (the display node) or "simulated" (a dry run)
+    subject = 1                  # simulated: which simulated subject, and its seed
+    seed = 0
+    realtime = true              # default: true for a human, false (lockstep) for a simulated pilot
+    rt_priority = 50             # realtime: SCHED_FIFO priority of the sim's loop (0: none)
+    engine = "jsbsim"
+    detect = "CUSUM,MA-Kedot"
+    pause = "enter"              # between runs: "enter" (wait for the experimenter) or seconds
+    training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
+    blocks = 3
+    conditions = ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15",
+                  "tv12f-t5", "tv12f-t10", "tv12f-t15"]
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PAPER_PLAN = '''# The seed paper's session (Sec. III.D): training with each time-invariant condition and the two
+# time-varying conditions (5 s run-in), then three blocks of the eight conditions, each block in
+# the order of one row of a balanced Latin square.
+participant = "P01"
+pilot = "human"
+engine = "jsbsim"
+detect = "CUSUM,MA-Kedot"
+pause = "enter"
+training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
+blocks = 3
+conditions = ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15", "tv12f-t5", "tv12f-t10", "tv12f-t15"]
+'''
+
+
+class PlanError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    index: int  # 1-based position in the session
+    part: str  # "training" or "block N"
+    scenario: str
+
+    @property
+    def folder(self) -> str:
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(self.scenario).stem)
+        return f"{self.index:02d}-{'train' if self.part == 'training' else self.part.replace(' ', '')}-{name}"
+
+
+@dataclass
+class Plan:
+    participant: str
+    conditions: list[str]
+    training: list[str] = field(default_factory=list)
+    blocks: int = 3
+    latin_row: int | None = None
+    pilot: str = "human"
+    subject: int = 1
+    seed: int = 0
+    realtime: bool | None = None
+    rt_priority: int = 50
+    engine: str | None = None
+    detect: str = "CUSUM,MA-Kedot"
+    pause: str | float = "enter"
+    source: str = ""
+
+    @property
+    def row(self) -> int:
+        if self.latin_row is not None:
+            return self.latin_row
+        digits = re.findall(r"\d+", self.participant)
+        return max(int(digits[-1]) - 1, 0) if digits else 0
+
+    @property
+    def is_realtime(self) -> bool:
+        return self.realtime if self.realtime is not None else self.pilot == "human"
+
+    def runs(self) -> list[PlannedRun]:
+        out = [PlannedRun(k + 1, "training", s) for k, s in enumerate(self.training)]
+        n = len(self.conditions)
+        for b in range(self.blocks):
+            for j in balanced_latin_square(n)[(self.row + b) % n]:
+                out.append(PlannedRun(len(out) + 1, f"block {b + 1}", self.conditions[j]))
+        return out
+
+
+def balanced_latin_square(n: int) -> list[list[int]]:
+    """Williams' design: every condition once per row and column, and (for even n) each
+    condition immediately follows each other exactly once over the rows. For odd n the rows
+    and their mirror images together are balanced; the first n rows are returned."""
+    if n < 1:
+        raise PlanError("a Latin square needs at least one condition")
+    base, lo, hi = [0], 1, n - 1
+    while len(base) < n:
+        base.append(lo)
+        lo += 1
+        if len(base) < n:
+            base.append(hi)
+            hi -= 1
+    return [[(b + r) % n for b in base] for r in range(n)]
+
+
+_KEYS = {"participant": str, "conditions": list, "training": list, "blocks": int,
+         "latin_row": int, "pilot": str, "subject": int, "seed": int, "realtime": bool,
+         "rt_priority": int,
+         "engine": str, "detect": str, "pause": (str, int, float)}
+
+
+def load_plan(path: str) -> Plan:
+    """Read and check a plan (``paper`` names the built-in plan of the seed paper)."""
+    if path == "paper":
+        text, src = PAPER_PLAN, "paper (built in)"
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise PlanError(f"no plan file at {p} (or use the built-in plan 'paper')")
+        text, src = p.read_text(), str(p)
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PlanError(f"{src}: not valid TOML: {exc}") from None
+    unknown = sorted(set(d) - set(_KEYS))
+    if unknown:
+        raise PlanError(f"{src}: unknown key(s) {', '.join(unknown)} (known: {', '.join(_KEYS)})")
+    for k, typ in _KEYS.items():
+        if k in d and (not isinstance(d[k], typ) or (typ is int and isinstance(d[k], bool))):
+            raise PlanError(f"{src}: {k} has the wrong type ({type(d[k]).__name__})")
+    for k in ("participant", "conditions"):
+        if k not in d:
+            raise PlanError(f"{src}: missing {k}")
+    if not re.match(r"^[A-Za-z0-9_.-]{1,64}$", d["participant"]):
+        raise PlanError(f"{src}: participant must be 1-64 characters of [A-Za-z0-9_.-]")
+    if d.get("pilot", "human") not in ("human", "simulated"):
+        raise PlanError(f"{src}: pilot must be 'human' or 'simulated'")
+    pause = d.get("pause", "enter")
+    if not (pause == "enter" or (isinstance(pause, (int, float)) and pause >= 0)):
+        raise PlanError(f"{src}: pause must be 'enter' or a number of seconds >= 0")
+    if d.get("blocks", 3) < 0 or not d["conditions"]:
+        raise PlanError(f"{src}: needs at least one condition and blocks >= 0")
+    from ..task.scenario import ScenarioError, load_scenario
+
+    base = Path(path).parent if path != "paper" else Path(".")
+    resolved = {}
+    for s in {*d["conditions"], *d.get("training", [])}:
+        if not isinstance(s, str):
+            raise PlanError(f"{src}: scenarios are names or paths, got {s!r}")
+        cand = base / s
+        name = str(cand) if cand.suffix == ".toml" and cand.is_file() else s
+        try:
+            load_scenario(name)
+        except (ScenarioError, FileNotFoundError, ValueError) as exc:
+            raise PlanError(f"{src}: scenario {s!r}: {exc}") from None
+        resolved[s] = name
+    return Plan(participant=d["participant"], conditions=[resolved[s] for s in d["conditions"]],
+                training=[resolved[s] for s in d.get("training", [])], blocks=d.get("blocks", 3),
+                latin_row=d.get("latin_row"), pilot=d.get("pilot", "human"),
+                subject=d.get("subject", 1), seed=d.get("seed", 0), realtime=d.get("realtime"), rt_priority=d.get("rt_priority", 50),
+                engine=d.get("engine"), detect=d.get("detect", "CUSUM,MA-Kedot"), pause=pause,
+                source=src)

@@ -1,0 +1,288 @@
+"""``hoid-fsim station``: the monitoring station as a web service (aiohttp).
+
+- ``GET /``: the page (static assets from the package: no CDN, no internet at run time);
+- ``GET /ws``: a WebSocket; on connect the server sends a ``snapshot`` (the last minute of
+  every station), then a ``frame`` ``fps`` times a second with what is new;
+- ``GET /api/state``: the current values as JSON (for scripts and health checks).
+
+Read-only: nothing a browser sends reaches the bus. Bound to 127.0.0.1 unless told otherwise;
+bound anywhere else it requires a token (``?token=...`` once, then a cookie, or an
+``Authorization: Bearer`` header).
+
+Sources: the bus (a zenoh client session; zenoh reconnects by itself when the hub restarts) or
+a recorder file played back at 1x-10x (``--replay``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import ipaddress
+import json
+import secrets
+import sys
+import threading
+import time
+from pathlib import Path
+
+from .state import Views
+
+STATIC = Path(__file__).parent / "static"
+TOPICS = ("loop", "estimate", "alert", "event")
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+# ---------------------------------------------------------------------- sources
+class BusSource:
+    """Every station's loop, estimate, alert and event keys and node tokens -> ``views``."""
+
+    def __init__(self, views: Views, session, stations: str = "*"):
+        import zenoh
+
+        from ..bus import keys
+
+        self.views, self._zenoh, self._keys = views, zenoh, keys
+        self._subs = [session.declare_subscriber(f"{keys.ROOT}/{stations}/{t}", self._on_sample)
+                      for t in TOPICS]
+        self._subs.append(session.liveliness().declare_subscriber(
+            f"{keys.ROOT}/{stations}/node/*", self._on_token, history=True))
+
+    def _on_sample(self, sample) -> None:
+        try:
+            station, topic = self._keys.split(str(sample.key_expr))
+        except ValueError:
+            return self.views.reject("key")
+        self.views.on_message(station, topic, sample.payload.to_bytes(), time.monotonic())
+
+    def _on_token(self, sample) -> None:
+        try:
+            station, rest = self._keys.split(str(sample.key_expr))
+        except ValueError:
+            return
+        self.views.on_token(station, rest.rsplit("/", 1)[-1],
+                            sample.kind == self._zenoh.SampleKind.PUT)
+
+    def close(self) -> None:
+        from ..nodes.base import undeclare
+
+        undeclare(*self._subs)
+
+
+class ReplaySource:
+    """A recorder file (``bus.jsonl``) played into ``views`` at ``speed`` x the run's clock."""
+
+    def __init__(self, views: Views, path: str | Path, speed: float = 1.0, loop: bool = False):
+        from ..nodes.recorder import read_log
+
+        if not 0.1 <= speed <= 100:
+            raise ValueError(f"replay speed must be in 0.1 .. 100, got {speed}")
+        self.views, self.speed, self.loop = views, float(speed), loop
+        p = Path(path)
+        if p.is_dir():
+            p = p / "bus.jsonl"
+        entries, self.skipped = read_log(p)
+        if not entries:
+            raise ValueError(f"{p}: empty recording")
+        self.station = entries[0].get("station")
+        self.entries = [e for e in entries[1:] if isinstance(e.get("rx"), (int, float))]
+        self.entries.sort(key=lambda e: e["rx"])
+        # play on the run's own clock: each loop sample at its t, anything else at the t of the
+        # last loop sample before it (a lockstep run was recorded faster than real time)
+        clock, t_prev, self.times = 0.0, None, []
+        for e in self.entries:
+            m = e.get("msg")
+            if isinstance(m, dict) and str(e.get("key", "")).endswith("/loop") and \
+                    isinstance(m.get("t"), (int, float)) and not isinstance(m.get("t"), bool):
+                if t_prev is not None and m["t"] < t_prev:  # a new run in the same file
+                    clock += 1.0
+                clock += max(0.0, m["t"] - (t_prev if t_prev is not None and m["t"] >= t_prev else m["t"]))
+                t_prev = m["t"]
+            self.times.append(clock)
+        self.played = 0
+        self.done = threading.Event()
+        self.stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        from ..bus import keys
+
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            for e, te in zip(self.entries, self.times):
+                wait = t0 + te / self.speed - time.monotonic()
+                if wait > 0 and self.stop.wait(wait):
+                    return
+                try:
+                    station, topic = keys.split(e["key"])
+                except (ValueError, KeyError):
+                    continue
+                if "live" in e:
+                    self.views.on_token(station, topic.rsplit("/", 1)[-1], e["live"] == "put")
+                elif "msg" in e and topic in TOPICS:
+                    self.views.on_message(station, topic, e["msg"], time.monotonic())
+                self.played += 1
+            self.done.set()
+            if not self.loop:
+                return
+
+    def close(self) -> None:
+        self.stop.set()
+
+
+# ---------------------------------------------------------------------- the web service
+class StationService:
+    def __init__(self, views: Views, host: str = "127.0.0.1", port: int = 8765,
+                 token: str | None = None, fps: float = 25.0, info: dict | None = None):
+        self.views, self.host, self.port, self.fps = views, host, int(port), float(fps)
+        self.token = token
+        self.info = info or {}
+        self.clients: set = set()
+        self.sent_frames = 0
+        self._runner = None
+
+    # -- auth
+    def _authorised(self, request) -> bool:
+        if self.token is None:
+            return True
+        got = request.query.get("token") or request.cookies.get("hoid_token") or ""
+        h = request.headers.get("Authorization", "")
+        if h.startswith("Bearer "):
+            got = got or h[7:]
+        return hmac.compare_digest(got.encode(), self.token.encode())
+
+    def app(self):
+        from aiohttp import web
+
+        @web.middleware
+        async def auth(request, handler):
+            if not self._authorised(request):
+                return web.Response(status=401, text="401: this station needs its token (?token=...)\n")
+            resp = await handler(request)
+            if self.token is not None and request.query.get("token"):
+                resp.set_cookie("hoid_token", self.token, httponly=True, samesite="Strict")
+            return resp
+
+        async def index(request):
+            return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+        async def state(request):
+            return web.json_response({"info": self.info, **self.views.summary(time.monotonic()),
+                                      "clients": len(self.clients)})
+
+        app = web.Application(middlewares=[auth])
+        app.router.add_get("/", index)
+        app.router.add_get("/ws", self._ws)
+        app.router.add_get("/api/state", state)
+        app.router.add_static("/static/", STATIC, show_index=False)
+        return app
+
+    async def _ws(self, request):
+        from aiohttp import WSMsgType, web
+
+        ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=1 << 16)
+        await ws.prepare(request)
+        await ws.send_str(json.dumps({"type": "snapshot", "info": self.info,
+                                      **self.views.snapshot(time.monotonic())}, allow_nan=False,
+                                     default=str))
+        self.clients.add(ws)
+        try:
+            async for msg in ws:  # read-only: what a browser sends is ignored
+                if msg.type == WSMsgType.ERROR:
+                    break
+        finally:
+            self.clients.discard(ws)
+        return ws
+
+    async def _broadcast(self) -> None:
+        period = 1.0 / self.fps
+        while True:
+            await asyncio.sleep(period)
+            if not self.clients:
+                self.views.frame(time.monotonic())  # drop what nobody will see
+                continue
+            data = json.dumps({"type": "frame", **self.views.frame(time.monotonic())},
+                              allow_nan=False, default=str)
+            for ws in list(self.clients):
+                try:
+                    await asyncio.wait_for(ws.send_str(data), timeout=1.0)
+                except Exception:  # a slow or gone browser: drop it, it reconnects
+                    self.clients.discard(ws)
+                    await ws.close()
+            self.sent_frames += 1
+
+    async def serve(self, stop: threading.Event) -> None:
+        from aiohttp import web
+
+        self._runner = web.AppRunner(self.app(), access_log=None)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
+        await site.start()
+        task = asyncio.create_task(self._broadcast())
+        try:
+            while not stop.is_set():
+                await asyncio.sleep(0.2)
+        finally:
+            task.cancel()
+            for ws in list(self.clients):
+                await ws.close()
+            await self._runner.cleanup()
+
+
+def url(host: str, port: int, token: str | None) -> str:
+    h = f"[{host}]" if ":" in host else host
+    return f"http://{h}:{port}/" + (f"?token={token}" if token else "")
+
+
+def run_station(a) -> int:
+    """The ``station`` subcommand."""
+    import signal
+
+    from ..bus.session import open_session
+    from ..nodes.commands import _log
+
+    host, _, port = a.listen.rpartition(":")
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        port = int(port)
+    except ValueError:
+        raise ValueError(f"--listen must be HOST:PORT, got {a.listen!r}") from None
+    token = a.token
+    if not is_loopback(host) and not token:
+        token = secrets.token_urlsafe(18)
+        _log("station", f"bound to {host}, not loopback: a token is required; generated one")
+    views = Views(history_s=a.history)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    session = src = None
+    if a.replay:
+        src = ReplaySource(views, a.replay, a.speed, loop=a.loop)
+        info = {"mode": "replay", "file": str(a.replay), "speed": a.speed}
+        _log("station", f"replaying {a.replay} at {a.speed:g}x ({len(src.entries)} entries)")
+    else:
+        session = open_session("client", connect=a.connect, config_file=a.config)
+        src = BusSource(views, session, a.stations)
+        info = {"mode": "live", "stations": a.stations}
+    svc = StationService(views, host, port, token, fps=a.fps, info=info)
+    print(f"station: {url(host, port, token)}", file=sys.stderr, flush=True)
+    try:
+        asyncio.run(svc.serve(stop))
+    except OSError as exc:
+        raise ValueError(f"cannot listen on {host}:{port}: {exc}") from None
+    finally:
+        from ..nodes.base import exit_guard
+
+        exit_guard("station")
+        src.close()
+        if session is not None:
+            session.close()
+    return 0

@@ -1,0 +1,198 @@
+"""The monitoring station: per-station views (no I/O), the web service (token, read-only,
+replay) and an end-to-end test in headless Chromium during a run over the bus."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from busutil import Hub, node, stop
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.nodes.stack import free_port, wait_port
+from hoid_fsim.station.server import is_loopback
+from hoid_fsim.station.state import Views
+
+
+def _loop(run, i, e, button=False, t0=0.0):
+    return encode(make("hoid.loop", i, run, None, t=t0 + i * 0.01, e=e, u=0.1 * e, button=button))
+
+
+def test_views_rms_pushes_runs_and_rejects():
+    v = Views(history_s=5.0, decimate=2)
+    start = make("hoid.event", 0, "r1", None, kind="start", t=0.0, dt=0.01, i_window=100,
+                 scenario="X", M=3.0)
+    assert v.on_message("s1", "event", encode(start), 0.0)
+    rng = np.random.default_rng(3)
+    e = rng.standard_normal(1000)
+    press = set(range(300, 330)) | set(range(600, 601))  # a held press and a one-sample tap
+    for i in range(1000):
+        assert v.on_message("s1", "loop", _loop("r1", i, float(e[i]), i in press), i * 0.01)
+    bad = [b"{", encode(make("hoid.loop", 1, "r1", None, t=0.0, e=1.0, u=0.0))[:-2],
+           json.dumps({"schema": "hoid.loop", "version": 2}).encode(),
+           encode(make("hoid.estimate", 1, "r1", None, t=0.0, e=1.0, u=0.0))]
+    for b in bad:
+        assert not v.on_message("s1", "loop", b, 1.0)
+    sc = v.summary(10.0)["stations"]["s1"]
+    assert sc["rms_window"] == pytest.approx(math.sqrt(np.mean(e[100:] ** 2)), rel=1e-12)
+    recent = e[np.arange(1000) * 0.01 >= 9.99 - 10.0]
+    assert sc["rms_recent"] == pytest.approx(math.sqrt(np.mean(recent ** 2)), rel=1e-9)
+    assert sc["samples"] == 1000 and sc["age_s"] == pytest.approx(10.0 - 9.99)
+    assert sum(v.rejected.values()) == len(bad)
+    f = v.frame(10.0)["stations"]["s1"]
+    assert f["pushes"] == pytest.approx([3.0, 6.0])
+    assert len(f["loop"]) == 500  # every 2nd sample
+    assert v.frame(10.0)["stations"]["s1"]["loop"] == []  # taken once
+    snap = v.snapshot(10.0)["stations"]["s1"]
+    assert snap["reset"] and len(snap["loop"]) == 251 and snap["loop"][-1][0] == pytest.approx(9.99)  # samples 2, 4, ... kept
+    # a new run resets the view
+    assert v.on_message("s1", "loop", _loop("r2", 0, 0.5), 11.0)
+    sc = v.summary(11.0)["stations"]["s1"]
+    assert sc["run"] == "r2" and sc["samples"] == 1 and sc["scenario"] is None
+    # an alert of another run is not this run's
+    v.on_message("s1", "alert", encode(make("hoid.alert", 0, "r1", None, kind="adaptation",
+                                            severity="warning", text="old")), 11.0)
+    assert v.frame(11.0)["stations"]["s1"]["alerts"] == []
+
+
+def test_loopback_rule():
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5") and not is_loopback("lab-pc")
+
+
+def _get(url, headers=None):
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, r.read(), r.headers
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read(), exc.headers
+
+
+def test_station_token_and_replay(tmp_path):
+    """A token-protected station replaying a recording: 401 without the token; the page, the
+    static assets (by cookie) and the state with it; the replay reaches the end of the run."""
+    from test_report import write_recording
+
+    rec = write_recording(tmp_path / "r", tv=True, pushes=[46.0],
+                          alerts=[("CUSUM", 47.5)])
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(rec),
+                          "--speed", "10", "--listen", f"127.0.0.1:{port}", "--token", "s3cret"],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_port("127.0.0.1", port, 20)
+        base = f"http://127.0.0.1:{port}"
+        assert _get(base + "/")[0] == 401
+        assert _get(base + "/api/state")[0] == 401
+        assert _get(base + "/static/station.js")[0] == 401
+        assert _get(base + "/?token=wrong")[0] == 401
+        st, body, hdr = _get(base + "/?token=s3cret")
+        assert st == 200 and b"station.js" in body
+        cookie = hdr["Set-Cookie"].split(";")[0]
+        assert _get(base + "/static/vendor/uPlot.iife.min.js", {"Cookie": cookie})[0] == 200
+        assert _get(base + "/api/state", {"Authorization": "Bearer s3cret"})[0] == 200
+        end = time.monotonic() + 30
+        while time.monotonic() < end:  # 86.9 s of run at 10x
+            s = json.loads(_get(base + "/api/state", {"Authorization": "Bearer s3cret"})[1])
+            if s["stations"].get("s1", {}).get("ended"):
+                break
+            time.sleep(0.5)
+        s1 = s["stations"]["s1"]
+        assert s1["ended"] and s1["samples"] == 8692 and s["info"]["mode"] == "replay"
+        assert s1["scenario"] == "TV12F-T5"
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.wait(15)
+    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay",
+                        str(tmp_path / "nope.jsonl")], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "no recorder file" in p.stderr
+
+
+def _text(d, css):
+    from selenium.webdriver.common.by import By
+
+    els = d.find_elements(By.CSS_SELECTOR, css)
+    return els[0].text if els else None
+
+
+def _until(pred, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            r = pred()
+        except Exception:  # the page is being rebuilt
+            r = None
+        if r:
+            return r
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_station_in_chromium_during_a_run():
+    """The page during a TV12F run over the bus: estimates, RMS(e) and an alert appear and
+    update; a hung sim shows as stale; after the service restarts the page reconnects."""
+    from browser import chrome
+
+    hub = Hub()
+    port = free_port()
+    web = ["station", "--connect", hub.endpoint, "--listen", f"127.0.0.1:{port}"]
+    procs = {}
+    d = None
+    try:
+        procs["monitor"] = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot")
+        procs["pilot"] = node("pilot", "tv12f-t5", "--connect", hub.endpoint)
+        procs["station"] = node(*web)
+        assert wait_port("127.0.0.1", port, 20)
+        procs["sim"] = node("sim", "tv12f-t5", "--connect", hub.endpoint, "--engine", "native",
+                            "--realtime", "--speed", "2", "--wait-for", "pilot,monitor",
+                            "--wait-timeout", "60")
+        d = chrome()
+        d.get(f"http://127.0.0.1:{port}/")
+        _until(lambda: _text(d, "#conn") == "connected", 20, "the page to connect")
+        panel = '.station[data-station="s1"]'
+        _until(lambda: _text(d, panel + " .rms-window") not in (None, "–"), 60, "RMS(e)")
+        k1 = _until(lambda: _text(d, panel + " .est-Kedot") not in (None, "–") and
+                    _text(d, panel + " .est-Kedot"), 30, "an estimate")
+        n1 = int(_text(d, panel + " .samples"))
+        time.sleep(1.5)
+        assert _text(d, panel + " .est-Kedot") != k1, "estimates do not update"
+        assert int(_text(d, panel + " .samples")) > n1 + 100
+        rms = float(_text(d, panel + " .rms-window").rstrip("°"))
+        assert 0.1 < rms < 5
+        assert _text(d, panel + " .badge") == "live"
+        # a hung sim: the panel says stale within ~1 s, and live again after
+        procs["sim"].send_signal(signal.SIGSTOP)
+        try:
+            _until(lambda: (_text(d, panel + " .badge") or "").startswith("STALE"), 5, "STALE")
+        finally:
+            procs["sim"].send_signal(signal.SIGCONT)
+        _until(lambda: _text(d, panel + " .badge") == "live", 10, "live again")
+        # the CUSUM alert (t_alarm ~ 52 s of the run, ~26 s of wall time at 2x)
+        _until(lambda: "adaptation" in (_text(d, panel + " ul.alerts") or ""), 60, "an adaptation alert")
+        assert "CUSUM" in _text(d, panel + " .detsum") or "MA-Kedot" in _text(d, panel + " .detsum")
+        fps = d.execute_script("return hoidStats.fps")
+        assert fps > 5, fps
+        # the service restarts: the page says so, then reconnects and shows live data again
+        stop(procs.pop("station"))
+        _until(lambda: "lost" in (_text(d, "#conn") or ""), 10, "the page to see the loss")
+        procs["station"] = node(*web)
+        assert wait_port("127.0.0.1", port, 20)
+        _until(lambda: _text(d, "#conn") == "connected", 20, "the page to reconnect")
+        n2 = _until(lambda: int(_text(d, panel + " .samples") or 0), 20, "samples after the reconnect")
+        time.sleep(1.0)
+        assert int(_text(d, panel + " .samples")) > n2
+        assert d.execute_script("return hoidStats.reconnects") >= 1
+        out, _ = procs["sim"].communicate(timeout=90)
+        assert json.loads(out.strip().splitlines()[-1])["reason"] == "complete"
+    finally:
+        if d is not None:
+            d.quit()
+        stop(*procs.values())
+        hub.stop()
