@@ -83,6 +83,22 @@
   function xRange(S) {
     return () => { const t = S.loop.t, hi = t.length ? t[t.length - 1] : VIEW_S; return [Math.max(hi - VIEW_S, t.length ? t[0] : 0), Math.max(hi, 1)]; };
   }
+  // y range from the visible window's 1st-99th percentile (the estimator's start-up transient
+  // would otherwise flatten every trace), padded; NaN-free
+  function robust(S, keys) {
+    return () => {
+      const t = S.est.t; if (!t.length) return [0, 1];
+      const hi = S.loop.t.length ? S.loop.t[S.loop.t.length - 1] : t[t.length - 1], lo = hi - VIEW_S;
+      const v = [];
+      for (const k of keys) { const a = typeof k === "function" ? k() : S.est[k]; if (!a) continue;
+        for (let i = t.length - 1, step = Math.max(1, Math.floor(t.length / 1500)); i >= 0 && t[i] >= lo; i -= step) { const x = a[i]; if (x !== null && isFinite(x)) v.push(x); } }
+      if (v.length < 3) return [0, 1];
+      v.sort((a, b) => a - b);
+      let a = v[Math.floor(0.01 * (v.length - 1))], b = v[Math.ceil(0.99 * (v.length - 1))];
+      if (b - a < 1e-9) { a -= 0.5 * Math.abs(a) + 1e-3; b += 0.5 * Math.abs(b) + 1e-3; }
+      const pad = 0.12 * (b - a); return [a - pad, b + pad];
+    };
+  }
   function chart(S, el, series, extra, labels) {
     const axes = [{ stroke: "#8a94a6", grid: { stroke: "#232b38" }, space: 40 }, { stroke: "#8a94a6", grid: { stroke: "#232b38" }, size: 52, space: 18 }];
     const opts = Object.assign({
@@ -109,10 +125,11 @@
               { label: n + " -d", stroke: "rgba(210,168,255,0.55)", dash: [4, 3], width: 1 });
       bandDefs.push({ series: [gs.length - 1, gs.length], fill: "rgba(210,168,255,0.10)" });
     }
-    C.gains = chart(S, mk("pilot gains Ke, Kedot (online RLS-ARX) with detector bands"), gs, { bands: bandDefs });
+    C.gains = chart(S, mk("pilot gains Ke, Kedot (online RLS-ARX) with detector bands"), gs,
+      { bands: bandDefs, scales: { x: { time: false, range: xRange(S) }, y: { range: robust(S, ["Ke", "Kedot"]) } } });
     C.nms = chart(S, mk("neuromuscular: wnm [rad/s] (left), zeta_nm (right)"), [
       { label: "wnm", stroke: "#f778ba", width: 1.3, scale: "w" }, { label: "zeta_nm", stroke: "#79c0ff", width: 1.3, scale: "z" }],
-      { scales: { x: { time: false, range: xRange(S) }, w: {}, z: {} },
+      { scales: { x: { time: false, range: xRange(S) }, w: { range: robust(S, ["wnm"]) }, z: { range: robust(S, ["zeta_nm"]) } },
         axes: [{ scale: "w", stroke: "#8a94a6", grid: { stroke: "#232b38" }, size: 52, space: 18 }, { scale: "z", side: 1, stroke: "#8a94a6", grid: { show: false }, size: 40, space: 18 }] });
     const ds = [], names = Object.keys(S.detKinds).sort();
     for (const n of names) {
@@ -124,6 +141,11 @@
         axes: [{ scale: "s", stroke: "#8a94a6", grid: { stroke: "#232b38" }, size: 52, splits: () => [0, 1, 2, 3] },
                { scale: "lvl", side: 1, stroke: "#8a94a6", grid: { show: false }, size: 30, splits: () => [0, 1, 2] }] });
     S.charts = C; S.sig = names.join(",") + "|" + bands.join(",");
+    if (!S.ro) {
+      S.ro = new ResizeObserver(() => { const w = box.clientWidth; if (S.charts && w > 0 && w !== S.w) {
+        S.w = w; for (const ch of Object.values(S.charts)) ch && ch.setSize({ width: w, height: 120 }); } });
+      S.ro.observe(box);
+    }
   }
   function setData(S) {
     const C = S.charts, L = S.loop, E = S.est;
@@ -222,8 +244,12 @@
     for (const S of Object.values(stations)) {
       const want = ids.includes(S.id);
       if (want && !S.el) { grid.appendChild(panel(S)); buildCharts(S); S.dirty = true; }
-      if (!want && S.el) { for (const c of Object.values(S.charts || {})) c && c.destroy(); S.el.remove(); S.el = null; S.charts = null; }
+      if (!want && S.el) { for (const c of Object.values(S.charts || {})) c && c.destroy(); if (S.ro) S.ro.disconnect();
+                           S.ro = null; S.w = 0; S.el.remove(); S.el = null; S.charts = null; }
     }
+    // panels in station order
+    const els = ids.map(i => stations[i] && stations[i].el).filter(Boolean);
+    if (els.some((el, k) => grid.querySelectorAll(".station")[k] !== el)) for (const el of els) grid.appendChild(el);
     renderPicker();
   }
 
@@ -253,7 +279,6 @@
     if (nowLocal - fpsT0 >= 1000) { stats.fps = fpsCount * 1000 / (nowLocal - fpsT0); fpsCount = 0; fpsT0 = nowLocal;
       $("#fps").textContent = `${stats.fps.toFixed(0)} frames/s`; }
   }
-  window.addEventListener("resize", () => { for (const S of Object.values(stations)) if (S.charts) for (const ch of Object.values(S.charts)) ch && ch.setSize({ width: $(".charts", S.el).clientWidth, height: 120 }); });
 
   // ---------------------------------------------------------------- connection
   function connect(delay) {
