@@ -196,3 +196,50 @@ def test_station_in_chromium_during_a_run():
             d.quit()
         stop(*procs.values())
         hub.stop()
+
+
+def test_station_survives_a_hub_restart(tmp_path):
+    """The station's zenoh session reconnects by itself: samples published after the hub came
+    back reach the page's state again."""
+    import threading
+
+    from hoid_fsim.bus.session import open_session
+
+    hub = Hub()
+    port = free_port()
+    web = node("station", "--connect", hub.endpoint, "--listen", f"127.0.0.1:{port}")
+    stop_pub = threading.Event()
+    try:
+        assert wait_port("127.0.0.1", port, 20)
+        s = open_session("client", connect=[hub.endpoint])
+
+        def publish():
+            pub = s.declare_publisher("hoid/hr/loop")
+            i = 0
+            while not stop_pub.is_set():
+                try:
+                    pub.put(_loop("run1", i, math.sin(i * 0.05)))
+                except Exception:
+                    pass  # the hub is down: this sample is lost
+                i += 1
+                time.sleep(0.01)
+
+        th = threading.Thread(target=publish, daemon=True)
+        th.start()
+
+        def samples():
+            st, body, _ = _get(f"http://127.0.0.1:{port}/api/state")
+            return json.loads(body)["stations"].get("hr", {}).get("samples", 0) if st == 200 else 0
+
+        _until(lambda: samples() > 50, 20, "samples before the restart")
+        hub.kill()
+        time.sleep(1.0)
+        n_down = samples()
+        hub.start()
+        _until(lambda: samples() > n_down + 100, 30, "samples after the hub came back")
+        age = json.loads(_get(f"http://127.0.0.1:{port}/api/state")[1])["stations"]["hr"]["age_s"]
+        assert age < 1.0
+    finally:
+        stop_pub.set()
+        stop(web)
+        hub.stop()
