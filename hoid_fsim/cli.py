@@ -508,6 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
     sn.add_argument("--loop", action="store_true", help="--replay: start again at the end")
     sn.add_argument("--fps", type=float, default=25.0, help="frames pushed to browsers per second (default 25)")
     sn.add_argument("--history", type=float, default=60.0, help="seconds kept per station (default 60)")
+    sn.add_argument("--decimate", type=int, default=4,
+                    help="send every Nth sample to browsers (default 4: 25 points/s; pushes and alerts are never dropped)")
     sn.set_defaults(func=cmd_station)
 
     br = sub.add_parser("bridge", help="node: alerts and estimates to ground stations over MAVLink 2")

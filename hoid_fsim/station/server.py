@@ -259,7 +259,7 @@ def run_station(a) -> int:
     if not is_loopback(host) and not token:
         token = secrets.token_urlsafe(18)
         _log("station", f"bound to {host}, not loopback: a token is required; generated one")
-    views = Views(history_s=a.history)
+    views = Views(history_s=a.history, decimate=a.decimate)
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())

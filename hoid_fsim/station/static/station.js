@@ -7,7 +7,7 @@
   const stations = {};           // id -> station state
   let selected = null;           // Set of ids, or null = automatic (first MAX_SHOWN)
   let lastMsg = 0, ws = null, connected = false, info = {};
-  const stats = window.hoidStats = { frames: 0, fps: 0, lat: [], msgs: 0, reconnects: 0, draws: [] };
+  const stats = window.hoidStats = { frames: 0, fps: 0, lat: [], msgs: 0, reconnects: 0 };
   try { const s = JSON.parse(localStorage.getItem("hoid-selected")); if (Array.isArray(s)) selected = new Set(s); } catch (e) {}
 
   const $ = (sel, el) => (el || document).querySelector(sel);
