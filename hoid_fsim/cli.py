@@ -290,7 +290,8 @@ def cmd_stack(a) -> int:
         _scenario(a.scenario)  # fail early on a bad file
         out = Path(a.out or "out/stack")
         summ = run_stack(a.scenario, out, seed=a.seed, subject=a.subject, engine=a.engine,
-                         realtime=a.realtime, station=a.station, endpoint=a.listen,
+                         realtime=a.realtime, speed=a.speed, station=a.station, endpoint=a.listen,
+                         web=a.web,
                          detect=a.detect, nk=a.nk, lam=a.lam,
                          config_dir=Path(a.secure) if a.secure else None,
                          bridge_args=_bridge_args(a),
@@ -466,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--subject", type=int, default=1)
     st.add_argument("--engine", choices=("jsbsim", "native"), default=None)
     st.add_argument("--realtime", action="store_true", help="wall-clock loop instead of lockstep")
+    st.add_argument("--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor")
+    st.add_argument("--web", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                    help="also start the monitoring station (default 127.0.0.1:8765)")
     st.add_argument("--station", default="s1")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
     st.add_argument("--detect", default="CUSUM,MA-Kedot")

@@ -135,24 +135,30 @@ def _until(pred, timeout, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_station_in_chromium_during_a_run():
-    """The page during a TV12F run over the bus: estimates, RMS(e) and an alert appear and
-    update; a hung sim shows as stale; after the service restarts the page reconnects."""
+def _pid(pattern):
+    out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+    assert len(out) == 1, (pattern, out)
+    return int(out[0])
+
+
+def test_station_in_chromium_during_a_stack_run(tmp_path):
+    """The page during ``hoid-fsim stack tv12f-t5 --realtime --web``: estimates, RMS(e) and an
+    alert appear and update; a hung sim shows as stale; after the service restarts the page
+    reconnects."""
+    import os
+
     from browser import chrome
 
-    hub = Hub()
+    ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
-    web = ["station", "--connect", hub.endpoint, "--listen", f"127.0.0.1:{port}"]
-    procs = {}
+    stack = subprocess.Popen(
+        [sys.executable, "-m", "hoid_fsim.cli", "stack", "tv12f-t5", "--realtime", "--speed", "2",
+         "--engine", "native", "--listen", ep, "--web", f"127.0.0.1:{port}", "--out",
+         str(tmp_path / "stack"), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    web2 = None
     d = None
     try:
-        procs["monitor"] = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot")
-        procs["pilot"] = node("pilot", "tv12f-t5", "--connect", hub.endpoint)
-        procs["station"] = node(*web)
-        assert wait_port("127.0.0.1", port, 20)
-        procs["sim"] = node("sim", "tv12f-t5", "--connect", hub.endpoint, "--engine", "native",
-                            "--realtime", "--speed", "2", "--wait-for", "pilot,monitor",
-                            "--wait-timeout", "60")
+        assert wait_port("127.0.0.1", port, 60), "the stack's station did not start"
         d = chrome()
         d.get(f"http://127.0.0.1:{port}/")
         _until(lambda: _text(d, "#conn") == "connected", 20, "the page to connect")
@@ -168,34 +174,36 @@ def test_station_in_chromium_during_a_run():
         assert 0.1 < rms < 5
         assert _text(d, panel + " .badge") == "live"
         # a hung sim: the panel says stale within ~1 s, and live again after
-        procs["sim"].send_signal(signal.SIGSTOP)
+        sim = _pid(f"hoid_fsim.cli sim tv12f-t5 .*{ep}")
+        os.kill(sim, signal.SIGSTOP)
         try:
             _until(lambda: (_text(d, panel + " .badge") or "").startswith("STALE"), 5, "STALE")
         finally:
-            procs["sim"].send_signal(signal.SIGCONT)
+            os.kill(sim, signal.SIGCONT)
         _until(lambda: _text(d, panel + " .badge") == "live", 10, "live again")
-        # the CUSUM alert (t_alarm ~ 52 s of the run, ~26 s of wall time at 2x)
+        # the CUSUM / MA alert (t_alarm ~ 50 s of the run, ~25 s of wall time at 2x)
         _until(lambda: "adaptation" in (_text(d, panel + " ul.alerts") or ""), 60, "an adaptation alert")
         assert "CUSUM" in _text(d, panel + " .detsum") or "MA-Kedot" in _text(d, panel + " .detsum")
-        fps = d.execute_script("return hoidStats.fps")
-        assert fps > 5, fps
+        assert d.execute_script("return hoidStats.fps") > 5
         # the service restarts: the page says so, then reconnects and shows live data again
-        stop(procs.pop("station"))
+        web = _pid(f"hoid_fsim.cli station --listen 127.0.0.1:{port}")
+        os.kill(web, signal.SIGTERM)
         _until(lambda: "lost" in (_text(d, "#conn") or ""), 10, "the page to see the loss")
-        procs["station"] = node(*web)
+        web2 = node("station", "--connect", ep, "--listen", f"127.0.0.1:{port}")
         assert wait_port("127.0.0.1", port, 20)
         _until(lambda: _text(d, "#conn") == "connected", 20, "the page to reconnect")
         n2 = _until(lambda: int(_text(d, panel + " .samples") or 0), 20, "samples after the reconnect")
         time.sleep(1.0)
         assert int(_text(d, panel + " .samples")) > n2
         assert d.execute_script("return hoidStats.reconnects") >= 1
-        out, _ = procs["sim"].communicate(timeout=90)
-        assert json.loads(out.strip().splitlines()[-1])["reason"] == "complete"
+        out, err = stack.communicate(timeout=120)
+        assert stack.returncode == 0, err[-2000:]
+        summ = json.loads(out)
+        assert summ["sim"]["reason"] == "complete"
     finally:
         if d is not None:
             d.quit()
-        stop(*procs.values())
-        hub.stop()
+        stop(web2, stack)
 
 
 def test_station_survives_a_hub_restart(tmp_path):

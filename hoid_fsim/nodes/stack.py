@@ -74,7 +74,7 @@ class Stack:
         self.procs[name] = p
         return p
 
-    def shutdown(self, order=("sim", "pilot", "monitor", "bridge", "recorder", "hub"),
+    def shutdown(self, order=("sim", "pilot", "monitor", "bridge", "station", "recorder", "hub"),
                  timeout: float = 10.0) -> dict[str, int | None]:
         codes = {}
         for name in order:
@@ -107,6 +107,7 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
 
 
 def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, realtime=False,
+              speed=1.0, web=None,
               station="s1", endpoint=None, detect="CUSUM,MA-Kedot", nk="28", lam=0.99609,
               bridge_args=None, config_dir=None, pilot_args=(), log=print) -> dict:
     """Run one scenario over the bus; returns the summary (also written to ``out``)."""
@@ -144,7 +145,13 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
         if engine:
             sim_args += ["--engine", engine]
         if realtime:
-            sim_args.append("--realtime")
+            sim_args += ["--realtime", "--speed", str(speed)]
+        if web:
+            st.spawn("station", "station", "--listen", web)
+            wh, _, wp = web.rpartition(":")
+            if not wait_port(wh.strip("[]") or "127.0.0.1", int(wp), 20):
+                raise RuntimeError(f"the station did not open {web} (see {out}/logs/station.log)")
+            log(f"stack: monitoring station on http://{web}/")
         log(f"stack: hub on {endpoint}; hub, monitor, recorder, pilot{', bridge' if bridge_args is not None else ''} "
             f"and sim started (logs in {out / 'logs'})")
         sim = st.spawn("sim", "sim", *sim_args)
