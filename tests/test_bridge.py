@@ -4,6 +4,7 @@ import hashlib
 import shutil
 import socket
 import subprocess
+import tempfile
 import time
 
 import pytest
@@ -90,8 +91,12 @@ def hub():
 
 
 def _bridge(hub, port, *extra):
+    # stderr to a file, not an unread pipe: zenoh's reconnect warnings while a hub is down
+    # could fill a pipe's 64 KiB and block the node on a write (then it cannot even exit)
+    log = tempfile.TemporaryFile(mode="w+")
     p = node("bridge", "--connect", hub.endpoint, "--station", "s1", "--mavlink",
-             f"udpout:127.0.0.1:{port}", "--rate", "10", *extra, log=subprocess.PIPE)
+             f"udpout:127.0.0.1:{port}", "--rate", "10", *extra, log=log)
+    p.log = log
     return p
 
 
@@ -276,5 +281,8 @@ def test_bridge_survives_hub_and_monitor_restarts(hub):
     assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # alive without the bus
     assert [m.text for m in rx.since(t_pub, "STATUSTEXT")] == sent
     # it stops on SIGTERM: cleanly (0), or, if zenoh's session close stalls after the hub
-    # restart (seen once in CI), by its exit guard (3) within 5 s: never hangs to a SIGKILL
-    assert br.returncode in (0, 3), br.returncode
+    # restart (seen in CI), by its exit guard within 6 s (3: the Python timer; 1: faulthandler's
+    # watchdog when the stall holds the GIL): never hangs until a SIGKILL
+    br.log.seek(0)
+    tail = br.log.read()[-3000:]
+    assert br.returncode in (0, 1, 3), (br.returncode, tail)

@@ -85,7 +85,7 @@ def test_station_token_and_replay(tmp_path):
     port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(rec),
                           "--speed", "10", "--listen", f"127.0.0.1:{port}", "--token", "s3cret"],
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.DEVNULL)
     try:
         assert wait_port("127.0.0.1", port, 20)
         base = f"http://127.0.0.1:{port}"

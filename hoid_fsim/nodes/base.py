@@ -13,7 +13,12 @@ from ..bus.schema import encode, encoding_for, make
 
 def exit_guard(name: str, seconds: float = 5.0) -> None:
     """After a stop request: if the clean-up (zenoh's session close, mostly) has not finished in
-    ``seconds``, say so and leave with status 3 rather than hang (seen once after a hub restart)."""
+    ``seconds``, say so and leave with status 3 rather than hang (seen after a hub restart).
+
+    Two layers: a Python timer (status 3), and, one second later, faulthandler's C watchdog,
+    which needs no GIL (the hang seen in CI held it, so the timer never ran): it prints every
+    thread's stack to stderr (the evidence for the root cause) and exits with status 1."""
+    import faulthandler
     import os
     import sys
 
@@ -25,6 +30,10 @@ def exit_guard(name: str, seconds: float = 5.0) -> None:
     t = threading.Timer(seconds, force)
     t.daemon = True
     t.start()
+    try:
+        faulthandler.dump_traceback_later(seconds + 1.0, exit=True, file=sys.stderr)
+    except (ValueError, OSError, AttributeError):  # no usable stderr: the timer alone
+        pass
 
 
 def undeclare(*entities) -> None:
