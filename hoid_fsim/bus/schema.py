@@ -88,8 +88,31 @@ def make(schema: str, seq: int, run: str = "", stamp: float | None = None, **fie
     return msg
 
 
+try:  # a fast, strict JSON library when installed (a dependency; json is the fallback)
+    import orjson
+except ImportError:  # pragma: no cover
+    orjson = None
+
+
+def _loads(payload):
+    """JSON -> Python. orjson first; what it refuses (NaN / Infinity tokens, integers beyond 64
+    bits, nesting deeper than 1024, ...) goes to the standard parser, which decides exactly as
+    before (so every rejection reason stays the same)."""
+    if orjson is not None:
+        try:
+            return orjson.loads(payload)
+        except orjson.JSONDecodeError:
+            pass
+    return json.loads(payload)
+
+
 def encode(msg: dict) -> bytes:
     """A message dict -> strict JSON bytes (NaN / Inf become null)."""
+    if orjson is not None:
+        try:
+            return orjson.dumps(msg)  # writes NaN / Inf as null, like _clean
+        except TypeError:  # numpy scalars, integers beyond 64 bits...: the standard encoder
+            pass
     try:
         return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
     except ValueError:  # a non-finite number somewhere: clean (slower path)
@@ -159,7 +182,7 @@ def check(msg, schema: str | None = None) -> dict:
 def decode(payload: bytes | str, schema: str | None = None) -> dict:
     """Bytes from the bus -> a checked message dict (see :func:`check`)."""
     try:
-        msg = json.loads(payload)
+        msg = _loads(payload)
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise MessageError("malformed", f"not JSON ({exc.__class__.__name__}: {str(exc)[:60]})") from None
     return check(msg, schema)

@@ -266,6 +266,7 @@ class MonitorNode:
         self.pubs: dict[tuple[str, str], Outlet] = {}  # (station, topic) -> its publisher
         self.unroutable = 0
         self.over_limit = 0
+        self._key_station: dict[str, str] = {}
         self.stop = threading.Event()
         self._lock = threading.Lock()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -345,11 +346,15 @@ class MonitorNode:
             out.put(**fields)
 
     def handle(self, topic: str, key_expr: str, payload: bytes, now: float) -> None:
-        try:
-            station, _ = keys.split(key_expr)
-        except ValueError:
-            self.unroutable += 1
-            return
+        station = self._key_station.get(key_expr)
+        if station is None:
+            try:
+                station, _ = keys.split(key_expr)
+            except ValueError:
+                self.unroutable += 1
+                return
+            if len(self._key_station) < 65536:  # a key seen once is parsed once
+                self._key_station[key_expr] = station
         with self._lock:
             st = self.station(station) if topic != "left" else self.stations.get(station)
             if st is None:
