@@ -151,6 +151,8 @@ def test_pushes_over_the_bus_land_on_their_sample(tmp_path):
     run_stack(str(sc), tmp_path / "a", engine="native", pilot_args=["--push-after", "1.37"],
               log=lambda m: None)
     r = load_run(tmp_path / "a" / "bus.jsonl")
+    summ = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summ["pushes"] == pytest.approx([1.0 + 3.0 + 1.37])  # run time: run-in 1 s + M + lag
     assert r.M == pytest.approx(3.0)
     assert r.pushes == pytest.approx([3.0 + 1.37])
     assert evaluate([r])["runs"][0]["labels"]["push"] == "TP"

@@ -188,6 +188,13 @@ def summary_from_log(entries, run: str | None = None) -> dict:
     end = next((m for m in ev if m.get("kind") == "end"), {})
     alerts = messages(entries, "alert", run)
     adapt = [a for a in alerts if a.get("kind") == "adaptation"]
+    pushes, held = [], False  # t_push: the first sample of each button press
+    for m in sorted((m for m in messages(entries, "loop", run) if isinstance(m.get("seq"), int)),
+                    key=lambda m: m["seq"]):
+        b = bool(m.get("button", False))
+        if b and not held:
+            pushes.append(m.get("t"))
+        held = b
     return {
         "run": run,
         "scenario": start.get("scenario"),
@@ -196,6 +203,7 @@ def summary_from_log(entries, run: str | None = None) -> dict:
         "M": start.get("M"),
         "end": {k: end.get(k) for k in ("reason", "samples")} if end else None,
         "events": [{k: v for k, v in m.items() if k not in ("schema", "version", "run")} for m in ev],
+        "pushes": pushes,
         "detections": {a["detector"]: a.get("t_d") for a in adapt},
         "alarms": {a["detector"]: a.get("t_alarm") for a in adapt},
         "alerts": [{k: a.get(k) for k in ("kind", "severity", "text", "t", "detector", "stamp")}
