@@ -251,3 +251,52 @@ def test_station_survives_a_hub_restart(tmp_path):
         stop_pub.set()
         stop(web)
         hub.stop()
+
+
+def test_station_ignores_what_browsers_send(tmp_path):
+    """Read-only: text, binary and oversized messages from a WebSocket client change nothing and
+    crash nothing; other clients keep getting frames."""
+    import asyncio
+
+    import aiohttp
+
+    from test_report import write_recording
+
+    rec = write_recording(tmp_path / "r", tv=True)
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(rec),
+                          "--speed", "5", "--listen", f"127.0.0.1:{port}"], stderr=subprocess.DEVNULL)
+
+    async def talk():
+        async with aiohttp.ClientSession() as s:
+            bad = await s.ws_connect(f"http://127.0.0.1:{port}/ws")
+            good = await s.ws_connect(f"http://127.0.0.1:{port}/ws")
+            first = json.loads((await good.receive(timeout=5)).data)
+            for junk in ('{"type": "put", "key": "hoid/s1/estimate"}', "not json", "\x00" * 100):
+                await bad.send_str(junk)
+            await bad.send_bytes(b"\xff" * 1000)
+            await bad.send_str("x" * 200_000)  # beyond the 64 KiB limit: that socket is closed
+            frames = 0
+            end = time.monotonic() + 3
+            while time.monotonic() < end:
+                m = await good.receive(timeout=5)
+                if m.type == aiohttp.WSMsgType.TEXT and json.loads(m.data)["type"] == "frame":
+                    frames += 1
+            closed = False
+            end = time.monotonic() + 5
+            while time.monotonic() < end and not closed:  # frames queued before the close first
+                m = await bad.receive(timeout=5)
+                closed = m.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
+                                    aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR)
+            return first["type"], frames, closed
+
+    try:
+        assert wait_port("127.0.0.1", port, 20)
+        kind, frames, closed = asyncio.run(talk())
+        assert kind == "snapshot" and frames >= 40 and closed  # 25 frames/s for 3 s
+        st, body, _ = _get(f"http://127.0.0.1:{port}/api/state")
+        assert st == 200 and p.poll() is None
+        assert json.loads(body)["rejected"] == {}  # nothing from a browser reached the views
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.wait(15)
