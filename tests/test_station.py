@@ -51,6 +51,15 @@ def test_views_rms_pushes_runs_and_rejects():
     assert v.frame(10.0)["stations"]["s1"]["loop"] == []  # taken once
     snap = v.snapshot(10.0)["stations"]["s1"]
     assert snap["reset"] and len(snap["loop"]) == 251 and snap["loop"][-1][0] == pytest.approx(9.99)  # samples 2, 4, ... kept
+    # the monitor's status (polled from its queryable): data quality per station
+    status = encode(dict(schema="hoid.status", version=1, seq=0, stamp=1.0, run="r1", accepted=990,
+                         missing=4, gaps=1, lost=False, runs=1,
+                         rejected={"malformed": 2, "nonfinite": 1, "duplicate": 0},
+                         estimator={"healthy": True}))
+    assert v.on_status("s1", status) and not v.on_status("s1", b"{}")
+    mon = v.summary(10.0)["stations"]["s1"]["monitor"]
+    assert mon == {"accepted": 990, "missing": 4, "gaps": 1, "lost": False, "runs": 1,
+                   "rejected": 3, "healthy": True}
     # a new run resets the view
     assert v.on_message("s1", "loop", _loop("r2", 0, 0.5), 11.0)
     sc = v.summary(11.0)["stations"]["s1"]
@@ -173,6 +182,7 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         rms = float(_text(d, panel + " .rms-window").rstrip("°"))
         assert 0.1 < rms < 5
         assert _text(d, panel + " .badge") == "live"
+        _until(lambda: "accepted" in (_text(d, panel + " .mon") or ""), 10, "the monitor's status")
         # a hung sim: the panel says stale within ~1 s, and live again after
         sim = _pid(f"hoid_fsim.cli sim tv12f-t5 .*{ep}")
         os.kill(sim, signal.SIGSTOP)

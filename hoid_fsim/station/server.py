@@ -54,6 +54,27 @@ class BusSource:
                       for t in TOPICS]
         self._subs.append(session.liveliness().declare_subscriber(
             f"{keys.ROOT}/{stations}/node/*", self._on_token, history=True))
+        self._session, self._stations = session, stations
+        self._stop = threading.Event()
+        self._poller = threading.Thread(target=self._poll_status, daemon=True)
+        self._poller.start()
+
+    def _poll_status(self, every: float = 2.0) -> None:
+        """The monitor's status queryable of every station, every ``every`` seconds."""
+        while not self._stop.wait(every):
+            try:
+                replies = list(self._session.get(f"{self._keys.ROOT}/{self._stations}/monitor/status",
+                                                 timeout=1.0))
+            except Exception:  # the session is closing, or the hub is away: try again later
+                continue
+            for r in replies:
+                if r.ok is None:
+                    continue
+                try:
+                    station, _ = self._keys.split(str(r.ok.key_expr))
+                except ValueError:
+                    continue
+                self.views.on_status(station, r.ok.payload.to_bytes())
 
     def _on_sample(self, sample) -> None:
         try:
@@ -73,6 +94,7 @@ class BusSource:
     def close(self) -> None:
         from ..nodes.base import undeclare
 
+        self._stop.set()
         undeclare(*self._subs)
 
 

@@ -49,6 +49,7 @@ class StationView:
         self.last_t: float | None = None
         self.last_est: dict | None = None
         self.last_det: dict[str, dict] = {}
+        self.monitor: dict | None = None  # the monitor's status (data quality), polled
         self.samples = 0
         self._button = False
         self._sq = 0.0  # sum e^2 inside the measurement window
@@ -160,7 +161,7 @@ class StationView:
                 "age_s": None if self.rx_loop is None else max(0.0, now - self.rx_loop),
                 "ended": ended, "est": self.last_est,
                 "det": self.last_det, "M": (self.start or {}).get("M"),
-                "t_window": (self.start or {}).get("t_window")}
+                "t_window": (self.start or {}).get("t_window"), "monitor": self.monitor}
 
     def take(self, now: float) -> dict:
         p, self.pending = self.pending, self._empty()
@@ -205,6 +206,24 @@ class Views:
                     return False
                 v = self.stations[station] = StationView(station, self.history_s, self.decimate)
             v.add(topic, msg, rx)
+        return True
+
+    def on_status(self, station: str, payload: bytes) -> bool:
+        """A reply of the monitor's status queryable: the station's data quality."""
+        try:
+            msg = decode(payload, "hoid.status")
+        except MessageError as exc:
+            self.reject(exc.reason)
+            return False
+        rej = msg.get("rejected") if isinstance(msg.get("rejected"), dict) else {}
+        summary = {k: msg.get(k) for k in ("accepted", "missing", "gaps", "lost", "runs")}
+        summary["rejected"] = sum(v for v in rej.values() if isinstance(v, int))
+        est = msg.get("estimator") if isinstance(msg.get("estimator"), dict) else {}
+        summary["healthy"] = est.get("healthy")
+        with self._lock:
+            v = self.stations.get(station)
+            if v is not None:
+                v.monitor = summary
         return True
 
     def on_token(self, station: str, name: str, alive: bool) -> None:

@@ -172,7 +172,7 @@
   function panel(S) {
     const el = document.createElement("section");
     el.className = "station"; el.dataset.station = S.id;
-    el.innerHTML = `<div class="shead"><span class="sid"></span><span class="scen"></span><span class="badge"></span><span class="scen tnow"></span></div>
+    el.innerHTML = `<div class="shead"><span class="sid"></span><span class="scen"></span><span class="badge"></span><span class="scen tnow"></span><span class="mon"></span></div>
       <div class="kpis">
         <div class="kpi"><small>RMS(e) window</small><b class="rms-window">–</b></div>
         <div class="kpi"><small>RMS(e) last 10 s</small><b class="rms-recent">–</b></div>
@@ -201,6 +201,9 @@
     $(".rms-window", S.el).textContent = n.rms_window === null || n.rms_window === undefined ? "–" : `${fmt(n.rms_window, 2)}°`;
     $(".rms-recent", S.el).textContent = n.rms_recent === null || n.rms_recent === undefined ? "–" : `${fmt(n.rms_recent, 2)}°`;
     $(".samples", S.el).textContent = n.samples || 0;
+    const mo = n.monitor, me = $(".mon", S.el);
+    me.textContent = mo ? `monitor: ${mo.accepted} accepted · ${mo.rejected} rejected · ${mo.missing} missing` : "";
+    me.className = "mon" + (mo && (mo.rejected || mo.missing) ? " warn" : "");
     const e = n.est || {};
     for (const k of EST) $(".est-" + k, S.el).textContent = fmt(e[k], k === "tau" ? 2 : 4);
     const st = $(".est-status", S.el); st.textContent = e.status || "–"; st.className = "est-status " + (e.status === "OK" ? "status-OK" : "status-bad");
