@@ -19,7 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from busutil import short_scenario  # noqa: E402
+
+from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port  # noqa: E402
 
 SCEN = """name = "BENCH-RT"
 condition = "TV12F"
@@ -52,7 +55,7 @@ def one(tmp: Path, seconds: float, engine: str, display: bool, prio: int, pin: b
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     sc = tmp / "bench.toml"
-    sc.write_text(SCEN.format(T=seconds, M=seconds / 2))
+    sc.write_text(short_scenario("BENCH-RT", T_m=seconds, M=seconds / 2))
     procs = [spawn("hub", "--listen", ep, cpu=other)]
     assert wait_port("127.0.0.1", port)
     wait = []

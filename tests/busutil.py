@@ -102,3 +102,12 @@ def status(session, station="s1", timeout=2.0):
         if r.ok is not None:
             return json.loads(r.ok.payload.to_bytes())
     return None
+
+
+def short_scenario(name: str = "SHORT-TV", tv: bool = True, T_m: float = 6.0, M: float = 3.0) -> str:
+    """A short scenario for bus tests (1 s run-in): TV12F-like with the change at window time
+    ``M``, or TI1-like (``tv=False``)."""
+    ce = (f"Kc2 = 30.0\nwc2 = 0.2\nG = 100.0\nM = {M}\n" if tv else "")
+    return (f'name = "{name}"\ncondition = "{"TV12F" if tv else "TI1"}"\n'
+            f"[run]\ndt = 0.01\nrun_in = 1.0\nT_m = {T_m}\n[forcing]\nshift = 10.5\n"
+            f"[ce]\nKc1 = 90.0\nwc1 = 6.0\n{ce}")

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from busutil import Hub, Listener, node, status, stop
+from busutil import Hub, Listener, node, short_scenario, status, stop
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.experiment.single import run_scenario
@@ -224,29 +224,12 @@ def test_every_node_survives_a_hub_restart(hub, tmp_path):
     assert seqs[-1] == stats["samples"] - 1  # the recorder kept recording after the restart
 
 
-SHORT = """
-name = "SHORT-TV"
-condition = "TV12F"
-[run]
-dt = 0.01
-run_in = 1.0
-T_m = 6.0
-[forcing]
-shift = 10.5
-[ce]
-Kc1 = 90.0
-wc1 = 6.0
-Kc2 = 30.0
-wc2 = 0.2
-G = 100.0
-M = 3.0
-"""
 
 
 def test_realtime_stack_keeps_the_wall_clock(tmp_path):
     """--realtime: the sim ticks at 100 Hz on the wall clock, the stick is the latest answer."""
     sc = tmp_path / "short.toml"
-    sc.write_text(SHORT)
+    sc.write_text(short_scenario())
     t0 = time.monotonic()
     summ = run_stack(str(sc), tmp_path / "rt", engine="native", realtime=True, log=lambda m: None)
     wall = time.monotonic() - t0

@@ -15,28 +15,11 @@ import numpy as np  # noqa: E402
 import pygame  # noqa: E402
 import pytest  # noqa: E402
 
-from busutil import Hub, Listener, node, stop  # noqa: E402
+from busutil import Hub, Listener, node, short_scenario, stop  # noqa: E402
 from hoid_fsim.bus.session import open_session  # noqa: E402
 from hoid_fsim.human.render import SYMBOL, Geometry, snapshot  # noqa: E402
 from hoid_fsim.human.stick import Calibration, CalibrationError, Calibrator  # noqa: E402
 
-SHORT = """
-name = "SHORT-TV"
-condition = "TV12F"
-[run]
-dt = 0.01
-run_in = 1.0
-T_m = 6.0
-[forcing]
-shift = 10.5
-[ce]
-Kc1 = 90.0
-wc1 = 6.0
-Kc2 = 30.0
-wc2 = 0.2
-G = 100.0
-M = 3.0
-"""
 
 
 # ---------------------------------------------------------------------- stick
@@ -245,7 +228,7 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
     from hoid_fsim.nodes.recorder import columns_from_log, read_log
 
     sc = tmp_path / "short.toml"
-    sc.write_text(SHORT)
+    sc.write_text(short_scenario())
     rec = node("recorder", "--connect", hub.endpoint, "--station", "h1", "--out", tmp_path / "rec",
                "--exit-on-end")
     sim = node("sim", sc, "--connect", hub.endpoint, "--station", "h1", "--engine", "native",

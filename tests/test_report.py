@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from busutil import short_scenario
 from hoid_fsim.human.report import evaluate, load_run, push_times
 from hoid_fsim.human.session import PlanError, balanced_latin_square, load_plan
 from hoid_fsim.nodes.stack import run_stack
@@ -111,43 +112,13 @@ def test_report_refuses_bad_input_clearly(tmp_path):
     assert p.returncode == 2 and "no recording" in p.stderr
 
 
-SHORT = """
-name = "SHORT-TV"
-condition = "TV12F"
-[run]
-dt = 0.01
-run_in = 1.0
-T_m = 6.0
-[forcing]
-shift = 10.5
-[ce]
-Kc1 = 90.0
-wc1 = 6.0
-Kc2 = 30.0
-wc2 = 0.2
-G = 100.0
-M = 3.0
-"""
-SHORT_TI = """
-name = "SHORT-TI"
-condition = "TI1"
-[run]
-dt = 0.01
-run_in = 1.0
-T_m = 6.0
-[forcing]
-shift = 10.5
-[ce]
-Kc1 = 90.0
-wc1 = 6.0
-"""
 
 
 def test_pushes_over_the_bus_land_on_their_sample(tmp_path):
     """The simulated pilot presses at a known time through the whole stack (lockstep); the
     report finds the push on exactly that sample."""
     sc = tmp_path / "short.toml"
-    sc.write_text(SHORT)
+    sc.write_text(short_scenario())
     run_stack(str(sc), tmp_path / "a", engine="native", pilot_args=["--push-after", "1.37"],
               log=lambda m: None)
     r = load_run(tmp_path / "a" / "bus.jsonl")
@@ -190,8 +161,8 @@ def test_plan_errors_are_clear(tmp_path):
 
 
 def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
-    (tmp_path / "short.toml").write_text(SHORT)
-    (tmp_path / "ti.toml").write_text(SHORT_TI)
+    (tmp_path / "short.toml").write_text(short_scenario())
+    (tmp_path / "ti.toml").write_text(short_scenario("SHORT-TI", tv=False))
     plan = tmp_path / "plan.toml"
     plan.write_text('participant = "P02"\npilot = "simulated"\nengine = "native"\npause = 0\n'
                     'training = ["ti.toml"]\nblocks = 1\nconditions = ["short.toml", "ti.toml"]\n')

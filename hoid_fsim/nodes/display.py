@@ -21,7 +21,7 @@ from ..bus import keys
 from ..bus.schema import MessageError, decode
 from ..human.feedback import RunFeedback
 from ..human.render import Geometry, draw
-from ..human.stick import Calibration, Calibrator, StickInput
+from ..human.stick import Calibration, CalibrationError, Calibrator, StickInput
 from .base import Node
 
 STALE_S = 0.5  # no display message for this long during a run: say so on the screen
@@ -165,8 +165,6 @@ class DisplayNode(Node):
         pressed = (ev.type == pg.JOYBUTTONDOWN and ev.button == self.stick.button) or \
                   (ev.type == pg.KEYDOWN and ev.key == pg.K_SPACE)
         if pressed:
-            from ..human.stick import CalibrationError
-
             try:
                 c.press()
             except CalibrationError as exc:

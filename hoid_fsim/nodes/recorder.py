@@ -188,13 +188,11 @@ def summary_from_log(entries, run: str | None = None) -> dict:
     end = next((m for m in ev if m.get("kind") == "end"), {})
     alerts = messages(entries, "alert", run)
     adapt = [a for a in alerts if a.get("kind") == "adaptation"]
-    pushes, held = [], False  # t_push: the first sample of each button press
-    for m in sorted((m for m in messages(entries, "loop", run) if isinstance(m.get("seq"), int)),
-                    key=lambda m: m["seq"]):
-        b = bool(m.get("button", False))
-        if b and not held:
-            pushes.append(m.get("t"))
-        held = b
+    from ..human.report import push_times
+
+    loop = sorted((m for m in messages(entries, "loop", run) if isinstance(m.get("seq"), int)
+                   and isinstance(m.get("t"), (int, float))), key=lambda m: m["seq"])
+    pushes = push_times([m["t"] for m in loop], [float(bool(m.get("button"))) for m in loop])
     return {
         "run": run,
         "scenario": start.get("scenario"),

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import gc
 import queue
-import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -57,7 +56,6 @@ class SimNode(Node):
         self.stats = SimStats()
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._latest = (0.0, False, None)  # realtime: (u, button, truth) held between sticks
-        self._latch = threading.Lock()
         self._pressed = False  # realtime: a press seen since the last tick
         self.display = self.outlet("display", "hoid.display")
         self.loop_out = self.outlet("loop", "hoid.loop")
@@ -83,9 +81,8 @@ class SimNode(Node):
         self.stats.sticks += 1
         if self.realtime:  # the latest stick; a press shorter than a tick is kept until one sees it
             b = bool(msg.get("button", False))
-            with self._latch:
-                self._latest = (float(msg["u"]), b, msg.get("truth"))
-                self._pressed = self._pressed or b
+            self._latest = (float(msg["u"]), b, msg.get("truth"))
+            self._pressed = self._pressed or b
         else:
             self._q.put(msg)
 
@@ -170,9 +167,8 @@ class SimNode(Node):
                     sleep_until(t_wall0 + (i + 0.9) * dt / self.speed)
                     while (sample := self._sub.try_recv()) is not None:
                         self._on_stick(sample)
-                    with self._latch:
-                        u, held, truth = self._latest
-                        button, self._pressed = held or self._pressed, False
+                    u, held, truth = self._latest
+                    button, self._pressed = held or self._pressed, False
                 else:
                     msg = self._await_stick(i, lambda: self.display.put(i=i, t=ti, e=e))
                     if msg is None:

@@ -25,10 +25,10 @@ import threading
 import time
 from pathlib import Path
 
-from .state import Views
+from .state import TOPIC_SCHEMA, Views
 
 STATIC = Path(__file__).parent / "static"
-TOPICS = ("loop", "estimate", "alert", "event")
+TOPICS = tuple(TOPIC_SCHEMA)  # what the station subscribes to / replays
 
 
 def is_loopback(host: str) -> bool:

@@ -15,7 +15,7 @@ from collections import deque
 from ..bus.schema import MessageError, check, decode
 
 TOPIC_SCHEMA = {"loop": "hoid.loop", "estimate": "hoid.estimate", "alert": "hoid.alert",
-                "event": "hoid.event", "stick": "hoid.stick", "display": "hoid.display"}
+                "event": "hoid.event"}
 EST = ("Ke", "Kedot", "wnm", "zeta_nm", "tau")
 RMS_WINDOW_S = 10.0
 
@@ -145,11 +145,6 @@ class StationView:
             self.scenario = m.get("scenario")
         self.events.append(ev)
         self.pending["events"].append(ev)
-
-    def _stick(self, m: dict, rx: float) -> None:
-        pass
-
-    _display = _stick
 
     # ------------------------------------------------------------------ output
     def scalars(self, now: float) -> dict:
