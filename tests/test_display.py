@@ -246,7 +246,7 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
             tr = t - started["t"]  # ~ run time (the first display arrived)
             v = 0.5 * math.sin(2 * math.pi * 0.5 * tr)
             _post(pygame.JOYAXISMOTION, joy=0, instance_id=0, axis=1, value=v)
-            if 4.0 <= tr and "push" not in started:
+            if 4.5 <= tr and "push" not in started:  # half a second after M (run time 4.0 s)
                 started["push"] = tr
                 _post(pygame.JOYBUTTONDOWN, joy=0, instance_id=0, button=0)
             if "push" in started and tr > started["push"] + 0.2 and "up" not in started:
