@@ -99,7 +99,8 @@ def cmd_identify(a) -> int:
         tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
         s = {"file": str(f), **s}
         if names:
-            det, alarm = detect_on_traces(tr, names, dt, reference)
+            det, alarm = detect_on_traces(tr, names, dt, reference, signals=(cols["e"], cols["u"]),
+                                          nk=nk, lam=a.lam)
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
             s["detections"] = {k: rnd(v) for k, v in det.items()}
             s["alarms"] = {k: rnd(v) for k, v in alarm.items()}
@@ -365,8 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
     r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
-    r.add_argument("--detect", default="CUSUM,MA-Kedot",
-                   help="detectors in the monitor, comma-separated (default CUSUM,MA-Kedot)")
+    r.add_argument("--detect", default="PCUSUM,CUSUM,MA-Kedot",
+                   help="detectors in the monitor, comma-separated (default PCUSUM,CUSUM,MA-Kedot)")
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
@@ -375,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
-    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: CUSUM, "
+    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: PCUSUM, CUSUM, "
                    "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)")
     i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=cmd_identify)

@@ -49,12 +49,26 @@ class Monitor:
         for d in self.detectors:
             d.t0 = self.t0
             d.keep = keep
+        # a detector that reads an estimator of its own memory (``d.lam``, e.g. the projected
+        # CUSUM's slower detection estimator) gets one, run next to the paper's estimator
+        self._det_lams = [getattr(d, "lam", None) for d in self.detectors]
+        self.det_est: dict[float, object] = {}
+        for dl in self._det_lams:
+            if dl is not None and dl != lam and dl not in self.det_est:
+                self.det_est[dl] = (DelayBank(1, lam=dl, dt=dt) if self.nk == "auto"
+                                    else OnlineEstimator(nk=self.nk, lam=dl, dt=dt))
+        self._det_x: dict[float, Estimate] = {}
         self.det_states: list = [None] * len(self.detectors)  # each detector's last output
         self._rows = np.empty((4096 if keep else 1, NF))
         self.i = 0
         self.last: Estimate | None = None
 
     def update(self, e: float, u: float) -> Estimate:
+        for dl, est in self.det_est.items():
+            if isinstance(est, DelayBank):
+                self._det_x[dl] = Estimate.from_row(est.update(np.array([e]), np.array([u]))[0])
+            else:
+                self._det_x[dl] = est.update(e, u)
         if self.bank is not None:
             row = self.bank.update(np.array([e]), np.array([u]))[0]
             x = Estimate.from_row(row)
@@ -71,7 +85,8 @@ class Monitor:
             self._rows[self.i] = row
         t = self.t0 + self.i * self.dt
         for j, d in enumerate(self.detectors):
-            self.det_states[j] = d.update(t, x)
+            dl = self._det_lams[j]
+            self.det_states[j] = d.update(t, x if dl is None or dl == self.lam else self._det_x[dl])
         self.i += 1
         self.last = x
 
@@ -86,6 +101,9 @@ class Monitor:
         row = np.full(NF, np.nan)
         row[FIELDS.index("status")] = Status.WARMUP.value
         x = Estimate.from_row(row)
+        for dl, est in self.det_est.items():
+            (est.est if isinstance(est, DelayBank) else est).gap()
+            self._det_x[dl] = x
         for _ in range(int(k)):
             self._advance(row, x)
 

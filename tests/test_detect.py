@@ -8,6 +8,7 @@ import pytest
 from hoid_fsim.detect.band import BandDetector, band_run
 from hoid_fsim.detect.cusum import CusumConfig, CusumDetector, calibrate_h, cusum_run
 from hoid_fsim.detect.metrics import classify, counts, mse
+from hoid_fsim.detect import projcusum as pc
 
 DT = 0.01
 
@@ -139,6 +140,85 @@ def test_cusum_per_sample_equals_batch():
     assert det.t_alarm == pytest.approx(r.t_alarm()[0]) and det.t_d == pytest.approx(r.t_d()[0])
 
 
+P4 = pc.PARAMS
+
+
+def ou4(n, T, seed, rel=(0.3, 0.04, 0.06, 0.07), tau=3.0):
+    """Four positive no-change estimate traces with slow correlated noise of known log std."""
+    return {p: ou_traces(n, T, seed=seed + j, rel=r, tau=tau) for j, (p, r) in enumerate(zip(P4, rel))}
+
+
+PCFG = pc.ProjCusumConfig(scales=(0.3, 0.04, 0.06, 0.07), weights=(-0.3, 0.9, -0.2, -0.2), k=2.0,
+                          Tb=40.0, skip=3.0)
+
+
+def test_pcusum_threshold_gives_the_false_alarm_rate_on_new_no_change_data():
+    h = pc.calibrate_h(ou4(200, 8192, 10), PCFG, 0.05)
+    r = pc.projcusum_run(ou4(400, 8192, 20), PCFG.with_(h=h))
+    fa = np.mean(r.i_alarm >= 0)
+    assert 0.01 <= fa <= 0.12, fa
+
+
+def test_pcusum_detects_a_change_along_its_direction_not_across_it():
+    h = pc.calibrate_h(ou4(200, 8192, 30), PCFG, 0.05)
+    w = PCFG.direction()
+    along = ou4(40, 8192, 40)
+    across = ou4(40, 8192, 40)
+    for j, p in enumerate(P4):  # 8 noise units along w, at 40.96 s
+        along[p][:, 4096:] *= np.exp(8 * w[j] * PCFG.scales[j])
+    # the same size, orthogonal to w (a Kedot rise with a Ke rise that cancels it on w)
+    v = np.array([w[1], -w[0], 0.0, 0.0]) / np.hypot(w[0], w[1])
+    for j, p in enumerate(P4):
+        across[p][:, 4096:] *= np.exp(8 * v[j] * PCFG.scales[j])
+    ra = pc.projcusum_run(along, PCFG.with_(h=h))
+    rx = pc.projcusum_run(across, PCFG.with_(h=h))
+    assert np.mean(ra.i_alarm > 4096) >= 0.9
+    err = np.abs(ra.t_d() - 40.96)
+    assert np.nanmedian(err) < 1.0, err
+    assert np.all(ra.t_alarm()[ra.i_alarm >= 0] >= ra.t_d()[ra.i_alarm >= 0])
+    assert np.mean(rx.i_alarm >= 0) <= 0.15  # no more than its false-alarm rate
+
+
+def test_pcusum_learns_scales_and_direction_from_data():
+    tr = ou4(50, 8192, 50)
+    sc = pc.learn_scales(tr)
+    assert np.allclose(sc, PCFG.scales, rtol=0.3), sc  # the OU traces' known log std
+    for j, (p, f) in enumerate(zip(P4, (-1.0, 2.0, 0.0, 0.0))):
+        tr[p][:, 4500:] *= np.exp(f * sc[j])
+    w = pc.learn_direction(tr, PCFG.with_(scales=sc), (10, 30), (50, 65))
+    assert np.allclose(w, np.array([-1, 2, 0, 0]) / np.sqrt(5), atol=0.1), w
+
+
+def test_pcusum_per_sample_equals_batch_and_skips_missing_estimates():
+    tr = {p: v[:1] for p, v in ou4(1, 5000, 60).items()}
+    tr["Kedot"][0, 2500:] *= 1.5
+    tr["wnm"][0, 1200:1300] = np.nan  # no estimate: the sample is skipped
+    cfg = PCFG.with_(h=300.0)
+    r = pc.projcusum_run(tr, cfg)
+
+    class E:
+        pass
+
+    det = pc.ProjCusumDetector(cfg)
+    assert det.lam == cfg.lam
+    for i in range(5000):
+        e = E()
+        for p in P4:
+            setattr(e, p, float(tr[p][0, i]))
+        det.update(i * DT, e)
+    assert np.array_equal(det.stats, r.stat[0])
+    assert det.stats[1200:1300] == [det.stats[1199]] * 100  # held through the gap
+    assert det.t_alarm == pytest.approx(r.t_alarm()[0]) and det.t_d == pytest.approx(r.t_d()[0])
+    assert 25.0 <= det.t_d <= det.t_alarm < 30.0
+
+
+def test_pcusum_refuses_a_bad_direction():
+    with pytest.raises(ValueError, match="one entry per parameter"):
+        pc.ProjCusumConfig(weights=(1.0, 0.0)).direction()
+    with pytest.raises(ValueError):
+        pc.ProjCusumConfig(weights=(0.0, 0.0, 0.0, 0.0)).direction()
+
+
 def test_experiment_cli_writes_the_report(tmp_path):
     p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "experiment", "--out", str(tmp_path),
                         "--json"], capture_output=True, text=True, timeout=900)
@@ -161,16 +241,34 @@ def test_run_and_identify_report_the_same_detections(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     s = json.loads(run.stdout)
-    assert set(s["detections"]) == {"CUSUM", "MA-Kedot"}
+    assert set(s["detections"]) == {"PCUSUM", "CUSUM", "MA-Kedot"}
+    assert s["detections"]["PCUSUM"] is not None  # a TV12F run: the change is detected
     p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
-                        str(tmp_path / "recording.csv"), "--detect", "CUSUM,MA-Kedot", "--json"],
-                       capture_output=True, text=True, timeout=300)
+                        str(tmp_path / "recording.csv"), "--detect", "PCUSUM,CUSUM,MA-Kedot",
+                        "--json"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
-    for name in ("CUSUM", "MA-Kedot"):
+    for name in ("PCUSUM", "CUSUM", "MA-Kedot"):
         assert r["detections"][name] == pytest.approx(s["detections"][name], abs=1e-9)
         assert r["alarms"][name] == pytest.approx(s["alarms"][name], abs=1e-9)
     bad = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
                           str(tmp_path / "recording.csv"), "--detect", "TICA-Kedot"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--reference" in bad.stderr
+
+
+def test_monitor_runs_a_detection_estimator_for_pcusum_and_gaps_it():
+    from hoid_fsim.detect.registry import make_detector
+    from hoid_fsim.monitor import Monitor
+
+    m = Monitor(detectors=[make_detector("PCUSUM"), make_detector("MA-Kedot")])
+    assert list(m.det_est) == [0.999]  # one extra estimator; MA reads the paper's
+    rng = np.random.default_rng(0)
+    e = rng.normal(size=600)
+    for v in e[:300]:
+        m.update(float(v), 0.1 * float(v))
+    m.skip(5)
+    for v in e[300:]:
+        m.update(float(v), 0.1 * float(v))
+    assert m.i == 605 and len(m.detectors[0].stats) == 605
+    assert m.det_est[0.999].batch.samples == 600  # the gap reached it too (no samples fed)

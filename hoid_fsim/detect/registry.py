@@ -1,8 +1,13 @@
 """Named detectors for the online monitor and ``--detect NAME`` (no I/O).
 
-``CUSUM`` uses the configuration that ``hoid-fsim experiment --seed 0`` tuned on its training
-subjects (k, Tb) with its threshold for 5 % false alarms on their no-change data; ``MA-Kedot`` /
-``MA-Ke`` are the paper's tuned MA detectors. TICA needs reference runs (``--reference``).
+``PCUSUM`` (the projected four-parameter CUSUM) and ``CUSUM`` (log Kedot only) use the
+configurations that ``hoid-fsim experiment --seed 0`` tuned on its training subjects, with their
+thresholds for 5 % false alarms on those subjects' no-change data; ``MA-Kedot`` / ``MA-Ke`` are
+the paper's tuned MA detectors. TICA needs reference runs (``--reference``).
+
+A detector with a ``lam`` attribute reads an estimator with that forgetting factor (PCUSUM's
+slower detection estimator); :class:`~hoid_fsim.monitor.Monitor` and :func:`detect_on_traces`
+run it next to the paper's estimator.
 """
 
 from __future__ import annotations
@@ -11,14 +16,21 @@ import numpy as np
 
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
+from .projcusum import ProjCusumConfig, ProjCusumDetector
 
 CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.3, Tb=20.0, h=114.79, scale=1.0, freeze=0.05,
                             log=True)
-NAMES = ("CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
+#: ``hoid-fsim experiment --seed 0``: tuned on training subjects 1-4 (see its report.md)
+PCUSUM_DEFAULT = ProjCusumConfig(
+    scales=(0.40754, 0.042462, 0.063393, 0.076251), weights=(-0.31973, 0.89887, -0.23074, -0.19122),
+    k=8.0, h=193.64, Tb=80.0, skip=10.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5, lam=0.999)
+NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 
 
 def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
     """A fresh per-sample detector by name; TICA needs ``reference[param]`` (a trace)."""
+    if name == "PCUSUM":
+        return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM")
     if name == "CUSUM":
         return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM")
     if name in ("MA-Kedot", "MA-Ke"):
@@ -57,14 +69,36 @@ def reference_from_traces(traces: list[dict]) -> dict:
         return {p: np.nanmean(np.stack([t[p][:n] for t in traces]), axis=0) for p in ("Ke", "Kedot")}
 
 
-def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | None = None):
+def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | None = None,
+                     signals: tuple | None = None, nk=28, lam: float | None = None):
     """Feed recorded estimate traces sample by sample through the named online detectors.
-    Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None."""
+    Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None.
+
+    ``tr`` comes from an estimator with forgetting ``lam`` (default: the paper's). A detector
+    that reads another estimator (``d.lam``) gets its traces from ``signals = (e, u)``, run
+    through that estimator with the same ``nk``."""
+    from ..ident.estimator import LAMBDA
+    from ..ident.replay import identify_arrays
+
+    lam = LAMBDA if lam is None else lam
     dets = [make_detector(n, dt, reference) for n in names]
-    row = _Row()
+    sources = []
+    own: dict[float, dict] = {}
+    for d in dets:
+        dl = getattr(d, "lam", None)
+        if dl is None or dl == lam:
+            sources.append(tr)
+            continue
+        if signals is None:
+            raise ValueError(f"{d.name} reads a lambda = {dl} estimator: it needs the recorded e, u")
+        if dl not in own:
+            t = np.arange(np.asarray(signals[0]).size) * dt
+            own[dl] = identify_arrays(t, signals[0], signals[1], nk=nk, lam=dl, dt=dt)[0]
+        sources.append(own[dl])
+    rows = [_Row() for _ in dets]
     for i in range(tr["Ke"].size):
-        for k in _Row.__slots__:
-            setattr(row, k, float(tr[k][i]))
-        for d in dets:
+        for d, src, row in zip(dets, sources, rows):
+            for k in _Row.__slots__:
+                setattr(row, k, float(src[k][i]))
             d.update(i * dt, row)
     return ({d.name: d.t_d for d in dets}, {d.name: d.t_alarm for d in dets})

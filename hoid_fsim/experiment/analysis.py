@@ -4,11 +4,15 @@ training / validation split by subject, and the CUSUM detector tuned on training
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from ..detect.band import band_run
 from ..detect.cusum import CusumConfig, calibrate_h, cusum_run
 from ..detect.metrics import classify, counts, lags, mse
+from ..detect import projcusum as pc
+from ..ident.estimator import BatchEstimator
 from .protocol import ExperimentData
 
 #: The paper's hyperparameters: initial (Sec. IV.E.1) and after tuning (Sec. IV.E.2).
@@ -21,6 +25,13 @@ TRAIN_SUBJECTS = (1, 2, 3, 4)
 FA_TARGET = 0.05
 CUSUM_GRID = {"k": (0.05, 0.1, 0.15, 0.2, 0.3), "Tb": (10.0, 20.0, 40.0)}
 CUSUM_BASE = CusumConfig(params=("Kedot",), Tb=20.0, scale=1.0, freeze=0.05, log=True)
+#: The projected CUSUM's grid: detection estimator memory, warm-up, slack, baseline time constant,
+#: onset rule (k_onset, phi).
+PCUSUM_GRID = {"fa": (0.05, 0.02, 0.01), "lam": (0.998, 0.999), "skip": (6.0, 10.0),
+               "k": (4.0, 6.0, 8.0, 10.0, 12.0), "Tb": (20.0, 40.0, 80.0),
+               "onset": ((np.inf, 0.5), (4.0, 0.8))}
+#: windows [s from the window start] for learning the direction of adaptation on training runs
+PCUSUM_BEFORE, PCUSUM_AFTER = (10.0, 30.0), (50.0, 65.0)
 
 
 def tica_reference(d: ExperimentData, param: str) -> np.ndarray:
@@ -147,6 +158,67 @@ def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfi
     return {"config": cfg, "train_acc": acc, "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
 
 
+def detection_estimates(d: ExperimentData, lam: float) -> dict:
+    """The estimates of a detection estimator with forgetting ``lam`` on every run (cached)."""
+    cache = d.extra.setdefault("detection_estimates", {})
+    if lam not in cache:
+        cache[lam] = BatchEstimator(d.n, nk=28, lam=lam, dt=d.dt).run(d.signals["e"], d.signals["u"])
+    return cache[lam]
+
+
+def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
+    """The projected CUSUM, everything learned on the training subjects only: per detection
+    estimator, the noise scales (their TI runs), the direction (their TV runs, before vs after),
+    then per grid point h for a false-alarm rate ``fa`` (also a grid axis) on their no-change
+    data; the best training accuracy wins (ties: the shorter training lag, then the larger fa)."""
+    t_end = no_change_end(d)[train]
+    best = None
+    for lam in grid["lam"]:
+        est = detection_estimates(d, lam)
+        sub = lambda m: {p: est[p][m] for p in pc.PARAMS}  # noqa: E731
+        base = pc.ProjCusumConfig(lam=lam, scales=pc.learn_scales(sub(train & ~d.tv), dt=d.dt))
+        base = base.with_(weights=pc.learn_direction(sub(train & d.tv), base, PCUSUM_BEFORE,
+                                                     PCUSUM_AFTER, d.dt))
+        Y = pc.features(est, base)
+        for skip, k, Tb, (kon, phi) in itertools.product(grid["skip"], grid["k"], grid["Tb"],
+                                                          grid["onset"]):
+            cfg = base.with_(skip=skip, k=k, Tb=Tb, k_onset=kon, phi=phi)
+            peaks = pc.projcusum_run(None, cfg.with_(h=np.inf), d.dt, Y=Y[:, train]).stat
+            peaks = np.where(np.arange(peaks.shape[1])[None, :] * d.dt < t_end[:, None], peaks, 0.0)
+            peaks = peaks.max(axis=1)
+            for fa in grid["fa"]:
+                h = float(np.quantile(peaks, 1.0 - fa, method="higher")) + 1e-9
+                r = pc.projcusum_run(None, cfg.with_(h=h), d.dt, Y=Y)
+                s = score(d, r.t_d(), mask=train)
+                lag = s["TV"]["lag_median"]
+                key = (s["all"]["acc"], -(lag if lag is not None else np.inf), fa)
+                if best is None or key > best[0]:
+                    best = (key, cfg.with_(h=h), r)
+    key, cfg, r = best
+    return {"config": cfg, "train_acc": key[0], "fa": key[2], "t_d": r.t_d(),
+            "t_alarm": r.t_alarm(), "result": r}
+
+
+def paired_lags(d: ExperimentData, a: dict, b: dict, mask) -> dict:
+    """Median onset lag and alarm latency of two detectors on the runs where both are TP."""
+    la, lb = score(d, a["t_d"])["labels"], score(d, b["t_d"])["labels"]
+    m = mask & (la == "TP") & (lb == "TP")
+    med = lambda x: float(np.median(x[m] - d.M)) if m.any() else None  # noqa: E731
+    return {"n": int(m.sum()), "lag_a": med(a["t_d"]), "lag_b": med(b["t_d"]),
+            "alarm_a": med(a["t_alarm"]), "alarm_b": med(b["t_alarm"])}
+
+
+def onset_error(d: ExperimentData, t_d, mask) -> dict:
+    """Against the simulated truth: ``t_d`` minus the centre of the pilot's own adaptation
+    sigmoid (``M + lag`` of the subject), median and median absolute value over detected TV runs."""
+    lag = {s.id: s.lag for s in d.subjects}
+    t_true = d.M + np.array([lag[m["subject"]] for m in d.meta])
+    m = mask & d.tv & np.isfinite(t_d)
+    err = t_d[m] - t_true[m]
+    return {"n": int(m.sum()), "median": float(np.median(err)) if m.any() else None,
+            "median_abs": float(np.median(np.abs(err))) if m.any() else None}
+
+
 def analyse(d: ExperimentData) -> dict:
     """Everything the report shows."""
     train, val = split(d)
@@ -161,6 +233,10 @@ def analyse(d: ExperimentData) -> dict:
     c["score_train"] = score(d, c["t_d"], c["t_alarm"], train)
     c["score_val"] = score(d, c["t_d"], c["t_alarm"], val)
     tuned["CUSUM-logKedot"] = c
+    p = tune_projcusum(d, train)
+    p["score_train"] = score(d, p["t_d"], p["t_alarm"], train)
+    p["score_val"] = score(d, p["t_d"], p["t_alarm"], val)
+    tuned["PCUSUM"] = p
     out["tuned"] = tuned
     # the paper's detectors at the paper's hyperparameters on the validation subjects (same runs)
     out["paper_val"] = {k: score(d, v["t_d"], v["t_alarm"], val) for k, v in out["paper"].items()}

@@ -16,6 +16,7 @@ import warnings  # noqa: E402
 
 from ..detect.metrics import lags  # noqa: E402
 from ..pilot.model import PARAMS  # noqa: E402
+from .analysis import onset_error, paired_lags  # noqa: E402
 from .protocol import ExperimentData  # noqa: E402
 
 PAPER_TABLE5 = {  # the paper's real pilots, time-varying conditions
@@ -220,12 +221,18 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
     dets = {"TICA-Kedot (paper)": (pt["TICA-Kedot"]["t_d"], pt["TICA-Kedot"]["score"]["labels"]),
             "MA-Kedot (paper)": (pt["MA-Kedot"]["t_d"], pt["MA-Kedot"]["score"]["labels"]),
             "CUSUM (tuned on training)": (tuned["CUSUM-logKedot"]["t_d"],
-                                          tuned["CUSUM-logKedot"]["score_train"]["labels"])}
+                                          tuned["CUSUM-logKedot"]["score_train"]["labels"]),
+            "PCUSUM (tuned on training)": (tuned["PCUSUM"]["t_d"],
+                                           tuned["PCUSUM"]["score_train"]["labels"])}
     fig13(d, dets, out / "fig13_lags.png")
     fig_sensitivity(a["sensitivity"], out / "sensitivity.png")
     c = tuned["CUSUM-logKedot"]
     cfg = c["config"]
+    pcu = tuned["PCUSUM"]
+    pcfg = pcu["config"]
     val = a["val"]
+    pair = paired_lags(d, pcu, pt["MA-Kedot"], val)
+    err_p, err_ma = onset_error(d, pcu["t_d"], val), onset_error(d, pt["MA-Kedot"]["t_d"], val)
     md = [
         "# hoid-fsim experiment report",
         "",
@@ -246,9 +253,11 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         "",
         "## Training / validation split by subject",
         "",
-        f"Training subjects {list(np.unique(d.col('subject')[a['train']]))}, validation subjects "
-        f"{list(np.unique(d.col('subject')[val]))}. Everything tuned is tuned on training runs only; "
-        "the numbers below are on validation runs (TV: 36 runs, TI: 12 runs). Lags are onset "
+        f"Training subjects {[int(v) for v in np.unique(d.col('subject')[a['train']])]}, validation "
+        f"subjects {[int(v) for v in np.unique(d.col('subject')[val])]}. Everything tuned is tuned "
+        "on training runs only; "
+        f"the numbers below are on validation runs (TV: {int((val & d.tv).sum())} runs, TI: "
+        f"{int((val & ~d.tv).sum())} runs). Lags are onset "
         "t_d - M and alarm t_alarm - M of true positives (TV12F / TV12S).",
         "",
         "| Detector (validation subjects) | TV TP | TV FP | TV FN | TV Acc % | TI FP / runs | Acc % all runs | median onset lag [s] F / S | median alarm latency [s] F / S |",
@@ -260,14 +269,32 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         summary_row(f"MA-Kedot, delta {tuned['MA-Kedot']['delta']:.4f} (min MSE on training)",
                     tuned["MA-Kedot"]["score_val"]),
         summary_row("CUSUM on log Kedot (tuned on training)", c["score_val"]),
+        summary_row("PCUSUM, 4 parameters projected (tuned on training)", pcu["score_val"]),
         "",
         f"CUSUM configuration chosen on training subjects: k = {cfg.k}, Tb = {cfg.Tb} s, "
         f"h = {cfg.h:.1f} (set for {int(100 * 0.05)} % false alarms on the training subjects' "
         f"no-change data: TI runs and TV runs up to M - 10 s); training accuracy {c['train_acc']:.0f} %.",
         "",
-        "### Table 3 analogue: CUSUM detections per subject (validation subjects)",
+        "PCUSUM (`hoid_fsim.detect.projcusum`) chosen on training subjects: a detection estimator "
+        f"with lambda = {pcfg.lam}, noise scales of log|Ke|, log|Kedot|, log wnm, log zeta_nm = "
+        f"({', '.join(f'{v:.3f}' for v in pcfg.scales)}), direction w = "
+        f"({', '.join(f'{v:+.2f}' for v in pcfg.weights)}), skip {pcfg.skip:g} s, k = {pcfg.k:g}, "
+        f"Tb = {pcfg.Tb:g} s, onset (k_onset, phi) = ({pcfg.k_onset:g}, {pcfg.phi:g}), h = {pcfg.h:.2f} "
+        f"({100 * pcu['fa']:g} % false alarms on the training subjects' no-change data, the rate also "
+        f"chosen on training); training "
+        f"accuracy {pcu['train_acc']:.0f} %.",
         "",
-        *table3(d, c["score_val"]["labels"], val),
+        f"On the {pair['n']} validation runs where both PCUSUM and the paper's MA-Kedot are true "
+        f"positives: median onset lag {_f(pair['lag_a'], 2)} s (PCUSUM) vs {_f(pair['lag_b'], 2)} s "
+        f"(MA), median alarm latency {_f(pair['alarm_a'], 2)} s vs {_f(pair['alarm_b'], 2)} s. "
+        "Against the simulated truth (the centre M + lag of each pilot's adaptation sigmoid), "
+        f"t_d - truth over detected validation TV runs: median {_f(err_p['median'], 2)} s, median "
+        f"|error| {_f(err_p['median_abs'], 2)} s (PCUSUM, n = {err_p['n']}); MA: median "
+        f"{_f(err_ma['median'], 2)} s, |error| {_f(err_ma['median_abs'], 2)} s (n = {err_ma['n']}).",
+        "",
+        "### Table 3 analogue: PCUSUM detections per subject (validation subjects)",
+        "",
+        *table3(d, pcu["score_val"]["labels"], val),
         "",
         "## Figures",
         "",
@@ -313,5 +340,8 @@ def json_summary(d: ExperimentData, a: dict, timing: dict, seed: int) -> dict:
         },
         "cusum_config": {"params": list(cfg.params), "k": cfg.k, "Tb": cfg.Tb, "h": cfg.h,
                          "log": cfg.log, "scale": cfg.scale},
+        "pcusum_config": {k: (list(v) if isinstance(v, tuple) else (None if v == np.inf else v))
+                          for k, v in tuned["PCUSUM"]["config"].__dict__.items()},
+        "pcusum_vs_ma_paired_val": paired_lags(d, tuned["PCUSUM"], pt["MA-Kedot"], a["val"]),
         "lags": {k: {c: v["score"][c]["lag_median"] for c in ("TV12F", "TV12S")} for k, v in pt.items()},
     }

@@ -106,7 +106,7 @@ def load_run(path: str | Path, detect: list[str] | None = None, nk: int = 28,
         if not np.all(ok):  # a recording with holes: the estimator needs a contiguous stream
             raise ValueError(f"{path}: {np.count_nonzero(~ok)} samples missing; cannot rerun detectors")
         tr, _ = identify_arrays(t, cols["e"], cols["u"], nk=nk, lam=lam, dt=dt)
-        det, alarm = detect_on_traces(tr, detect, dt)
+        det, alarm = detect_on_traces(tr, detect, dt, signals=(cols["e"], cols["u"]), nk=nk, lam=lam)
     else:
         det, alarm = summ["detections"], summ["alarms"]
     shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
