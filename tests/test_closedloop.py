@@ -26,7 +26,20 @@ def test_remnant_fraction_is_achieved():
     sc = load_scenario("tv12s-t10")
     subs = population(0)[:3]
     r = simulate([RunSpec(sc, s, seed=2, remnant=f) for s, f in zip(subs, (0.05, 0.15, 0.3))])
-    assert np.allclose(r.remnant_achieved, [0.05, 0.15, 0.30], rtol=1e-8)
+    # a TV run: the fraction holds in each phase (H_c1 before M - 10 s, H_c2 after M + 10 s)
+    ph = r.extra["remnant_achieved_phases"]
+    want = np.array([[0.05] * 2, [0.15] * 2, [0.30] * 2])
+    clipped = r.extra["remnant_clipped"]
+    assert not clipped[0] and not clipped[1]
+    assert np.allclose(ph[~clipped], want[~clipped], rtol=1e-8), ph
+    # 30 % is more than this loop can show after M: clipped (and said so), not exceeded
+    assert np.all(ph[clipped] <= want[clipped] + 1e-9)
+    # so the same pilot is as noisy before M as in a TI1 run (one gain for the whole window put
+    # three times the fraction there)
+    ti = simulate([RunSpec(load_scenario("ti1"), s, seed=2, remnant=f)
+                   for s, f in zip(subs, (0.05, 0.15, 0.3))])
+    assert np.allclose(ti.remnant_achieved, [0.05, 0.15, 0.30], rtol=1e-8)
+    assert np.all(np.isnan(ti.extra["remnant_achieved_phases"]))
     # the remnant is coloured: first order with a 0.2 s time constant (5 rad/s)
     n = r["n"][2]
     rho = np.corrcoef(n[:-20], n[20:])[0, 1]

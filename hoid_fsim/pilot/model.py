@@ -32,7 +32,8 @@ class PilotTruth:
     """Ground truth of a batch of ``n`` simulated pilots over ``N`` samples.
 
     Ke, Kedot, wnm, zeta_nm: arrays (n, N); tau: (n,) [s], a multiple of dt; remnant_unit: (n, N)
-    unit-variance remnant (before the gain Kn); Kn: (n,) remnant gain.
+    unit-variance remnant (before the gain Kn); Kn: (n,) remnant gain, or (n, N) when it changes
+    over the run (a time-varying CE: one gain per phase).
     """
 
     Ke: np.ndarray
@@ -103,7 +104,7 @@ class SimulatedPilot:
         x = self.x
         u = tr.Ke[:, i] * x[:, 0] + tr.Kedot[:, i] * x[:, 1]
         if self.remnant:
-            u = u + tr.Kn * tr.remnant_unit[:, i]
+            u = u + (tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, i]) * tr.remnant_unit[:, i]
         if self.nms_varies:
             Ad, Bd = nms_zoh(tr.wnm[:, i], tr.zeta_nm[:, i], tr.dt)
         else:
