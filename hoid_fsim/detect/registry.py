@@ -18,12 +18,12 @@ from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
-CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.3, Tb=20.0, h=114.79, scale=1.0, freeze=0.05,
+CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=156.96, scale=1.0, freeze=0.05,
                             log=True)
 #: ``hoid-fsim experiment --seed 0``: tuned on training subjects 1-4 (see its report.md)
 PCUSUM_DEFAULT = ProjCusumConfig(
-    scales=(0.40754, 0.042462, 0.063393, 0.076251), weights=(-0.31973, 0.89887, -0.23074, -0.19122),
-    k=8.0, h=193.64, Tb=80.0, skip=10.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5, lam=0.999)
+    scales=(0.40754, 0.042462, 0.063393, 0.076251), weights=(-0.31323, 0.94113, 0.12645, 0.013),
+    k=6.0, h=42.776, Tb=20.0, skip=10.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5, lam=0.999)
 NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 
 

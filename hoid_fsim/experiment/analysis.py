@@ -139,23 +139,52 @@ def no_change_end(d: ExperimentData, margin: float = 10.0) -> np.ndarray:
     return np.where(d.tv, d.M - margin, np.inf)
 
 
+def _peaks(d: ExperimentData, train, stat) -> np.ndarray:
+    """Per run (NaN off ``train``): the largest statistic on its no-change data."""
+    peaks = np.full(d.n, np.nan)
+    masked = np.arange(stat.shape[1])[None, :] * d.dt < no_change_end(d)[train][:, None]
+    peaks[train] = np.where(masked, stat, 0.0).max(axis=1)
+    return peaks
+
+
+def cross_validate(d: ExperimentData, train, peaks, fa: float, run) -> tuple[float, float]:
+    """Leave-one-subject-out within the training subjects: the threshold for false-alarm rate
+    ``fa`` from the other subjects' no-change ``peaks``, accuracy and TP onset lags on the held-out
+    subject's runs. ``run(h, rows) -> t_d`` of those rows. Returns (accuracy %, median lag)."""
+    subj = d.col("subject")
+    ok, lags_ = 0, []
+    for s in np.unique(subj[train]):
+        held = train & (subj == s)
+        h = float(np.quantile(peaks[train & ~held], 1.0 - fa, method="higher")) + 1e-9
+        t_d = np.full(d.n, np.nan)
+        t_d[held] = run(h, held)
+        sc = score(d, t_d, mask=held)
+        ok += sc["all"]["TP"] + sc["all"]["TN"]
+        lags_.extend((t_d[held] - d.M)[sc["labels"][held] == "TP"])
+    return 100.0 * ok / int(train.sum()), (float(np.median(lags_)) if lags_ else np.inf)
+
+
 def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfig = CUSUM_BASE,
                grid=CUSUM_GRID) -> dict:
-    """Grid over (k, Tb); for each, h for a false-alarm rate ``fa`` on the training subjects'
-    no-change data; the configuration with the best training accuracy wins."""
-    tr = {p: d.est[p][train] for p in base.params}
-    t_end = no_change_end(d)[train]
+    """Grid over (k, Tb), each scored by leave-one-subject-out cross-validation within the
+    training subjects (:func:`cross_validate`, threshold for a false-alarm rate ``fa``); the
+    best held-out accuracy wins and takes its threshold from all training subjects."""
+    X = {p: d.est[p] for p in base.params}
     best = None
     for k in grid["k"]:
         for Tb in grid["Tb"]:
             cfg = base.with_(k=k, Tb=Tb)
-            h = calibrate_h(tr, cfg, fa, d.dt, t_end=t_end)
-            r = cusum_run({p: d.est[p] for p in base.params}, cfg.with_(h=h), d.dt)
-            acc = score(d, r.t_d(), mask=train)["all"]["acc"]
-            if best is None or acc > best[0]:
-                best = (acc, cfg.with_(h=h), r)
-    acc, cfg, r = best
-    return {"config": cfg, "train_acc": acc, "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
+            peaks = _peaks(d, train, cusum_run({p: x[train] for p, x in X.items()},
+                                               cfg.with_(h=np.inf), d.dt).stat)
+            acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: cusum_run(
+                {p: x[rows] for p, x in X.items()}, cfg.with_(h=h), d.dt).t_d())
+            if best is None or (acc, -lag) > best[0]:
+                h = float(np.quantile(peaks[train], 1.0 - fa, method="higher")) + 1e-9
+                best = ((acc, -lag), cfg.with_(h=h))
+    key, cfg = best
+    r = cusum_run(X, cfg, d.dt)
+    return {"config": cfg, "cv_acc": key[0], "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
+            "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
 
 
 def detection_estimates(d: ExperimentData, lam: float) -> dict:
@@ -168,10 +197,13 @@ def detection_estimates(d: ExperimentData, lam: float) -> dict:
 
 def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
     """The projected CUSUM, everything learned on the training subjects only: per detection
-    estimator, the noise scales (their TI runs), the direction (their TV runs, before vs after),
-    then per grid point h for a false-alarm rate ``fa`` (also a grid axis) on their no-change
-    data; the best training accuracy wins (ties: the shorter training lag, then the larger fa)."""
-    t_end = no_change_end(d)[train]
+    estimator, the noise scales (their TI runs) and the direction (their TV runs, before vs
+    after); then each grid point (including the false-alarm rate ``fa`` the threshold is set
+    for) is scored by leave-one-subject-out cross-validation within the training subjects
+    (:func:`cross_validate`). The best held-out accuracy wins (ties: the shorter held-out lag,
+    then the larger fa); its threshold comes from all training subjects. (Plain training
+    accuracy saturated at 100 % for many configurations and picked one whose threshold did not
+    carry over to new pilots.)"""
     best = None
     for lam in grid["lam"]:
         est = detection_estimates(d, lam)
@@ -183,20 +215,19 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
         for skip, k, Tb, (kon, phi) in itertools.product(grid["skip"], grid["k"], grid["Tb"],
                                                           grid["onset"]):
             cfg = base.with_(skip=skip, k=k, Tb=Tb, k_onset=kon, phi=phi)
-            peaks = pc.projcusum_run(None, cfg.with_(h=np.inf), d.dt, Y=Y[:, train]).stat
-            peaks = np.where(np.arange(peaks.shape[1])[None, :] * d.dt < t_end[:, None], peaks, 0.0)
-            peaks = peaks.max(axis=1)
+            peaks = _peaks(d, train, pc.projcusum_run(None, cfg.with_(h=np.inf), d.dt,
+                                                      Y=Y[:, train]).stat)
             for fa in grid["fa"]:
-                h = float(np.quantile(peaks, 1.0 - fa, method="higher")) + 1e-9
-                r = pc.projcusum_run(None, cfg.with_(h=h), d.dt, Y=Y)
-                s = score(d, r.t_d(), mask=train)
-                lag = s["TV"]["lag_median"]
-                key = (s["all"]["acc"], -(lag if lag is not None else np.inf), fa)
-                if best is None or key > best[0]:
-                    best = (key, cfg.with_(h=h), r)
-    key, cfg, r = best
-    return {"config": cfg, "train_acc": key[0], "fa": key[2], "t_d": r.t_d(),
-            "t_alarm": r.t_alarm(), "result": r}
+                acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: pc.projcusum_run(
+                    None, cfg.with_(h=h), d.dt, Y=Y[:, rows]).t_d())
+                if best is None or (acc, -lag, fa) > best[0]:
+                    h = float(np.quantile(peaks[train], 1.0 - fa, method="higher")) + 1e-9
+                    best = ((acc, -lag, fa), cfg.with_(h=h))
+    key, cfg = best
+    r = pc.projcusum_run(None, cfg, d.dt, Y=pc.features(detection_estimates(d, cfg.lam), cfg))
+    return {"config": cfg, "cv_acc": key[0], "fa": key[2],
+            "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
+            "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
 
 
 def paired_lags(d: ExperimentData, a: dict, b: dict, mask) -> dict:

@@ -271,9 +271,13 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         summary_row("CUSUM on log Kedot (tuned on training)", c["score_val"]),
         summary_row("PCUSUM, 4 parameters projected (tuned on training)", pcu["score_val"]),
         "",
-        f"CUSUM configuration chosen on training subjects: k = {cfg.k}, Tb = {cfg.Tb} s, "
-        f"h = {cfg.h:.1f} (set for {int(100 * 0.05)} % false alarms on the training subjects' "
-        f"no-change data: TI runs and TV runs up to M - 10 s); training accuracy {c['train_acc']:.0f} %.",
+        "Both CUSUMs are tuned by leave-one-subject-out cross-validation within the training "
+        "subjects (the threshold from three subjects' no-change data: TI runs and TV runs up to "
+        "M - 10 s; the accuracy on the fourth's runs); the final threshold comes from all four.",
+        "",
+        f"CUSUM configuration chosen: k = {cfg.k}, Tb = {cfg.Tb} s, h = {cfg.h:.1f} (5 % false "
+        f"alarms); cross-validated accuracy {c['cv_acc']:.0f} %, training accuracy "
+        f"{c['train_acc']:.0f} %.",
         "",
         "PCUSUM (`hoid_fsim.detect.projcusum`) chosen on training subjects: a detection estimator "
         f"with lambda = {pcfg.lam}, noise scales of log|Ke|, log|Kedot|, log wnm, log zeta_nm = "
@@ -281,8 +285,8 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         f"({', '.join(f'{v:+.2f}' for v in pcfg.weights)}), skip {pcfg.skip:g} s, k = {pcfg.k:g}, "
         f"Tb = {pcfg.Tb:g} s, onset (k_onset, phi) = ({pcfg.k_onset:g}, {pcfg.phi:g}), h = {pcfg.h:.2f} "
         f"({100 * pcu['fa']:g} % false alarms on the training subjects' no-change data, the rate also "
-        f"chosen on training); training "
-        f"accuracy {pcu['train_acc']:.0f} %.",
+        f"chosen on training); cross-validated accuracy {pcu['cv_acc']:.0f} %, training accuracy "
+        f"{pcu['train_acc']:.0f} %.",
         "",
         f"On the {pair['n']} validation runs where both PCUSUM and the paper's MA-Kedot are true "
         f"positives: median onset lag {_f(pair['lag_a'], 2)} s (PCUSUM) vs {_f(pair['lag_b'], 2)} s "
