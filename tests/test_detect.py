@@ -229,6 +229,18 @@ def test_experiment_cli_writes_the_report(tmp_path):
     for k in ("TV12F", "TV12S", "TI"):
         s = js["table5"]["MA-Kedot"][k]
         assert s["sum"] == (72 if k != "TI" else 48)
+    # the registry's defaults are what this tuning chose (on training subjects only)
+    from hoid_fsim.detect.registry import CUSUM_DEFAULT, PCUSUM_DEFAULT
+
+    pj = js["pcusum_config"]
+    for key in ("k", "Tb", "skip", "lam", "phi"):
+        assert pj[key] == getattr(PCUSUM_DEFAULT, key), key
+    assert np.allclose(pj["scales"], PCUSUM_DEFAULT.scales, rtol=1e-3)
+    assert np.allclose(pj["weights"], PCUSUM_DEFAULT.weights, rtol=1e-3, atol=1e-4)
+    assert pj["h"] == pytest.approx(PCUSUM_DEFAULT.h, rel=1e-3)
+    cj = js["cusum_config"]
+    assert (cj["k"], cj["Tb"]) == (CUSUM_DEFAULT.k, CUSUM_DEFAULT.Tb)
+    assert cj["h"] == pytest.approx(CUSUM_DEFAULT.h, rel=1e-3)
     for f in ("report.md", "summary.json", "fig06_ti_boxplots.png", "fig07_tv12f_traces.png",
               "fig08_tv12s_traces.png", "fig11_tica_example.png", "fig12_ma_example.png",
               "fig13_lags.png", "sensitivity.png"):
