@@ -49,6 +49,7 @@ True
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +143,13 @@ def _onset(ring, k, i, i_zero, base, phi, sg):
         if np.isfinite(v) and sg * (v - mid) <= 0.0:
             return j + 1
     return lo
+
+
+@njit(cache=True)
+def _step(Y, w, par, ipar, ist, fst, ring, stat):
+    """One sample of stream 0 with the scalars packed (fewer arguments: a cheaper call)."""
+    _stream(0, Y, 0, 1, w, par[0], par[1], par[2], ipar[0], ipar[1], par[3], par[4], par[5], ist,
+            fst, ring, stat, 0)
 
 
 @njit(cache=True, parallel=True)
@@ -281,20 +289,22 @@ class ProjCusumDetector:
         self.ist, self.fst, self.ring = _new_state(1, len(cfg.params))
         self.Y = np.empty((len(cfg.params), 1))
         self.s = np.empty(1)
+        self.par = np.array([cfg.k, cfg.h, self.alpha, cfg.freeze, cfg.phi, cfg.k_onset], float)
+        self.ipar = np.array([self.n_skip, self.n_init], np.int64)
+        self._sc = [(p, float(sc)) for p, sc in zip(cfg.params, cfg.scales)]
         self.keep = True
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
-        for j, (p, sc) in enumerate(zip(self.cfg.params, self.cfg.scales)):
+        Y = self.Y
+        for j, (p, sc) in enumerate(self._sc):
             v = abs(float(getattr(est, p)))
-            self.Y[j, 0] = np.log(v) / sc if v > 0 and np.isfinite(v) else np.nan
-        c = self.cfg
-        _stream(0, self.Y, 0, 1, self.w, float(c.k), float(c.h), self.alpha, self.n_skip,
-                self.n_init, float(c.freeze), float(c.phi), float(c.k_onset), self.ist, self.fst,
-                self.ring, self.s, 0)
+            Y[j, 0] = math.log(v) / sc if 0.0 < v < math.inf else math.nan
+        _step(Y, self.w, self.par, self.ipar, self.ist, self.fst, self.ring, self.s)
+        s = float(self.s[0])
         if self.keep:
-            self.stats.append(float(self.s[0]))
-        return float(self.s[0])
+            self.stats.append(s)
+        return s
 
     @property
     def t_d(self) -> float | None:
