@@ -240,7 +240,7 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         f"native exact-ZOH engine, online RLS-ARX(2,2) (nk = 28, lambda = 0.99609) on each 81.92 s "
         f"measurement window. M = {d.M} s; a detection is a TP only for M < t_d < 60 s on a "
         f"time-varying run; any detection on a TI run is a FP. Simulation {timing['simulate_s']:.1f} s, "
-        f"analysis {timing['analyse_s']:.1f} s, report {timing.get('report_s', 0):.1f} s.",
+        f"analysis {timing['analyse_s']:.1f} s (the figures' time is printed by the command).",
         "",
         "## Table 5 analogue: the paper's detectors at the paper's tuned hyperparameters",
         "",
