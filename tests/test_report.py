@@ -192,3 +192,10 @@ def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
     assert p.returncode == 0, p.stderr
     js = json.loads(p.stdout)
     assert js["table4"]["push"]["all"]["sum"] == 3
+    # PCUSUM reads its own slower estimator: the report runs it again on the recorded e, u
+    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(root), "--out",
+                        str(tmp_path / "rep2"), "--json", "--detect", "PCUSUM,CUSUM"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    t4 = json.loads(p.stdout)["table4"]
+    assert t4["PCUSUM"]["all"]["sum"] == 3 and t4["CUSUM"]["all"]["sum"] == 3
