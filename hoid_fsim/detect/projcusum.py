@@ -43,7 +43,7 @@ skipped; the sample clock still advances.
 >>> x = np.exp(0.05 * rng.normal(size=(4, 6000)))
 >>> x[1, 4000:] *= np.e                      # Kedot: +1 in log units at 40 s
 >>> r = projcusum_run({p: x[j] for j, p in enumerate(cfg.params)}, cfg)
->>> 40.0 <= r.t_d()[0] <= r.t_alarm()[0] < 41.0
+>>> bool(40.0 <= r.t_d()[0] <= r.t_alarm()[0] < 41.0)
 True
 """
 
@@ -54,6 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
+
+from .cusum import CusumResult
 
 PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
@@ -209,18 +211,9 @@ def _new_state(n: int, P: int):
     return ist, np.zeros((n, 4 + 2 * P)), np.full((n, RING), np.nan)
 
 
-@dataclass
-class ProjCusumResult:
-    stat: np.ndarray  # (n, T) max(g+, g-)
-    i_onset: np.ndarray  # (n,) -1: none
-    i_alarm: np.ndarray
-    dt: float
-
-    def t_d(self, t0: float = 0.0) -> np.ndarray:
-        return np.where(self.i_alarm >= 0, t0 + self.i_onset * self.dt, np.nan)
-
-    def t_alarm(self, t0: float = 0.0) -> np.ndarray:
-        return np.where(self.i_alarm >= 0, t0 + self.i_alarm * self.dt, np.nan)
+#: The result of a batch run: the same fields as the log-Kedot CUSUM's (stat, i_onset, i_alarm,
+#: dt; ``t_d()`` and ``t_alarm()``).
+ProjCusumResult = CusumResult
 
 
 def projcusum_run(traces: dict, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) -> ProjCusumResult:

@@ -4,10 +4,14 @@
 >>> from hoid_fsim.ident.estimator import OnlineEstimator
 >>> est = OnlineEstimator(nk=28)
 >>> rng = np.random.default_rng(0)
->>> for e in rng.normal(size=200):
-...     x = est.update(e, 0.1 * e)            # returns the current Estimate
->>> x.status.name, round(x.tau, 2)
-('OK', 0.27)
+>>> e = rng.normal(size=3000)
+>>> u = np.zeros(3000)                        # an exact ARX(2,2) with nk = 28
+>>> for i in range(30, 3000):
+...     u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + 0.05 * e[i - 28] + 0.03 * e[i - 29]
+>>> for ei, ui in zip(e, u):
+...     x = est.update(ei, ui)                # returns the current Estimate
+>>> x.status.name, round(x.tau, 2), round(x.Ke, 6)   # Ke = (b0 + b1) / (1 + a1 + a2)
+('OK', 0.27, 0.8)
 
 All three forms run the same compiled step (:mod:`hoid_fsim.ident.rls`), so the per-sample
 :class:`OnlineEstimator`, the many-stream :class:`BatchEstimator` and the :class:`DelayBank`

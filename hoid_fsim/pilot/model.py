@@ -67,7 +67,7 @@ class SimulatedPilot:
     """Batch of simulated pilots stepping one sample at a time.
 
     >>> import numpy as np
-    >>> N = 200
+    >>> N = 400
     >>> truth = PilotTruth(*(np.full((1, N), v) for v in (0.09, 0.036, 11.25, 0.35)),
     ...                    tau=np.array([0.28]), dt=0.01, remnant_unit=np.zeros((1, N)),
     ...                    Kn=np.zeros(1))
