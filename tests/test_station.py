@@ -173,12 +173,15 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         _until(lambda: _text(d, "#conn") == "connected", 20, "the page to connect")
         panel = '.station[data-station="s1"]'
         _until(lambda: _text(d, panel + " .rms-window") not in (None, "–"), 60, "RMS(e)")
-        k1 = _until(lambda: _text(d, panel + " .est-Kedot") not in (None, "–") and
-                    _text(d, panel + " .est-Kedot"), 30, "an estimate")
+        def kedot():  # the shown estimate, None while there is none ("–": status not OK)
+            t = _text(d, panel + " .est-Kedot")
+            return t if t not in (None, "–") else None
+
+        # one read per check: the value may go to "–" between two reads (a NEG_REAL_POLE sample)
+        k1 = _until(kedot, 30, "an estimate")
         n1 = int(_text(d, panel + " .samples"))
-        time.sleep(1.5)
-        assert _text(d, panel + " .est-Kedot") != k1, "estimates do not update"
-        assert int(_text(d, panel + " .samples")) > n1 + 100
+        _until(lambda: kedot() not in (None, k1), 5, "the estimate to update")
+        _until(lambda: int(_text(d, panel + " .samples")) > n1 + 100, 5, "samples to advance")
         rms = float(_text(d, panel + " .rms-window").rstrip("°"))
         assert 0.1 < rms < 5
         assert _text(d, panel + " .badge") == "live"
