@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from .metrics import no_change_peaks, threshold_for
+
 
 @njit(cache=True)
 def _cusum_stream(k, X, i0, T, P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst,
@@ -216,13 +218,7 @@ def calibrate_h(traces: dict, cfg: CusumConfig, fa_rate: float, dt: float = 0.01
     run's largest statistic (up to ``t_end`` per run [s], e.g. some seconds before a known change
     in training runs)."""
     r = cusum_run(traces, cfg.with_(h=np.inf), dt)
-    T = r.stat.shape[1]
-    if t_end is not None:
-        mask = np.arange(T)[None, :] * dt < np.asarray(t_end)[:, None]
-        peaks = np.where(mask, r.stat, 0.0).max(axis=1)
-    else:
-        peaks = r.stat.max(axis=1)
-    return float(np.quantile(peaks, 1.0 - fa_rate, method="higher")) + 1e-9
+    return threshold_for(no_change_peaks(r.stat, dt, t_end), fa_rate)
 
 
 class CusumDetector:

@@ -50,3 +50,18 @@ def lags(t, labels, M: float = M_PAPER) -> np.ndarray:
     """t - M of the true positives."""
     t = np.asarray(t, dtype=float)
     return t[np.asarray(labels) == "TP"] - M
+
+
+def no_change_peaks(stat: np.ndarray, dt: float, t_end=None) -> np.ndarray:
+    """Per run, the largest detector statistic ``stat`` (n, T) on its no-change data: samples
+    before ``t_end`` [s] per run (None: the whole run)."""
+    stat = np.atleast_2d(stat)
+    if t_end is not None:
+        stat = np.where(np.arange(stat.shape[1])[None, :] * dt < np.asarray(t_end)[:, None], stat, 0.0)
+    return stat.max(axis=1)
+
+
+def threshold_for(peaks: np.ndarray, fa_rate: float) -> float:
+    """The threshold for a false-alarm rate ``fa_rate`` per run: just above the ``1 - fa_rate``
+    quantile of the runs' no-change peaks (:func:`no_change_peaks`)."""
+    return float(np.quantile(peaks, 1.0 - fa_rate, method="higher")) + 1e-9

@@ -56,6 +56,7 @@ import numpy as np
 from numba import njit, prange
 
 from .cusum import CusumResult
+from .metrics import no_change_peaks, threshold_for
 
 PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
@@ -234,10 +235,7 @@ def calibrate_h(traces: dict, cfg: ProjCusumConfig, fa_rate: float, dt: float = 
     """The threshold for a false-alarm rate ``fa_rate`` per run on no-change data: the
     ``1 - fa_rate`` quantile of each run's largest statistic (up to ``t_end`` [s] per run)."""
     r = projcusum_run(traces, cfg.with_(h=np.inf), dt, Y=Y)
-    stat = r.stat
-    if t_end is not None:
-        stat = np.where(np.arange(stat.shape[1])[None, :] * dt < np.asarray(t_end)[:, None], stat, 0.0)
-    return float(np.quantile(stat.max(axis=1), 1.0 - fa_rate, method="higher")) + 1e-9
+    return threshold_for(no_change_peaks(r.stat, dt, t_end), fa_rate)
 
 
 def learn_scales(traces: dict, params=PARAMS, start: float = 10.0, dt: float = 0.01) -> tuple:

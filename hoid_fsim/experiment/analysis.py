@@ -9,8 +9,8 @@ import itertools
 import numpy as np
 
 from ..detect.band import band_run
-from ..detect.cusum import CusumConfig, calibrate_h, cusum_run
-from ..detect.metrics import classify, counts, lags, mse
+from ..detect.cusum import CusumConfig, cusum_run
+from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, threshold_for
 from ..detect import projcusum as pc
 from ..ident.estimator import BatchEstimator
 from .protocol import ExperimentData
@@ -142,8 +142,7 @@ def no_change_end(d: ExperimentData, margin: float = 10.0) -> np.ndarray:
 def _peaks(d: ExperimentData, train, stat) -> np.ndarray:
     """Per run (NaN off ``train``): the largest statistic on its no-change data."""
     peaks = np.full(d.n, np.nan)
-    masked = np.arange(stat.shape[1])[None, :] * d.dt < no_change_end(d)[train][:, None]
-    peaks[train] = np.where(masked, stat, 0.0).max(axis=1)
+    peaks[train] = no_change_peaks(stat, d.dt, no_change_end(d)[train])
     return peaks
 
 
@@ -155,7 +154,7 @@ def cross_validate(d: ExperimentData, train, peaks, fa: float, run) -> tuple[flo
     ok, lags_ = 0, []
     for s in np.unique(subj[train]):
         held = train & (subj == s)
-        h = float(np.quantile(peaks[train & ~held], 1.0 - fa, method="higher")) + 1e-9
+        h = threshold_for(peaks[train & ~held], fa)
         t_d = np.full(d.n, np.nan)
         t_d[held] = run(h, held)
         sc = score(d, t_d, mask=held)
@@ -179,7 +178,7 @@ def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfi
             acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: cusum_run(
                 {p: x[rows] for p, x in X.items()}, cfg.with_(h=h), d.dt).t_d())
             if best is None or (acc, -lag) > best[0]:
-                h = float(np.quantile(peaks[train], 1.0 - fa, method="higher")) + 1e-9
+                h = threshold_for(peaks[train], fa)
                 best = ((acc, -lag), cfg.with_(h=h))
     key, cfg = best
     r = cusum_run(X, cfg, d.dt)
@@ -221,7 +220,7 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
                 acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: pc.projcusum_run(
                     None, cfg.with_(h=h), d.dt, Y=Y[:, rows]).t_d())
                 if best is None or (acc, -lag, fa) > best[0]:
-                    h = float(np.quantile(peaks[train], 1.0 - fa, method="higher")) + 1e-9
+                    h = threshold_for(peaks[train], fa)
                     best = ((acc, -lag, fa), cfg.with_(h=h))
     key, cfg = best
     r = pc.projcusum_run(None, cfg, d.dt, Y=pc.features(detection_estimates(d, cfg.lam), cfg))
