@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode
-from hoid_fsim.nodes.base import Node, exit_guard, undeclare
+from hoid_fsim.nodes.base import Node, exit_guard, inbox, undeclare
 
 from .mavlink import BridgeCore
 
@@ -55,7 +55,7 @@ class BridgeNode(Node):
         self.sent: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.latency: list[float] = []  # alert stamp -> datagram sent [s]
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._q = inbox()
         self._t0 = time.monotonic()
         self._subs = [session.declare_subscriber(keys.key(station, "alert"), self._on("alert")),
                       session.declare_subscriber(keys.key(station, "estimate"), self._on("estimate"))]

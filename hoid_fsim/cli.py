@@ -541,7 +541,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
+    _stack_dumps_on_sigusr1()
     return a.func(a)
+
+
+def _stack_dumps_on_sigusr1() -> None:
+    """``kill -USR1 PID`` prints every thread's Python stack to stderr and carries on (needs no
+    GIL, so it works on a node that is stuck): what to send a node that does not stop."""
+    import faulthandler
+    import signal
+
+    if hasattr(signal, "SIGUSR1") and sys.stderr is not None:
+        try:
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
+        except (ValueError, OSError, RuntimeError):  # stderr has no file descriptor
+            pass
 
 
 if __name__ == "__main__":

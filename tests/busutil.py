@@ -44,6 +44,8 @@ class Hub:
 
 
 def stop(*procs, timeout=10):
+    """SIGTERM, and a SIGKILL for a node still running ``timeout`` s later, after a SIGUSR1 that
+    makes it print its threads' stacks to its stderr (the evidence of where it hung)."""
     for p in procs:
         if p is not None and p.poll() is None:
             p.terminate()
@@ -53,6 +55,8 @@ def stop(*procs, timeout=10):
         try:
             p.wait(timeout)
         except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGUSR1)
+            time.sleep(0.5)
             p.kill()
             p.wait()
 
@@ -111,3 +115,40 @@ def short_scenario(name: str = "SHORT-TV", tv: bool = True, T_m: float = 6.0, M:
     return (f'name = "{name}"\ncondition = "{"TV12F" if tv else "TI1"}"\n'
             f"[run]\ndt = 0.01\nrun_in = 1.0\nT_m = {T_m}\n[forcing]\nshift = 10.5\n"
             f"[ce]\nKc1 = 90.0\nwc1 = 6.0\n{ce}")
+
+
+def under_signal_pressure(wait, stop, rescue, n_stop: int = 50, limit: float = 10.0):
+    """Run ``wait()`` in this (the main) thread while SIGALRM interrupts it every 7 ms and a busy
+    thread holds the GIL in 5 ms slices (as zenoh's callback threads do); the ``n_stop``-th signal
+    calls ``stop()``. If ``wait`` has not returned ``limit`` s later, ``rescue()`` wakes it, so that
+    a failing node cannot hang the suite. Returns (signals seen, rescued?, what ``wait`` returned)."""
+    n, done, rescued = [0], threading.Event(), []
+
+    def on_alarm(*_):
+        n[0] += 1
+        if n[0] == n_stop:
+            stop()
+
+    def busy():
+        while not done.is_set():
+            pass
+
+    def watch():
+        if not done.wait(limit):
+            rescued.append(True)
+            rescue()
+
+    threads = [threading.Thread(target=f, daemon=True) for f in (busy, watch)]
+    prev = signal.signal(signal.SIGALRM, on_alarm)
+    for t in threads:
+        t.start()
+    signal.setitimer(signal.ITIMER_REAL, 0.007, 0.007)
+    try:
+        out = wait()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, prev)
+        done.set()
+        for t in threads:
+            t.join()
+    return n[0], bool(rescued), out

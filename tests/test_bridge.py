@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from busutil import Hub, node, stop
+from busutil import Hub, node, stop, under_signal_pressure
 from hoid_fsim.bridge.mavlink import VALUE_NAMES, BridgeCore, chunks, passphrase_key, read_key_file
-from hoid_fsim.bridge.node import mavlink2
+from hoid_fsim.bridge.node import BridgeNode, mavlink2
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.nodes.stack import run_stack
@@ -280,9 +280,32 @@ def test_bridge_survives_hub_and_monitor_restarts(hub):
     during = [m for t, m in rx.got if t_down <= t < t_up]
     assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # alive without the bus
     assert [m.text for m in rx.since(t_pub, "STATUSTEXT")] == sent
-    # it stops on SIGTERM: cleanly (0), or, if zenoh's session close stalls after the hub
-    # restart (seen in CI), by its exit guard within 6 s (3: the Python timer; 1: faulthandler's
-    # watchdog when the stall holds the GIL): never hangs until a SIGKILL
+    # it stops on SIGTERM, never hangs until a SIGKILL: cleanly (0), or by its exit guard within
+    # 6 s should a clean-up stall (3: the Python timer; 1: faulthandler's watchdog, which needs no
+    # GIL). The two SIGKILLs CI saw here were not a stall in clean-up but the stop request lost in
+    # a SimpleQueue wait (see test_bridge_stops_while_signals_interrupt_its_wait)
     br.log.seek(0)
     tail = br.log.read()[-3000:]
     assert br.returncode in (0, 1, 3), (br.returncode, tail)
+
+
+def test_bridge_stops_while_signals_interrupt_its_wait(hub):
+    """A SIGTERM can land while the bridge waits 10 ms for bus messages. With a queue whose timed
+    wait goes wrong when interrupted (``queue.SimpleQueue`` before CPython 3.13), the bridge then
+    never woke up again and CI had to SIGKILL it. Here signals keep interrupting that wait and
+    the 50th asks the node to stop: ``serve()`` must return by itself."""
+    port = udp_port()
+    rx = receiver(port)
+    s = open_session("client", connect=[hub.endpoint])
+    br = BridgeNode(s, "s1", f"udpout:127.0.0.1:{port}")
+    est = make("hoid.estimate", 0, "r", sample=0, t=0.0, status="OK", Ke=0.1, Kedot=0.05, wnm=11.0,
+               zeta_nm=0.3, tau=0.27)
+    try:
+        n, rescued, _ = under_signal_pressure(br.serve, br.stop.set,
+                                              lambda: br._q.put(("estimate", est)))
+    finally:
+        br.close()
+        s.close()
+        rx.close()
+    assert n >= 50
+    assert not rescued, "serve() did not return after the stop request"

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from busutil import Hub, Listener, node, short_scenario, status, stop
+from busutil import Hub, Listener, node, short_scenario, status, stop, under_signal_pressure
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.experiment.single import run_scenario
@@ -266,3 +266,45 @@ def test_stack_stops_every_node_on_ctrl_c(tmp_path):
     left = subprocess.run(["pgrep", "-f", ep], capture_output=True, text=True).stdout.split()
     assert left == [], f"nodes still running: {left}"
     assert not wait_port("127.0.0.1", port, 0.5)  # the hub is gone
+
+
+def test_lockstep_sim_stops_while_signals_interrupt_its_wait(hub, tmp_path):
+    """The lockstep sim waits for each stick with a timeout (then sends the display again). A
+    stop request must end that wait even while signals keep interrupting it (the bridge hung on
+    exactly this with ``queue.SimpleQueue``, see tests/test_bridge.py)."""
+    from hoid_fsim.nodes.sim import SimNode
+
+    sc = tmp_path / "short.toml"
+    sc.write_text(short_scenario())
+    s = open_session("client", connect=[hub.endpoint])
+    sim = SimNode(s, "s1", load_scenario(str(sc)), engine="native", retry=0.01)
+    try:
+        n, rescued, msg = under_signal_pressure(
+            lambda: sim._await_stick(0, lambda: None), sim.stop.set,
+            lambda: sim._q.put({"ref": 0, "run": sim.run_id}))
+    finally:
+        sim.close()
+        s.close()
+    assert n >= 50 and sim.stats.resent > 0  # it was waiting, and timing out, when stopped
+    assert not rescued and msg is None, "the sim did not see the stop request"
+
+
+def test_sigusr1_prints_a_nodes_stacks_and_it_carries_on(tmp_path):
+    """``kill -USR1`` is how to ask a node that will not stop where it is stuck."""
+    from hoid_fsim.nodes.stack import free_port, wait_port
+
+    port = free_port()
+    with open(tmp_path / "err", "w+") as log:
+        p = node("hub", "--listen", f"tcp/127.0.0.1:{port}", log=log)
+        try:
+            assert wait_port("127.0.0.1", port, 30)
+            p.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+            assert p.poll() is None  # still serving
+            p.terminate()
+            assert p.wait(10) == 0
+        finally:
+            stop(p)
+        log.seek(0)
+        err = log.read()
+    assert "most recent call first" in err and "cli.py" in err, err[-2000:]  # the main thread

@@ -3,6 +3,7 @@ and a stop flag set by SIGINT / SIGTERM (no numerics here)."""
 
 from __future__ import annotations
 
+import queue
 import signal
 import threading
 import time
@@ -13,11 +14,13 @@ from ..bus.schema import encode, encoding_for, make
 
 def exit_guard(name: str, seconds: float = 5.0) -> None:
     """After a stop request: if the clean-up (zenoh's session close, mostly) has not finished in
-    ``seconds``, say so and leave with status 3 rather than hang (seen after a hub restart).
+    ``seconds``, say so and leave with status 3 rather than hang.
 
     Two layers: a Python timer (status 3), and, one second later, faulthandler's C watchdog,
-    which needs no GIL (the hang seen in CI held it, so the timer never ran): it prints every
-    thread's stack to stderr (the evidence for the root cause) and exits with status 1."""
+    which needs no GIL: it prints every thread's stack to stderr (the evidence for a root cause)
+    and exits with status 1. It is a safety net: the bridge's hang after a hub restart, which it
+    was first written for, turned out to come before any clean-up (the stop request was lost in
+    a queue wait, see :func:`inbox`)."""
     import faulthandler
     import os
     import sys
@@ -34,6 +37,18 @@ def exit_guard(name: str, seconds: float = 5.0) -> None:
         faulthandler.dump_traceback_later(seconds + 1.0, exit=True, file=sys.stderr)
     except (ValueError, OSError, AttributeError):  # no usable stderr: the timer alone
         pass
+
+
+def inbox() -> queue.Queue:
+    """The FIFO a node's bus callbacks fill and its main loop waits on with a timeout.
+
+    A ``queue.Queue``, not a ``queue.SimpleQueue``: on CPython 3.7-3.12, ``SimpleQueue.get(timeout=t)``
+    blocks for good when a signal interrupts the wait and the GIL comes back after the deadline
+    (the time left goes negative, and its C loop takes that as "no timeout"; fixed in 3.13). So a
+    SIGTERM that landed in the bridge's 10 ms wait left it hanging until a SIGKILL: once in a CI
+    run, and in 2 of 85 hub-restart runs here. ``Queue.get`` recomputes its deadline correctly
+    (test: tests/test_bridge.py, stops while signals keep interrupting its wait)."""
+    return queue.Queue()
 
 
 def undeclare(*entities) -> None:

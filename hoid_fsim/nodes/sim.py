@@ -28,7 +28,7 @@ from ..bus import keys
 from ..bus.schema import MessageError, decode
 from ..experiment.closedloop import RunSpec, task_signals
 from ..task.scenario import Scenario
-from .base import Node, sleep_until
+from .base import Node, inbox, sleep_until
 
 
 @dataclass
@@ -54,7 +54,7 @@ class SimNode(Node):
         self.realtime, self.retry, self.speed = realtime, float(retry), float(speed)
         self.run_id = uuid.uuid4().hex[:12]
         self.stats = SimStats()
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._q = inbox()
         self._latest = (0.0, False, None)  # realtime: (u, button, truth) held between sticks
         self._pressed = False  # realtime: a press seen since the last tick
         self.display = self.outlet("display", "hoid.display")
