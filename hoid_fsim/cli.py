@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from .detect.names import BUS_NAMES, DEFAULT_NAMES
+
 
 def _err(msg: str) -> int:
     print(f"hoid-fsim: error: {msg}", file=sys.stderr)
@@ -348,6 +350,9 @@ def _bus_args(p, station=True) -> None:
         p.add_argument("--station", default="s1", help="station id (default s1)")
 
 
+ONE_STATION, BUS = ",".join(DEFAULT_NAMES), ",".join(BUS_NAMES)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -366,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
     r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
-    r.add_argument("--detect", default="PCUSUM,CUSUM,MA-Kedot",
-                   help="detectors in the monitor, comma-separated (default PCUSUM,CUSUM,MA-Kedot)")
+    r.add_argument("--detect", default=ONE_STATION,
+                   help=f"detectors in the monitor, comma-separated (default {ONE_STATION})")
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
@@ -446,7 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
     mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
     _bus_args(mo, station=False)
     mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
-    mo.add_argument("--detect", default="CUSUM,MA-Kedot", help="detectors (default CUSUM,MA-Kedot)")
+    mo.add_argument("--detect", default=BUS, help=f"detectors (default {BUS}: the capacity figures "
+                    "were measured with these; PCUSUM adds a second estimator per station)")
     mo.add_argument("--nk", default="28")
     mo.add_argument("--lam", type=float, default=0.99609)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
@@ -473,7 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also start the monitoring station (default 127.0.0.1:8765)")
     st.add_argument("--station", default="s1")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
-    st.add_argument("--detect", default="CUSUM,MA-Kedot")
+    st.add_argument("--detect", default=ONE_STATION, help=f"the monitor's detectors (default {ONE_STATION})")
     st.add_argument("--nk", default="28")
     st.add_argument("--lam", type=float, default=0.99609)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")

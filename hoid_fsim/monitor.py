@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .detect.names import DEFAULT_NAMES
 from .ident.d2c import Status
 from .ident.estimator import NK, LAMBDA, DelayBank, Estimate, OnlineEstimator
 from .ident.rls import FIELDS, NF
@@ -160,7 +161,7 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     return out
 
 
-def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=("CUSUM", "MA-Kedot")):
+def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES):
     """A ``scenario -> Monitor`` factory for :func:`hoid_fsim.experiment.single.run_scenario`;
     ``detectors``: names from :mod:`hoid_fsim.detect.registry` (they start with the run)."""
     from .detect.registry import make_detector

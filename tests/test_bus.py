@@ -12,6 +12,7 @@ import pytest
 from busutil import Hub, Listener, node, short_scenario, status, stop, under_signal_pressure
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
+from hoid_fsim.detect.names import DEFAULT_NAMES
 from hoid_fsim.experiment.single import run_scenario
 from hoid_fsim.io import read_recording
 from hoid_fsim.monitor import monitor_factory
@@ -23,14 +24,14 @@ from hoid_fsim.task.scenario import load_scenario
 def test_stack_reproduces_run_bit_for_bit(tmp_path):
     """``hoid-fsim stack`` (five processes, lockstep) == ``hoid-fsim run``, same seed."""
     summ = run_stack("tv12f-t5", tmp_path / "stack", seed=0, subject=1, log=lambda m: None)
-    res = run_scenario(load_scenario("tv12f-t5"), subject=1, seed=0,
-                       monitor_factory=monitor_factory(detectors=("CUSUM", "MA-Kedot")))
+    res = run_scenario(load_scenario("tv12f-t5"), subject=1, seed=0, monitor_factory=monitor_factory())
     got, _ = read_recording(tmp_path / "stack" / "recording.csv")
     for k, v in res.columns.items():
         np.testing.assert_array_equal(got[k], v, err_msg=k)
     assert summ["detections"] == res.summary["detections"]
     assert summ["alarms"] == res.summary["alarms"]
-    assert summ["detections"]["CUSUM"] is not None
+    assert set(summ["detections"]) == set(DEFAULT_NAMES)  # run and stack: the same detectors
+    assert summ["detections"]["CUSUM"] is not None and summ["detections"]["PCUSUM"] is not None
     assert summ["monitor_status"]["missing"] == 0
     assert all(c == 0 for c in summ["exit_codes"].values()), summ["exit_codes"]
 

@@ -2,8 +2,9 @@
 
 ``PCUSUM`` (the projected four-parameter CUSUM) and ``CUSUM`` (log Kedot only) use the
 configurations that ``hoid-fsim experiment --seed 0`` tuned on its training subjects, with their
-thresholds for 5 % false alarms on those subjects' no-change data; ``MA-Kedot`` / ``MA-Ke`` are
-the paper's tuned MA detectors. TICA needs reference runs (``--reference``).
+thresholds set for a false-alarm rate on those subjects' no-change data (CUSUM 5 %; PCUSUM's
+tuning chose 1 %); ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
+reference runs (``--reference``).
 
 A detector with a ``lam`` attribute reads an estimator with that forgetting factor (PCUSUM's
 slower detection estimator); :class:`~hoid_fsim.monitor.Monitor` and :func:`detect_on_traces`
@@ -16,6 +17,7 @@ import numpy as np
 
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
+from .names import BUS_NAMES, DEFAULT_NAMES, NAMES, parse_names  # noqa: F401 (re-exported)
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
 CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=156.96, scale=1.0, freeze=0.05,
@@ -24,7 +26,6 @@ CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=156.96, scale=
 PCUSUM_DEFAULT = ProjCusumConfig(
     scales=(0.40754, 0.042462, 0.063393, 0.076251), weights=(-0.31323, 0.94113, 0.12645, 0.013),
     k=6.0, h=42.776, Tb=20.0, skip=10.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5, lam=0.999)
-NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 
 
 def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
@@ -43,14 +44,6 @@ def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
         return BandDetector(p, {"Kedot": 0.02, "Ke": 0.05}[p], 3.0, dt,
                             ref=np.asarray(reference[p], float), name=name)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
-
-
-def parse_names(spec: str) -> list[str]:
-    names = [s.strip() for s in spec.split(",") if s.strip()]
-    for n in names:
-        if n not in NAMES:
-            raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")
-    return names
 
 
 class _Row:

@@ -12,7 +12,7 @@ A plan is a TOML file::
     realtime = true              # default: true for a human, false (lockstep) for a simulated pilot
     rt_priority = 50             # realtime: SCHED_FIFO priority of the sim's loop (0: none)
     engine = "jsbsim"
-    detect = "CUSUM,MA-Kedot"
+    detect = "PCUSUM,CUSUM,MA-Kedot"  # the monitor's detectors (default: those of `hoid-fsim run`)
     pause = "enter"              # between runs: "enter" (wait for the experimenter) or seconds
     training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
     blocks = 3
@@ -27,13 +27,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..detect.names import DEFAULT_NAMES
+
 PAPER_PLAN = '''# The seed paper's session (Sec. III.D): training with each time-invariant condition and the two
 # time-varying conditions (5 s run-in), then three blocks of the eight conditions, each block in
 # the order of one row of a balanced Latin square.
 participant = "P01"
 pilot = "human"
 engine = "jsbsim"
-detect = "CUSUM,MA-Kedot"
+detect = "PCUSUM,CUSUM,MA-Kedot"
 pause = "enter"
 training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
 blocks = 3
@@ -70,7 +72,7 @@ class Plan:
     realtime: bool | None = None
     rt_priority: int = 50
     engine: str | None = None
-    detect: str = "CUSUM,MA-Kedot"
+    detect: str = ",".join(DEFAULT_NAMES)
     pause: str | float = "enter"
     source: str = ""
 
@@ -165,5 +167,5 @@ def load_plan(path: str) -> Plan:
                 training=[resolved[s] for s in d.get("training", [])], blocks=d.get("blocks", 3),
                 latin_row=d.get("latin_row"), pilot=d.get("pilot", "human"),
                 subject=d.get("subject", 1), seed=d.get("seed", 0), realtime=d.get("realtime"), rt_priority=d.get("rt_priority", 50),
-                engine=d.get("engine"), detect=d.get("detect", "CUSUM,MA-Kedot"), pause=pause,
+                engine=d.get("engine"), detect=d.get("detect", ",".join(DEFAULT_NAMES)), pause=pause,
                 source=src)

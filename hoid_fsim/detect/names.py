@@ -1,0 +1,26 @@
+"""Detector names and the defaults of each command (no numerics, cheap to import: the CLI's
+argument parser reads them). Build a detector by name with
+:func:`hoid_fsim.detect.registry.make_detector`."""
+
+from __future__ import annotations
+
+NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
+#: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM, the
+#: log-Kedot CUSUM and the paper's MA-Kedot
+DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot")
+#: the bus monitor node's default, for many stations: its capacity figures (README) were measured
+#: with these (PCUSUM adds a second estimator per station)
+BUS_NAMES = ("CUSUM", "MA-Kedot")
+
+
+def parse_names(spec: str) -> list[str]:
+    """``"PCUSUM, MA-Kedot"`` -> ``["PCUSUM", "MA-Kedot"]``; an unknown name is a ValueError.
+
+    >>> parse_names("PCUSUM, MA-Kedot")
+    ['PCUSUM', 'MA-Kedot']
+    """
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    for n in names:
+        if n not in NAMES:
+            raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")
+    return names
