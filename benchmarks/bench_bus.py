@@ -1,6 +1,7 @@
 """Benchmark of the bus monitor (prints figures; not a test).
 
     python benchmarks/bench_bus.py [--stations 50,100,200,300] [--seconds 10] [--estimate-every 1]
+                                   [--detect CUSUM,MA-Kedot]
 
 Real processes on 127.0.0.1: a hub, one ``hoid-fsim monitor``, and a load generator publishing
 N stations' ``hoid/bK/loop`` at 100 Hz each (real e, u from a simulated TV12F run, so the
@@ -84,7 +85,7 @@ def cpu_seconds(pid):
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def in_process_cost(n=8000, estimate_every=1):
+def in_process_cost(n=8000, estimate_every=1, names=("CUSUM", "MA-Kedot")):
     from hoid_fsim.detect.registry import make_detector
     from hoid_fsim.monitor import Monitor
     from hoid_fsim.nodes.monitor import StationMonitor
@@ -93,8 +94,7 @@ def in_process_cost(n=8000, estimate_every=1):
     msgs = [payload(i, float(e[i]), float(u[i])) for i in range(n)]
 
     def factory(t0):
-        return Monitor(nk=28, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")],
-                       keep=False, t0=t0)
+        return Monitor(nk=28, detectors=[make_detector(k) for k in names], keep=False, t0=t0)
 
     st = StationMonitor("x", factory, estimate_every=estimate_every)
     for m in msgs[:200]:  # JIT
@@ -116,11 +116,13 @@ def main():
     from busutil import Hub, node, status, stop
 
     from hoid_fsim.bus.session import open_session
+    from hoid_fsim.detect.names import parse_names
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--stations", default="50,100,200,300")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estimate-every", type=int, default=1)
+    ap.add_argument("--detect", default="CUSUM,MA-Kedot", help="the monitor's detectors (default: its own)")
     ap.add_argument("--pin", action="store_true",
                     help="monitor alone on CPU 1; hub, generator and this process on CPU 0")
     ap.add_argument("--role", default="main")
@@ -132,14 +134,16 @@ def main():
 
     if a.pin:
         os.sched_setaffinity(0, {0})  # children inherit: the hub and the generator
-    per, per_monitor = in_process_cost(estimate_every=a.estimate_every)
+    names = parse_names(a.detect)
+    per, per_monitor = in_process_cost(estimate_every=a.estimate_every, names=names)
     print(f"in-process: StationMonitor.on_loop {per * 1e6:.1f} us/sample (decode, sequencing, "
-          f"estimator, CUSUM + MA-Kedot, estimate message), Monitor.update alone "
+          f"estimator, {' + '.join(names)}, estimate message), Monitor.update alone "
           f"{per_monitor * 1e6:.1f} us -> {1 / (per * 100):.0f} stations at 100 Hz per core")
     rows = []
     for n_st in [int(x) for x in a.stations.split(",")]:
         hub = Hub()
-        args = ["monitor", "--connect", hub.endpoint, "--estimate-every", str(a.estimate_every)]
+        args = ["monitor", "--connect", hub.endpoint, "--estimate-every", str(a.estimate_every),
+                "--detect", ",".join(names)]
         if a.pin:  # every thread of the monitor on CPU 1 from its start
             mon = subprocess.Popen(["taskset", "-c", "1", sys.executable, "-P", "-m", "hoid_fsim.cli", *args],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
