@@ -46,8 +46,9 @@ def inbox() -> queue.Queue:
     blocks for good when a signal interrupts the wait and the GIL comes back after the deadline
     (the time left goes negative, and its C loop takes that as "no timeout"; fixed in 3.13). So a
     SIGTERM that landed in the bridge's 10 ms wait left it hanging until a SIGKILL: once in a CI
-    run, and in 2 of 85 hub-restart runs here. ``Queue.get`` recomputes its deadline correctly
-    (test: tests/test_bridge.py, stops while signals keep interrupting its wait)."""
+    run, and in 17 of 145 hub-restart runs here (0 of 180 with ``Queue``; the rate grows with
+    the machine's load). ``Queue.get`` recomputes its deadline correctly (test:
+    tests/test_bridge.py, stops while signals keep interrupting its wait)."""
     return queue.Queue()
 
 
