@@ -147,8 +147,9 @@ def under_signal_pressure(wait, stop, rescue, n_stop: int = 50, limit: float = 1
         out = wait()
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, prev)
         done.set()
+        time.sleep(0.05)  # a SIGALRM still in flight meets our handler, not the default (exit)
+        signal.signal(signal.SIGALRM, prev)
         for t in threads:
             t.join()
     return n[0], bool(rescued), out
