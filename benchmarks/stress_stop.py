@@ -8,10 +8,10 @@ a SIGTERM to each node. It reports, per node, how long the node took to exit, it
 every hang (still running 10 s after the SIGTERM): the node is then sent SIGUSR1, so that its
 stderr holds every thread's stack, which this script prints, and only then SIGKILLed.
 
-This is the loop that found the stop request lost in ``queue.SimpleQueue.get(timeout)`` (see
+The same loop found the stop request lost in ``queue.SimpleQueue.get(timeout)`` (see
 ``hoid_fsim.nodes.base.inbox``): 17 hangs of the bridge in 145 runs before the fix, 0 in 180
-after. A rare hang needs many runs; the rate grows with the machine's load (run the test suite
-alongside to see).
+after; this script, with that queue put back, caught 1 in 25. A rare hang needs many runs, and
+more of them show up on a loaded machine (run the test suite alongside).
 """
 
 from __future__ import annotations
