@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .detect.names import BUS_NAMES, DEFAULT_NAMES
+from .detect.names import BUS_DETECT, DEFAULT_DETECT, parse_names
 
 
 def _err(msg: str) -> int:
@@ -30,8 +30,6 @@ def cmd_run(a) -> int:
         from .monitor import monitor_factory
 
         try:
-            from .detect.registry import parse_names
-
             factory = monitor_factory(nk=a.nk, lam=a.lam, detectors=parse_names(a.detect))
         except ValueError as exc:
             return _err(str(exc))
@@ -65,7 +63,7 @@ def cmd_identify(a) -> int:
     from .ident.replay import TRACE_COLUMNS, identify_arrays
     from .monitor import parse_nk
 
-    from .detect.registry import detect_on_traces, parse_names, reference_from_traces
+    from .detect.registry import detect_on_traces, reference_from_traces
 
     try:
         nk = parse_nk(a.nk)
@@ -197,7 +195,6 @@ def cmd_node(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from .detect.registry import parse_names
     from .human.report import evaluate, find_recordings, load_run, write_report
 
     try:
@@ -350,9 +347,6 @@ def _bus_args(p, station=True) -> None:
         p.add_argument("--station", default="s1", help="station id (default s1)")
 
 
-ONE_STATION, BUS = ",".join(DEFAULT_NAMES), ",".join(BUS_NAMES)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -371,8 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
     r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
-    r.add_argument("--detect", default=ONE_STATION,
-                   help=f"detectors in the monitor, comma-separated (default {ONE_STATION})")
+    r.add_argument("--detect", default=DEFAULT_DETECT,
+                   help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})")
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
@@ -451,8 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
     _bus_args(mo, station=False)
     mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
-    mo.add_argument("--detect", default=BUS, help=f"detectors (default {BUS}: the capacity figures "
-                    "were measured with these; PCUSUM adds a second estimator per station)")
+    mo.add_argument("--detect", default=BUS_DETECT,
+                    help=f"detectors (default {BUS_DETECT}: the capacity figures were measured with "
+                    "these; PCUSUM adds a second estimator per station)")
     mo.add_argument("--nk", default="28")
     mo.add_argument("--lam", type=float, default=0.99609)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
@@ -479,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also start the monitoring station (default 127.0.0.1:8765)")
     st.add_argument("--station", default="s1")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
-    st.add_argument("--detect", default=ONE_STATION, help=f"the monitor's detectors (default {ONE_STATION})")
+    st.add_argument("--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})")
     st.add_argument("--nk", default="28")
     st.add_argument("--lam", type=float, default=0.99609)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")

@@ -11,6 +11,8 @@ DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot")
 #: the bus monitor node's default, for many stations: its capacity figures (README) were measured
 #: with these (PCUSUM adds a second estimator per station)
 BUS_NAMES = ("CUSUM", "MA-Kedot")
+#: the same, as the comma-separated ``--detect`` value
+DEFAULT_DETECT, BUS_DETECT = ",".join(DEFAULT_NAMES), ",".join(BUS_NAMES)
 
 
 def parse_names(spec: str) -> list[str]:

@@ -17,7 +17,7 @@ import numpy as np
 
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
-from .names import BUS_NAMES, DEFAULT_NAMES, NAMES, parse_names  # noqa: F401 (re-exported)
+from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
 CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=156.96, scale=1.0, freeze=0.05,

@@ -27,7 +27,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..detect.names import DEFAULT_NAMES
+from ..detect.names import DEFAULT_DETECT
 
 PAPER_PLAN = '''# The seed paper's session (Sec. III.D): training with each time-invariant condition and the two
 # time-varying conditions (5 s run-in), then three blocks of the eight conditions, each block in
@@ -72,7 +72,7 @@ class Plan:
     realtime: bool | None = None
     rt_priority: int = 50
     engine: str | None = None
-    detect: str = ",".join(DEFAULT_NAMES)
+    detect: str = DEFAULT_DETECT
     pause: str | float = "enter"
     source: str = ""
 
@@ -167,5 +167,5 @@ def load_plan(path: str) -> Plan:
                 training=[resolved[s] for s in d.get("training", [])], blocks=d.get("blocks", 3),
                 latin_row=d.get("latin_row"), pilot=d.get("pilot", "human"),
                 subject=d.get("subject", 1), seed=d.get("seed", 0), realtime=d.get("realtime"), rt_priority=d.get("rt_priority", 50),
-                engine=d.get("engine"), detect=d.get("detect", ",".join(DEFAULT_NAMES)), pause=pause,
+                engine=d.get("engine"), detect=d.get("detect", DEFAULT_DETECT), pause=pause,
                 source=src)

@@ -175,7 +175,7 @@ def make_monitor_factory(names, nk, lam, dt):
 
 
 def run_monitor(a) -> int:
-    from ..detect.registry import parse_names
+    from ..detect.names import parse_names
     from ..monitor import parse_nk
     from .monitor import MonitorNode
 
