@@ -11,7 +11,9 @@ Remnant scaling. The simulated pilot and the CE are linear in (f_t, remnant) for
 traces, so ``u = u_f + Kn u_n`` exactly, with ``u_f`` the response to the forcing function alone
 and ``u_n`` the response to the unit remnant alone. One calibration pass of both (as one batch on
 the native engine) gives the gain Kn that makes ``var(n) = fraction * var(u)`` over the
-measurement window exactly; the real pass then runs on the requested engine.
+measurement window exactly; the real pass then runs on the requested engine. A pilot whose
+remnant is observation noise (``truth.observe``) is scaled the same way on the error it sees:
+``var(n) = fraction * var(e)``, with ``e = e_f + Kn e_n``.
 
 On a time-varying CE the fraction holds in each phase, not over the whole window: the remnant
 gain is ``Kn(t) = Kn1 (1 - b(t)) + Kn2 b(t)`` with ``b`` the CE's own transition (0 on H_c1, 1 on
@@ -248,9 +250,11 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
     # (near-linear about trim, so the fraction is approximate; the achieved one is reported)
     cal = NativeCE(m, dt) if sc0.ce is not None else make_engine("airframe", m, dt, sc0)
     try:
-        _, u3, _ = loop(cal, SimulatedPilot(t3), np.r_[f, np.zeros((m - n, N))], Kc[rows], wc[rows])
+        e3, u3, _ = loop(cal, SimulatedPilot(t3), np.r_[f, np.zeros((m - n, N))], Kc[rows], wc[rows])
     finally:
         cal.close()
+    if truth.observe is not None:  # observation noise: its fraction is of the error's variance
+        u3 = np.where(truth.observe[rows][:, None], e3, u3)
     u_f, u_a = u3[:n], u3[n:2 * n]
     Kn, clipped = solve_remnant_gain(r[:, w], u_f[:, w], u_a[:, w], frac)
     if not tv.any():
@@ -321,17 +325,19 @@ def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
     """Bundle a finished loop's signals with the truth (shared by :func:`simulate` and the bus)."""
     truth, w, N = p.truth, p.window, p.t.size
     rem = (truth.Kn if truth.Kn.ndim == 2 else truth.Kn[:, None]) * truth.remnant_unit
-    achieved = rem[:, w].var(axis=1) / u[:, w].var(axis=1)
+    # the remnant's share of what it is defined on: the stick's variance, or the error's
+    ref = u if truth.observe is None else np.where(truth.observe[:, None], e, u)
+    achieved = rem[:, w].var(axis=1) / ref[:, w].var(axis=1)
     # per phase on a time-varying CE (before M - 10 s, after M + 10 s), where the gains are set
     phases = np.full((len(specs), 2), np.nan)
     b = transition_weight(specs, p.Kc)
     for k in np.flatnonzero(np.any(b > 0, axis=1)):
         for j, ph in enumerate(phase_slices(specs[k], w, float(p.t[1] - p.t[0])) or ()):
-            phases[k, j] = rem[k, ph].var() / u[k, ph].var()
+            phases[k, j] = rem[k, ph].var() / ref[k, ph].var()
     signals = dict(
         e=e, u=u, ft=p.f, y=y, Kc=p.Kc, wc=p.wc, n=rem,
         Ke_true=truth.Ke, Kedot_true=truth.Kedot, wnm_true=truth.wnm, zeta_true=truth.zeta_nm,
-        tau_true=np.repeat(truth.tau[:, None], N, axis=1),
+        tau_true=np.array(truth.tau_trace(N)),
     )
     return LoopResult(specs, p.t, signals, truth, p.frac, achieved, engine,
                       extra={"remnant_clipped": p.clipped, "remnant_achieved_phases": phases})

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..ident.estimator import BatchEstimator
-from ..pilot.population import Subject, population
+from ..pilot.population import DEFAULT_VARIANT, Subject, population
 from ..task.scenario import load_scenario
 from .closedloop import RunSpec, simulate
 
@@ -61,9 +61,10 @@ def plan_specs(seed: int, subjects: list[Subject], plan=PLAN) -> list[RunSpec]:
 
 
 def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", plan=PLAN,
-                   progress=None) -> ExperimentData:
-    """Simulate the protocol and identify every run online. ``progress(done, total, label)``."""
-    subjects = population(seed, n_subjects)
+                   progress=None, variant: str = DEFAULT_VARIANT) -> ExperimentData:
+    """Simulate the protocol with a population ``variant`` and identify every run online.
+    ``progress(done, total, label)``."""
+    subjects = population(seed, n_subjects, variant)
     specs = plan_specs(seed, subjects, plan)
     groups: dict[int, list[int]] = {}
     for i, s in enumerate(specs):
@@ -74,6 +75,7 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
     u = np.empty((n, T))
     truth = {k: np.empty((n, T)) for k in TRUTH}
     rms = np.empty(n)
+    max_abs_e = np.empty(n)  # over the whole run, run-in included: a lost loop shows here
     done = 0
     for _, idx in sorted(groups.items()):
         lr = simulate([specs[i] for i in idx], engine=engine)
@@ -82,6 +84,7 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
         for k, tk in TRUTH.items():
             truth[k][idx] = lr[tk][:, w]
         rms[idx] = lr.rms_e()
+        max_abs_e[idx] = np.abs(lr["e"]).max(axis=1)
         done += len(idx)
         if progress:
             progress(done, n, "simulated")
@@ -96,4 +99,5 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
                          rep=s.rep, run_in=s.scenario.run_in, tv=s.scenario.ce.time_varying))
     M = next(s.scenario.ce.M for s in specs if s.scenario.ce.time_varying)
     return ExperimentData(subjects, meta, np.arange(T) * sc0.dt, est, truth,
-                          {"e": e, "u": u}, rms, M, sc0.dt)
+                          {"e": e, "u": u}, rms, M, sc0.dt,
+                          extra={"seed": seed, "variant": variant, "max_abs_e": max_abs_e})

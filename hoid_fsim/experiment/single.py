@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_columns
-from ..pilot.population import Subject, nominal_subject, population
+from ..pilot.population import DEFAULT_VARIANT, Subject, nominal_subject, population
 from ..task.scenario import Scenario
 from .closedloop import LoopResult, RunSpec, simulate
 
@@ -20,11 +20,11 @@ RECORDING_COLUMNS = (
 )
 
 
-def pick_subject(subject: int, seed: int) -> Subject:
-    """Subject 0 is Zaal's nominal operator; 1-8 come from the seeded population."""
+def pick_subject(subject: int, seed: int, variant: str = DEFAULT_VARIANT) -> Subject:
+    """Subject 0 is Zaal's nominal operator; 1-8 come from the seeded population ``variant``."""
     if subject == 0:
         return nominal_subject(0)
-    subs = population(seed)
+    subs = population(seed, variant=variant)
     if not 1 <= subject <= len(subs):
         raise ValueError(f"--subject must be 0 (nominal) or 1..{len(subs)}, got {subject}")
     return subs[subject - 1]
@@ -58,6 +58,7 @@ def run_scenario(
     engine: str | None = None,
     monitor_factory=None,
     progress=None,
+    variant: str = DEFAULT_VARIANT,
 ) -> RunResult:
     """Fly ``scenario`` with a simulated subject; deterministic from ``seed``.
 
@@ -65,7 +66,7 @@ def run_scenario(
     it is fed every sample inside the loop, exactly as the bus monitor node would be.
     """
     engine = engine or scenario.engine or "jsbsim"
-    sub = pick_subject(subject, seed)
+    sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
     monitor = monitor_factory(scenario) if monitor_factory else None
     feed = (lambda i, e, u: monitor.update(float(e[0]), float(u[0]))) if monitor else None
@@ -82,6 +83,7 @@ def run_scenario(
         "engine": engine,
         "seed": seed,
         "subject": sub.id,
+        "population": sub.variant if sub.id else "nominal",
         "run_in": scenario.run_in,
         "M": scenario.M_abs,
         "duration": scenario.duration,

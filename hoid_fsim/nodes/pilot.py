@@ -19,6 +19,7 @@ from ..bus.schema import MessageError, decode
 from ..experiment.closedloop import RunSpec, prepare
 from ..experiment.single import pick_subject
 from ..pilot.model import SimulatedPilot
+from ..pilot.population import DEFAULT_VARIANT
 from ..task.scenario import Scenario
 from .base import Node
 
@@ -29,10 +30,10 @@ class SimulatedPilotNode(Node):
     PUSH_S = 0.3  # a simulated push holds the button this long
 
     def __init__(self, session, station: str, scenario: Scenario, subject: int = 1, seed: int = 0,
-                 pushes=()):
+                 pushes=(), variant: str = DEFAULT_VARIANT):
         super().__init__(session, station)
         self.pushes = sorted(float(p) for p in pushes)  # run time [s] of each button push
-        sub = pick_subject(subject, seed)
+        sub = pick_subject(subject, seed, variant)
         self.prep = prepare([RunSpec(scenario, sub, seed=seed, rep=0)])  # truth + remnant gain
         self.N = self.prep.t.size
         self.rejected: dict[str, int] = {}
@@ -53,7 +54,7 @@ class SimulatedPilotNode(Node):
         tr = self.prep.truth
         return {"Ke": float(tr.Ke[0, i]), "Kedot": float(tr.Kedot[0, i]),
                 "wnm": float(tr.wnm[0, i]), "zeta_nm": float(tr.zeta_nm[0, i]),
-                "tau": float(tr.tau[0])}
+                "tau": float(tr.tau_at(i)[0])}
 
     def _on_display(self, sample) -> None:
         try:

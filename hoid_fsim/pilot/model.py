@@ -3,7 +3,9 @@
     H_p(s, t) = (Ke(t) + Kedot(t) s) e^(-s tau) H_nm(s, t),
     H_nm(s, t) = wnm^2 / (s^2 + 2 zeta_nm wnm s + wnm^2)
 
-plus remnant: white noise through Kn / (0.2 s + 1), added to the control output.
+plus remnant: white noise through Kn / (T_n s + 1) (T_n = 0.2 s unless a population variant says
+otherwise), added to the control output (McRuer's remnant) or, for a pilot whose ``observe`` flag
+is set, to the error the pilot perceives (an observation noise, Levison, Baron & Kleinman 1969).
 
 Discrete implementation (100 Hz). The pilot sees the display error ``e`` held over each sample
 (zero-order hold) and delayed by ``d = tau / dt`` samples. The NMS state ``x = [v, dv/dt]`` is
@@ -31,9 +33,11 @@ PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 class PilotTruth:
     """Ground truth of a batch of ``n`` simulated pilots over ``N`` samples.
 
-    Ke, Kedot, wnm, zeta_nm: arrays (n, N); tau: (n,) [s], a multiple of dt; remnant_unit: (n, N)
-    unit-variance remnant (before the gain Kn); Kn: (n,) remnant gain, or (n, N) when it changes
-    over the run (a time-varying CE: one gain per phase).
+    Ke, Kedot, wnm, zeta_nm: arrays (n, N); tau: (n,) [s], a multiple of dt, or (n, N) when the
+    delay wanders within the run; remnant_unit: (n, N) unit-variance remnant (before the gain Kn);
+    Kn: (n,) remnant gain, or (n, N) when it changes over the run (a time-varying CE: one gain per
+    phase); observe: (n,) bool, the remnant enters at the perceived error instead of the output
+    (None: at the output for every pilot).
     """
 
     Ke: np.ndarray
@@ -44,6 +48,7 @@ class PilotTruth:
     dt: float
     remnant_unit: np.ndarray
     Kn: np.ndarray
+    observe: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -51,8 +56,16 @@ class PilotTruth:
 
     @property
     def d(self) -> np.ndarray:
-        """Pure delay in samples, tau / dt."""
+        """Pure delay in samples, tau / dt: (n,), or (n, N) when it varies within the run."""
         return np.rint(self.tau / self.dt).astype(int)
+
+    def tau_at(self, i: int) -> np.ndarray:
+        """The delay [s] of every pilot at sample ``i``."""
+        return self.tau if self.tau.ndim == 1 else self.tau[:, i]
+
+    def tau_trace(self, N: int) -> np.ndarray:
+        """The delay [s] as (n, N) traces."""
+        return np.broadcast_to(self.tau if self.tau.ndim == 2 else self.tau[:, None], (self.n, N))
 
     def take(self, idx) -> "PilotTruth":
         """A sub-batch (rows ``idx``)."""
@@ -60,6 +73,7 @@ class PilotTruth:
         return PilotTruth(
             self.Ke[idx], self.Kedot[idx], self.wnm[idx], self.zeta_nm[idx], self.tau[idx],
             self.dt, self.remnant_unit[idx], self.Kn[idx],
+            None if self.observe is None else self.observe[idx],
         )
 
 
@@ -90,6 +104,8 @@ class SimulatedPilot:
         self.buf = np.zeros((n, self.L))
         self.x = np.zeros((n, 2))
         self.rows = np.arange(n)
+        obs = truth.observe
+        self.observe = None if obs is None or not np.any(obs) else np.asarray(obs, bool)
         w, z = truth.wnm, truth.zeta_nm
         self.nms_varies = bool(np.any(w != w[:, :1]) or np.any(z != z[:, :1]))
         if not self.nms_varies:
@@ -99,12 +115,18 @@ class SimulatedPilot:
         """Observe display error ``e[i]`` (one per pilot) and return the stick output ``u[i]``."""
         tr = self.truth
         self.buf[:, i % self.L] = e
+        d = self.d if self.d.ndim == 1 else self.d[:, i]
         # for i < d the index points at a slot not yet written, which still holds 0 (e = 0 before t0)
-        ed = self.buf[self.rows, (i - self.d) % self.L]
+        ed = self.buf[self.rows, (i - d) % self.L]
         x = self.x
         u = tr.Ke[:, i] * x[:, 0] + tr.Kedot[:, i] * x[:, 1]
         if self.remnant:
-            u = u + (tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, i]) * tr.remnant_unit[:, i]
+            n = (tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, i]) * tr.remnant_unit[:, i]
+            if self.observe is None:
+                u = u + n
+            else:  # observation noise is perceived with the error; output noise adds to u
+                ed = ed + np.where(self.observe, n, 0.0)
+                u = u + np.where(self.observe, 0.0, n)
         if self.nms_varies:
             Ad, Bd = nms_zoh(tr.wnm[:, i], tr.zeta_nm[:, i], tr.dt)
         else:

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.special import expit
 
 from .model import PilotTruth
+from .names import CALIBRATION_SEEDS, DEFAULT_VARIANT, VARIANT_NAMES  # noqa: F401 (re-exported)
 
 REMNANT_TAU = 0.2  # [s] remnant filter Kn / (0.2 s + 1)
 
@@ -46,6 +47,17 @@ class Subject:
     G_max: float = 2.5  # [1/s] the fastest sigmoid rate this pilot can adapt with
     drift: float = 0.05  # relative std of the slow gain drift
     drift_T: float = 8.0  # [s] time constant of the drift
+    # realism mechanisms of the non-clean population variants (see VARIANTS); 0 = off
+    remnant_tau: float = 0.2  # [s] remnant filter time constant
+    remnant_at: str = "output"  # "output": noise on u, a share of var(u); "observation": on e
+    nms_wander: float = 0.0  # relative std of the wander of wnm and zeta_nm
+    tau_wander: float = 0.0  # [s] std of the wander of the delay (held on the 10 ms grid)
+    common_wander: float = 0.0  # relative std of a wander common to Ke and Kedot (overall gain)
+    Ke_wander: float = 0.0  # relative std of a further wander of Ke alone
+    lapse_rate: float = 0.0  # lapses per minute (a Poisson process)
+    lapse_depth: float = 0.0  # fraction by which Ke and Kedot drop during a lapse
+    lapse_dur: float = 1.0  # [s] mean duration of a lapse
+    variant: str = "clean"
 
     def state(self, k: int) -> dict:
         """Parameters of behaviour state 1 or 2."""
@@ -80,35 +92,134 @@ def margins(sub: "Subject") -> dict:
     return out
 
 
-def population(seed: int = 0, n: int = 8) -> list[Subject]:
+@dataclass(frozen=True)
+class Variant:
+    """How a seeded population is drawn: ranges (lo, hi) are uniform, spreads log-normal sigmas.
+
+    ``clean`` reproduces the population every result before the variants was measured on: small
+    slow gain drift, first-order remnant at the output, 5-25 % remnant. The others add the ways
+    real pilots are harder to read (DESIGN.md, "Realism anchor"); each mechanism is seeded and
+    its ground truth is in the run's truth traces:
+
+    - gain wander larger and faster than the clean drift, partly common to Ke and Kedot
+      (McRuer & Jex 1967 and Zaal 2016 report run-to-run and within-run spread of the same
+      pilot's gains of tens of percent; Mulder et al. 2018, "Manual control cybernetics: state
+      of the art and current trends", IEEE THMS, call time variation the rule, not the exception);
+    - wander of the delay and of the neuromuscular parameters within a run (Zaal 2016's sigmoid
+      fits leave them constant on average; the paper's own Fig. 6 shows tau 0.29 vs 0.31 s and
+      a neuromuscular damping that drops after the transition, Figs. 7f / 8f);
+    - remnant up to 40 % of the control variance (the 5-40 % the literature reports), with a
+      filter time constant that differs per pilot (not quite one first-order shape), or defined
+      as observation noise on the perceived error (Levison, Baron & Kleinman 1969, "A model for
+      human controller remnant", IEEE Trans. Man-Machine Systems 10(4));
+    - lapses: short drops of both gains (the paper's Sec. V: some subjects "did not track the
+      forcing function very well during some parts of the run");
+    - slower and later adaptation with a wider spread of its size (the paper's Fig. 7e: Kedot
+      rose by "sometimes more than 100 %", Ke's drop "depends more on the subject"; its pilots
+      pushed the button 5.2 s after a fast change and 11.4 s after a slow one).
+    """
+
+    name: str
+    doc: str
+    remnant: tuple = (0.05, 0.25)
+    remnant_at: str = "output"
+    remnant_tau: tuple = (0.2, 0.2)
+    lag: tuple = (0.3, 1.5)
+    G_max: tuple = (1.5, 4.0)
+    drift: tuple = (0.03, 0.07)
+    drift_T: tuple = (8.0, 8.0)
+    Ke2_spread: float = 0.08
+    Kedot2_spread: float = 0.10
+    common_wander: tuple = (0.0, 0.0)
+    Ke_wander: tuple = (0.0, 0.0)
+    nms_wander: tuple = (0.0, 0.0)
+    tau_wander: tuple = (0.0, 0.0)
+    lapse_rate: tuple = (0.0, 0.0)
+    lapse_depth: tuple = (0.0, 0.0)
+    lapse_dur: float = 1.0
+    min_margin: float = 20.0  # [deg] phase margin in TI1 and TI2 a drawn pilot must have
+
+    @property
+    def clean(self) -> bool:
+        return self.name == "clean"
+
+
+#: the ``paper`` variant: ``python benchmarks/calibrate_population.py`` on CALIBRATION_SEEDS
+_PAPER = dict(
+    remnant=(0.08, 0.25), remnant_tau=(0.12, 0.35), lag=(0.8, 3.0), G_max=(0.5, 2.0),
+    drift=(0.05, 0.10), drift_T=(3.0, 8.0), Ke2_spread=0.25, Kedot2_spread=0.25,
+    common_wander=(0.02, 0.06), Ke_wander=(0.15, 0.30), nms_wander=(0.05, 0.12),
+    tau_wander=(0.0, 0.02), lapse_rate=(0.3, 1.5), lapse_depth=(0.2, 0.5), lapse_dur=1.0,
+    min_margin=30.0,
+)
+
+#: The population variants by name. ``paper`` is calibrated (on :data:`CALIBRATION_SEEDS` only,
+#: with the paper's own TICA / MA detectors and hyperparameters) so that those detectors score
+#: near the paper's Table 5; the others vary one aspect of it for ``hoid-fsim benchmark``.
+VARIANTS: dict[str, Variant] = {v.name: v for v in (
+    Variant("clean", "the first simulated population: small slow drift, 5-25 % output remnant"),
+    Variant("paper", "calibrated to the paper's real pilots (Table 5 with its own detectors)",
+            **_PAPER),
+    Variant("high-remnant", "the paper variant with 25-40 % remnant (the top of the 5-40 % reported)",
+            **{**_PAPER, "remnant": (0.25, 0.40)}),
+    Variant("high-wander", "the paper variant with 1.5x the gain wander, twice as fast, and "
+            "twice the lapses", **{**_PAPER, "drift": (0.075, 0.15), "drift_T": (1.5, 4.0),
+                                   "lapse_rate": (0.6, 3.0)}),
+    Variant("observation-remnant", "the paper variant with the remnant as noise on the perceived "
+            "error (a share of var(e), Levison et al. 1969) instead of on the stick",
+            **{**_PAPER, "remnant_at": "observation"}),
+)}
+assert tuple(VARIANTS) == VARIANT_NAMES
+
+
+def get_variant(name: str) -> Variant:
+    try:
+        return VARIANTS[name]
+    except KeyError:
+        raise ValueError(f"unknown population variant {name!r} (choose from "
+                         f"{', '.join(VARIANTS)})") from None
+
+
+def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> list[Subject]:
     """A seeded population of ``n`` subjects with inter-subject spread around Zaal's values.
 
-    Spreads (log-normal unless stated): Ke1 12 %, Ke2/Ke1 ratio 8 %, Kedot1 15 %, Kedot2 10 %,
-    tau uniform 0.25-0.32 s on the 10 ms grid, wnm 10 %, zeta_nm 12 %, remnant fraction uniform
-    0.05-0.25, lag uniform 0.3-1.5 s, G_max uniform 1.5-4 1/s, drift uniform 3-7 %. A draw whose
-    phase margin in TI1 or TI2 is below :data:`MIN_PHASE_MARGIN` is drawn again.
+    Spreads (log-normal unless stated; ``clean`` values, see :class:`Variant` for the others):
+    Ke1 12 %, Ke2/Ke1 ratio 8 %, Kedot1 15 %, Kedot2 10 %, tau uniform 0.25-0.32 s on the 10 ms
+    grid, wnm 10 %, zeta_nm 12 %, remnant fraction uniform 0.05-0.25, lag uniform 0.3-1.5 s,
+    G_max uniform 1.5-4 1/s, drift uniform 3-7 %. A draw whose phase margin in TI1 or TI2 is
+    below the variant's ``min_margin`` (clean: :data:`MIN_PHASE_MARGIN`) is drawn again: the
+    realistic variants ask for more, so that their wander does not take a pilot past the edge. The same seed draws the same base values in
+    every variant (until a redraw), so variants of one seed are comparable pilot by pilot.
     """
+    v = get_variant(variant)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0B]))
+    U = lambda r: float(rng.uniform(*r))  # noqa: E731
     subs: list[Subject] = []
     while len(subs) < n:
         ln = lambda s: float(np.exp(rng.normal(0.0, s)))  # noqa: E731
         Ke1 = 0.09 * ln(0.12)
-        sub = Subject(
+        kw = dict(
             id=len(subs) + 1,
             Ke1=Ke1,
-            Ke2=Ke1 * (0.07 / 0.09) * ln(0.08),
+            Ke2=Ke1 * (0.07 / 0.09) * ln(v.Ke2_spread),
             Kedot1=0.036 * ln(0.15),
-            Kedot2=0.084 * ln(0.10),
+            Kedot2=0.084 * ln(v.Kedot2_spread),
             tau=round(float(rng.uniform(0.25, 0.32)), 2),
             wnm=11.25 * ln(0.10),
             zeta_nm=0.35 * ln(0.12),
-            remnant=float(rng.uniform(0.05, 0.25)),
-            lag=float(rng.uniform(0.3, 1.5)),
-            G_max=float(rng.uniform(1.5, 4.0)),
-            drift=float(rng.uniform(0.03, 0.07)),
+            remnant=U(v.remnant),
+            lag=U(v.lag),
+            G_max=U(v.G_max),
+            drift=U(v.drift),
         )
+        if not v.clean:  # drawn after the clean values, so those stay the same per seed
+            kw.update(drift_T=U(v.drift_T), remnant_tau=U(v.remnant_tau), remnant_at=v.remnant_at,
+                      common_wander=U(v.common_wander), Ke_wander=U(v.Ke_wander), nms_wander=U(v.nms_wander),
+                      tau_wander=U(v.tau_wander), lapse_rate=U(v.lapse_rate),
+                      lapse_depth=U(v.lapse_depth), lapse_dur=v.lapse_dur, variant=v.name)
+        sub = Subject(**kw)
         m = margins(sub)
-        if min(m["TI1"][1], m["TI2"][1]) >= MIN_PHASE_MARGIN:
+        if min(m["TI1"][1], m["TI2"][1]) >= max(MIN_PHASE_MARGIN, v.min_margin):
             subs.append(sub)
     return subs
 
@@ -175,23 +286,72 @@ def truth_for(
     else:
         w = np.zeros(N)
     params = {k: s1[k] + (s2[k] - s1[k]) * w for k in s1}
-    # draw all random streams in a fixed order so every run is reproducible
+    # draw all random streams in a fixed order so every run is reproducible; the clean variant's
+    # three come first, each further one only when its mechanism is on
     z_ke = ou(rng, N, dt, subject.drift_T)
     z_kd = ou(rng, N, dt, subject.drift_T)
-    r = ou(rng, N, dt, REMNANT_TAU)
-    if drift and subject.drift > 0:
-        params["Ke"] = params["Ke"] * np.exp(subject.drift * z_ke)
-        params["Kedot"] = params["Kedot"] * np.exp(subject.drift * z_kd)
+    r = ou(rng, N, dt, subject.remnant_tau)
     params["tau"] = subject.tau
+    if drift:
+        _wander(params, subject, rng, N, dt, (z_ke, z_kd))
+    params["observe"] = subject.remnant_at == "observation"
     frac = subject.remnant if remnant is None else remnant
     return params, r, frac
+
+
+WANDER_CLIP = 2.0  # [sigma] the realistic variants' wander stays within this
+
+
+def _wander(params: dict, sub: Subject, rng: np.random.Generator, N: int, dt: float, z) -> None:
+    """The pilot's within-run variation, in place: gain drift (independent for Ke and Kedot, and
+    a common part), neuromuscular and delay wander, lapses (see :class:`Variant`)."""
+    if sub.drift > 0:
+        if sub.variant != "clean":  # bounded: a pilot does not wander past the edge of control
+            z = tuple(np.clip(x, -WANDER_CLIP, WANDER_CLIP) for x in z)
+        params["Ke"] = params["Ke"] * np.exp(sub.drift * z[0])
+        params["Kedot"] = params["Kedot"] * np.exp(sub.drift * z[1])
+    bounded = lambda T: np.clip(ou(rng, N, dt, T), -WANDER_CLIP, WANDER_CLIP)  # noqa: E731
+    if sub.common_wander > 0:
+        g = np.exp(sub.common_wander * bounded(sub.drift_T))
+        params["Ke"], params["Kedot"] = params["Ke"] * g, params["Kedot"] * g
+    if sub.Ke_wander > 0:
+        params["Ke"] = params["Ke"] * np.exp(sub.Ke_wander * bounded(sub.drift_T))
+    if sub.nms_wander > 0:
+        params["wnm"] = params["wnm"] * np.exp(sub.nms_wander * bounded(sub.drift_T))
+        params["zeta_nm"] = params["zeta_nm"] * np.exp(sub.nms_wander * bounded(sub.drift_T))
+    if sub.tau_wander > 0:  # on the sample grid, never below 0.1 s
+        z = bounded(2.0 * sub.drift_T)
+        params["tau"] = np.maximum(0.1, sub.tau + np.rint(sub.tau_wander * z / dt) * dt)
+    if sub.lapse_rate > 0 and sub.lapse_depth > 0:
+        params["Ke"], params["Kedot"] = (x * lapse_gain(rng, N, dt, sub) for x in
+                                         (params["Ke"], params["Kedot"]))
+
+
+def lapse_gain(rng: np.random.Generator, N: int, dt: float, sub: Subject) -> np.ndarray:
+    """Multiplier (N,) of both gains: 1, dropping to ``1 - lapse_depth`` during each lapse (a
+    Poisson process of ``lapse_rate`` per minute, exponential durations of mean ``lapse_dur``
+    clipped to 0.3-4 s, raised-cosine edges of 0.2 s)."""
+    g = np.ones(N)
+    T = N * dt
+    k = rng.poisson(sub.lapse_rate * T / 60.0)
+    starts = rng.uniform(0.0, T, k)
+    durs = np.clip(rng.exponential(sub.lapse_dur, k), 0.3, 4.0)
+    t = np.arange(N) * dt
+    edge = 0.2
+    for t0, d in zip(starts, durs):
+        x = np.clip(np.minimum(t - t0, t0 + d - t) / edge, 0.0, 1.0)  # 0 outside, 1 inside
+        g *= 1.0 - sub.lapse_depth * 0.5 * (1.0 - np.cos(np.pi * x))
+    return g
 
 
 def stack_truth(items: list[tuple[dict, np.ndarray]], dt: float) -> PilotTruth:
     """Build a batch :class:`PilotTruth` (Kn = 0, set later by the runner) from per-run traces."""
     g = lambda k: np.stack([np.broadcast_to(p[k], r.shape) for p, r in items]).astype(float)  # noqa: E731
+    wander = any(np.ndim(p["tau"]) for p, _ in items)  # a delay that varies within a run
+    observe = np.array([bool(p.get("observe", False)) for p, _ in items])
     return PilotTruth(
         Ke=g("Ke"), Kedot=g("Kedot"), wnm=g("wnm"), zeta_nm=g("zeta_nm"),
-        tau=np.array([p["tau"] for p, _ in items], dtype=float), dt=dt,
+        tau=g("tau") if wander else np.array([p["tau"] for p, _ in items], dtype=float), dt=dt,
         remnant_unit=np.stack([r for _, r in items]), Kn=np.zeros(len(items)),
+        observe=observe if observe.any() else None,
     )
