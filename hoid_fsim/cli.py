@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 from .detect.names import BUS_DETECT, DEFAULT_DETECT, parse_names
+from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
+from .pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
+from .pilot.names import VARIANT_NAMES as SUITE
 
 
 def _err(msg: str) -> int:
@@ -34,7 +38,8 @@ def cmd_run(a) -> int:
         except ValueError as exc:
             return _err(str(exc))
     try:
-        res = run_scenario(sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory)
+        res = run_scenario(sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory,
+                           variant=a.population)
     except (ValueError, RuntimeError) as exc:
         return _err(str(exc))
     if a.out:
@@ -141,7 +146,7 @@ def cmd_experiment(a) -> int:
         bar.refresh()
 
     t0 = time.perf_counter()
-    d = run_experiment(a.seed, engine=a.engine, progress=progress)
+    d = run_experiment(a.seed, engine=a.engine, progress=progress, variant=a.population)
     t1 = time.perf_counter()
     an = analyse(d)
     t2 = time.perf_counter()
@@ -161,6 +166,41 @@ def cmd_experiment(a) -> int:
         for k, s in v.items():
             print(f"  validation {k:26s} all-runs acc {s['all']['acc']:5.1f} %  TI FP "
                   f"{s['TI']['FP']}/{s['TI']['sum']}  lag F/S {s['TV12F']['lag_median']} / {s['TV12S']['lag_median']}")
+    return 0
+
+
+def cmd_benchmark(a) -> int:
+    from tqdm import tqdm
+
+    from .experiment.benchmark import LeakError, run_benchmark
+    from .experiment.benchmark_report import leak_banner, terminal_table, write
+
+    try:
+        variants = [v.strip() for v in a.variants.split(",") if v.strip()]
+        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+        names = parse_names(a.detect)
+    except ValueError as exc:
+        return _err(str(exc))
+    bar = tqdm(total=len(variants) * len(seeds), desc="benchmark", unit="experiment",
+               file=sys.stderr, disable=not sys.stderr.isatty())
+
+    def progress(done, total):
+        bar.update(done - bar.n)
+
+    try:
+        r = run_benchmark(variants, seeds, names, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds,
+                          progress=progress)
+    except (LeakError, ValueError) as exc:
+        bar.close()
+        return _err(str(exc))
+    bar.close()
+    table, paths = write(r, Path(a.out))
+    if r.leaks:
+        print(leak_banner(r), file=sys.stderr)
+    print(terminal_table(r, table))
+    print(f"\n{len(r.jobs)} experiments in {r.wall_s:.0f} s -> {', '.join(map(str, paths))}")
+    if r.leaks:
+        print(leak_banner(r))
     return 0
 
 
@@ -289,7 +329,8 @@ def cmd_stack(a) -> int:
     try:
         _scenario(a.scenario)  # fail early on a bad file
         out = Path(a.out or "out/stack")
-        summ = run_stack(a.scenario, out, seed=a.seed, subject=a.subject, engine=a.engine,
+        summ = run_stack(a.scenario, out, seed=a.seed, subject=a.subject, population=a.population,
+                         engine=a.engine,
                          realtime=a.realtime, speed=a.speed, station=a.station, endpoint=a.listen,
                          web=a.web,
                          detect=a.detect, nk=a.nk, lam=a.lam,
@@ -347,6 +388,12 @@ def _bus_args(p, station=True) -> None:
         p.add_argument("--station", default="s1", help="station id (default s1)")
 
 
+def _population_arg(p) -> None:
+    p.add_argument("--population", default=DEFAULT_VARIANT, choices=VARIANT_NAMES,
+                   help=f"simulated population variant (default {DEFAULT_VARIANT}: calibrated to the "
+                   "paper's real pilots; clean: the easier first population)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -367,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
     r.add_argument("--detect", default=DEFAULT_DETECT,
                    help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})")
+    _population_arg(r)
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
@@ -386,7 +434,23 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--engine", choices=("native", "jsbsim"), default="native",
                    help="CE engine (default native: the 192 runs in seconds; jsbsim gives the same numbers to ~1e-12)")
     x.add_argument("--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object")
+    _population_arg(x)
     x.set_defaults(func=cmd_experiment)
+
+    from .detect.names import NAMES
+
+    b = sub.add_parser("benchmark", help="score the registered detectors over population variants on unseen seeds")
+    b.add_argument("--variants", default=",".join(SUITE),
+                   help=f"population variants, comma-separated (default: the suite, {','.join(SUITE)})")
+    b.add_argument("--seeds", default=",".join(map(str, BENCH_SEEDS)),
+                   help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
+                   "tuned a detector or calibrated the population is refused")
+    b.add_argument("--detect", default=",".join(NAMES), help="detectors (default: every registered one)")
+    b.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)")
+    b.add_argument("--out", default="out/benchmark", help="folder for benchmark.md, .json, .png (default out/benchmark)")
+    b.add_argument("--allow-tuned-seeds", action="store_true",
+                   help="score on tuning seeds anyway, with a warning in every output")
+    b.set_defaults(func=cmd_benchmark)
 
     h = sub.add_parser("hub", help="the bus's zenoh router (default listens on tcp/127.0.0.1:7447 only)")
     h.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeatable)")
@@ -416,6 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(pl)
     pl.add_argument("--subject", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
+    _population_arg(pl)
     pl.add_argument("--push-after", type=float, metavar="S",
                     help="press the button S seconds after the scenario's CE change (time-varying runs)")
     pl.add_argument("--push-at", type=float, action="append", metavar="T",
@@ -467,6 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", metavar="DIR", help="default out/stack")
     st.add_argument("--seed", type=int, default=0)
     st.add_argument("--subject", type=int, default=1)
+    _population_arg(st)
     st.add_argument("--engine", choices=("jsbsim", "native"), default=None)
     st.add_argument("--realtime", action="store_true", help="wall-clock loop instead of lockstep")
     st.add_argument("--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor")

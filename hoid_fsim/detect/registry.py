@@ -3,7 +3,7 @@
 ``PCUSUM`` (the projected four-parameter CUSUM) and ``CUSUM`` (log Kedot only) use the
 configurations that ``hoid-fsim experiment --seed 0`` tuned on its training subjects, with their
 thresholds set for a false-alarm rate on those subjects' no-change data (CUSUM 5 %; PCUSUM's
-tuning chose 1 %); ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
+tuning chose 2 %); ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
 reference runs (``--reference``).
 
 A detector with a ``lam`` attribute reads an estimator with that forgetting factor (PCUSUM's
@@ -13,6 +13,8 @@ run it next to the paper's estimator.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .band import BandDetector
@@ -20,12 +22,38 @@ from .cusum import CusumConfig, CusumDetector
 from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
-CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=156.96, scale=1.0, freeze=0.05,
+CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=590.076, scale=1.0, freeze=0.05,
                             log=True)
-#: ``hoid-fsim experiment --seed 0``: tuned on training subjects 1-4 (see its report.md)
+#: ``hoid-fsim experiment --seed 0`` (paper population): tuned on training subjects 1-4 (see its
+#: report.md)
 PCUSUM_DEFAULT = ProjCusumConfig(
-    scales=(0.40754, 0.042462, 0.063393, 0.076251), weights=(-0.31323, 0.94113, 0.12645, 0.013),
-    k=6.0, h=42.776, Tb=20.0, skip=10.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5, lam=0.999)
+    scales=(0.299607, 0.0878525, 0.0858609, 0.104466),
+    weights=(-0.699112, 0.713182, 0.0039048, -0.0509837),
+    k=4.0, h=373.293, Tb=80.0, skip=6.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5,
+    lam=0.999)
+
+
+#: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
+BANDS = {"MA-Kedot": ("MA", "Kedot", 0.012), "MA-Ke": ("MA", "Ke", 0.025),
+         "TICA-Kedot": ("TICA", "Kedot", 0.02), "TICA-Ke": ("TICA", "Ke", 0.05)}
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """What a registered detector's configuration was tuned on: ``seeds`` of the simulated
+    experiment (any population variant: one seed draws related pilots in every variant) and the
+    ``variant`` and ``subjects`` used. A benchmark must not score on those seeds."""
+
+    by: str
+    variant: str | None = None
+    seeds: tuple[int, ...] = ()
+    subjects: tuple[int, ...] = ()
+
+
+_SEED0 = Tuning("hoid-fsim experiment --seed 0 --population paper: leave-one-subject-out "
+                "cross-validation on training subjects 1-4", "paper", (0,), (1, 2, 3, 4))
+_PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
+TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, **{name: _PAPER for name in BANDS}}
 
 
 def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
@@ -34,15 +62,13 @@ def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
         return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM")
     if name == "CUSUM":
         return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM")
-    if name in ("MA-Kedot", "MA-Ke"):
-        p = name.split("-")[1]
-        return BandDetector(p, {"Kedot": 0.012, "Ke": 0.025}[p], 3.0, dt, ns=1500, name=name)
-    if name in ("TICA-Kedot", "TICA-Ke"):
-        p = name.split("-")[1]
+    if name in BANDS:
+        method, p, delta = BANDS[name]
+        if method == "MA":
+            return BandDetector(p, delta, 3.0, dt, ns=1500, name=name)
         if not reference or p not in reference:
             raise ValueError(f"{name} needs reference runs (--reference FILE...)")
-        return BandDetector(p, {"Kedot": 0.02, "Ke": 0.05}[p], 3.0, dt,
-                            ref=np.asarray(reference[p], float), name=name)
+        return BandDetector(p, delta, 3.0, dt, ref=np.asarray(reference[p], float), name=name)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
 
 

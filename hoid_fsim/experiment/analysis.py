@@ -229,6 +229,24 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
             "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
 
 
+def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_d, t_alarm)`` on every run of ``d`` of the registry's detector ``name``, frozen as
+    the monitor runs it (the batch form of the same detector; TICA's reference is each subject's
+    TI1 runs, as in the paper)."""
+    from ..detect import registry as reg
+
+    if name == "PCUSUM":
+        r = pc.projcusum_run(detection_estimates(d, reg.PCUSUM_DEFAULT.lam), reg.PCUSUM_DEFAULT, d.dt)
+    elif name == "CUSUM":
+        r = cusum_run({p: d.est[p] for p in reg.CUSUM_DEFAULT.params}, reg.CUSUM_DEFAULT, d.dt)
+    elif name in reg.BANDS:
+        method, param, delta = reg.BANDS[name]
+        r = detect_band(d, method, param, delta)
+    else:
+        raise ValueError(f"unknown detector {name!r}")
+    return r.t_d(), r.t_alarm()
+
+
 def paired_lags(d: ExperimentData, a: dict, b: dict, mask) -> dict:
     """Median onset lag and alarm latency of two detectors on the runs where both are TP."""
     la, lb = score(d, a["t_d"])["labels"], score(d, b["t_d"])["labels"]

@@ -236,11 +236,14 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
     md = [
         "# hoid-fsim experiment report",
         "",
-        f"Seed {seed}: 8 simulated subjects x (3 TI1, 3 TI2, 9 TV12S, 9 TV12F) = {d.n} runs, "
+        f"Seed {seed}, population variant `{d.extra.get('variant')}`: 8 simulated subjects x "
+        f"(3 TI1, 3 TI2, 9 TV12S, 9 TV12F) = {d.n} runs, "
         f"native exact-ZOH engine, online RLS-ARX(2,2) (nk = 28, lambda = 0.99609) on each 81.92 s "
         f"measurement window. M = {d.M} s; a detection is a TP only for M < t_d < 60 s on a "
         f"time-varying run; any detection on a TI run is a FP. Simulation {timing['simulate_s']:.1f} s, "
         f"analysis {timing['analyse_s']:.1f} s (the figures' time is printed by the command).",
+        "",
+        *provenance(d, seed),
         "",
         "## Table 5 analogue: the paper's detectors at the paper's tuned hyperparameters",
         "",
@@ -332,11 +335,35 @@ def _clean(s: dict) -> dict:
     return {k: v for k, v in s.items() if k != "labels"}
 
 
+def provenance(d: ExperimentData, seed: int) -> list[str]:
+    """What tuned what: this run's own tuning, the registry's frozen detectors, the population."""
+    from ..detect.registry import TUNED_ON
+    from ..pilot.names import BENCHMARK_SEEDS, CALIBRATION_SEEDS
+
+    lines = ["## Tuning provenance", "",
+             f"- This report tunes TICA / MA delta, CUSUM and PCUSUM on the training subjects of "
+             f"seed {seed} (`{d.extra.get('variant')}` population) and scores them on its validation "
+             "subjects.",
+             "- The detectors the monitor runs (`--detect`) are frozen in the registry: "
+             + "; ".join(f"{n}: {t.by}" for n, t in TUNED_ON.items() if t.seeds) + ". The paper's "
+             "band detectors keep the paper's own hyperparameters.",
+             f"- The `paper` population variant was calibrated with the paper's TICA / MA only, on "
+             f"seeds {CALIBRATION_SEEDS[0]}-{CALIBRATION_SEEDS[-1]} "
+             "(`benchmarks/calibrate_population.py`).",
+             f"- `hoid-fsim benchmark` reports on unseen seeds (default "
+             f"{', '.join(map(str, BENCHMARK_SEEDS))}) and refuses the seeds above."]
+    if any(seed in t.seeds for t in TUNED_ON.values()) or seed in CALIBRATION_SEEDS:
+        lines += ["", f"**Seed {seed} tuned or calibrated something: the frozen detectors' figures "
+                  "on it are in-sample.**"]
+    return lines
+
+
 def json_summary(d: ExperimentData, a: dict, timing: dict, seed: int) -> dict:
     pt, tuned = a["paper"], a["tuned"]
     cfg = tuned["CUSUM-logKedot"]["config"]
     return {
-        "seed": seed, "runs": d.n, "M": d.M, "timing": timing,
+        "seed": seed, "population": d.extra.get("variant"), "runs": d.n, "M": d.M, "timing": timing,
+        "max_abs_e": float(np.max(d.extra["max_abs_e"])),
         "table5": {k: {c: _clean(v["score"])[c] for c in ("TV12F", "TV12S", "TI")} for k, v in pt.items()},
         "validation": {
             **{f"{k} (paper)": _clean(v) for k, v in a["paper_val"].items()},

@@ -103,7 +103,8 @@ def run_pilot(a, scenario) -> int:
     pushes = list(a.push_at or [])
     if a.push_after is not None and scenario.time_varying:
         pushes.append(scenario.M_abs + a.push_after)
-    node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes)
+    node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes,
+                              variant=a.population)
     node.install_signal_handlers()
     _log("pilot", f"simulated subject {a.subject} (seed {a.seed}) on station {a.station}, ready")
     try:

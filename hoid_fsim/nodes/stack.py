@@ -108,7 +108,8 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
         s.close()
 
 
-def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, realtime=False,
+def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=None, engine=None,
+              realtime=False,
               speed=1.0, web=None,
               station="s1", endpoint=None, detect=DEFAULT_DETECT, nk="28", lam=0.99609,
               bridge_args=None, config_dir=None, pilot_args=(), log=print) -> dict:
@@ -137,8 +138,9 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, engine=None, r
         common = ["--station", station]
         st.spawn("monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam))
         st.spawn("recorder", "recorder", *common, "--out", str(out))
+        pop = ("--population", population) if population else ()
         st.spawn("pilot", "pilot", scenario_arg, *common, "--seed", str(seed), "--subject", str(subject),
-                 *pilot_args)
+                 *pop, *pilot_args)
         wait = ["pilot", "monitor", "recorder"]
         if bridge_args is not None:
             st.spawn("bridge", "bridge", *common, *bridge_args)

@@ -11,7 +11,7 @@ The seed protocol keeps tuning and reporting apart:
 """
 
 VARIANT_NAMES = ("clean", "paper", "high-remnant", "high-wander", "observation-remnant")
-DEFAULT_VARIANT = "clean"
+DEFAULT_VARIANT = "paper"
 #: seeds the ``paper`` variant's mechanisms were calibrated on (never report on them)
 CALIBRATION_SEEDS = tuple(range(1001, 1011))
 #: default seeds of ``hoid-fsim benchmark``: used by no tuning and no calibration

@@ -1,0 +1,120 @@
+"""Population variants: deterministic per seed, exact without remnant and wander, bounded loops,
+the new mechanisms doing what they say; the benchmark's leakage guard."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hoid_fsim.experiment.benchmark import LeakError, check_seeds
+from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.ident.estimator import BatchEstimator
+from hoid_fsim.pilot.model import PilotTruth, SimulatedPilot
+from hoid_fsim.pilot.names import CALIBRATION_SEEDS, VARIANT_NAMES
+from hoid_fsim.pilot.population import VARIANTS, population
+from hoid_fsim.task.scenario import load_scenario
+
+
+def test_every_variant_is_registered_and_clean_is_the_first_population():
+    assert tuple(VARIANTS) == VARIANT_NAMES
+    clean = population(3, variant="clean")
+    assert all(s.variant == "clean" and s.lapse_rate == 0 and s.tau_wander == 0 for s in clean)
+    assert all(s.variant == "paper" and s.lapse_rate > 0 for s in population(3, variant="paper"))
+
+
+@pytest.mark.parametrize("variant", VARIANT_NAMES)
+def test_variants_are_deterministic_per_seed(variant):
+    assert population(5, variant=variant) == population(5, variant=variant)
+    assert population(5, variant=variant) != population(6, variant=variant)
+    sc = load_scenario("tv12f-t5")
+    sub = population(5, variant=variant)[2]
+    a, b = (simulate([RunSpec(sc, sub, seed=9, rep=1)]) for _ in range(2))
+    for k in ("e", "u", "Ke_true", "Kedot_true", "wnm_true", "tau_true"):
+        assert np.array_equal(a[k], b[k]), k
+    c = simulate([RunSpec(sc, sub, seed=9, rep=2)])
+    assert not np.array_equal(a["u"], c["u"])
+
+
+@pytest.mark.parametrize("variant", ("paper", "observation-remnant"))
+def test_no_remnant_and_no_wander_still_identifies_exactly(variant):
+    sub = population(0, variant=variant)[0]
+    # Subject.tau is 1-sample-less than the ARX nk (ZOH convention): nk = d + 1
+    nk = int(round(sub.tau / 0.01)) + 1
+    r = simulate([RunSpec(load_scenario("ti1"), sub, seed=1, remnant=0.0, drift=False)])
+    est = BatchEstimator(1, nk=nk).run(r["e"], r["u"])
+    last = slice(-500, None)
+    for p, truth in (("Ke", sub.Ke1), ("Kedot", sub.Kedot1), ("wnm", sub.wnm), ("zeta_nm", sub.zeta_nm)):
+        assert np.allclose(est[p][0, last], truth, rtol=1e-6), p
+
+
+@pytest.mark.parametrize("variant", VARIANT_NAMES)
+def test_every_run_of_the_suite_stays_bounded(variant):
+    """One of each condition for all eight subjects of a benchmark seed: no loop is lost."""
+    specs = [RunSpec(load_scenario(n), s, seed=301, rep=0) for s in population(301, variant=variant)
+             for n in ("ti1", "ti2", "tv12s-t5", "tv12f-t5")]
+    r = simulate(specs)
+    assert np.isfinite(r["e"]).all()
+    assert np.abs(r["e"]).max() < 30.0, np.abs(r["e"]).max()
+
+
+def test_observation_remnant_is_a_share_of_the_error_variance():
+    sub = population(2, variant="observation-remnant")[1]
+    r = simulate([RunSpec(load_scenario("ti1"), sub, seed=4)])
+    assert r.truth.observe is not None and r.truth.observe[0]
+    w = r.window(0)
+    assert r["n"][0, w].var() / r["e"][0, w].var() == pytest.approx(sub.remnant, rel=1e-9)
+    assert r.remnant_achieved[0] == pytest.approx(sub.remnant, rel=1e-9)
+
+
+def test_the_delay_may_change_within_a_run():
+    N = 300
+    tau = np.full((2, N), 0.10)
+    tau[:, 150:] = 0.20  # 10 -> 20 samples at sample 150, for both pilots
+    one = np.ones((2, N))
+    truth = PilotTruth(one * 1.0, one * 0.0, one * 50.0, one * 0.7, tau=tau, dt=0.01,
+                       remnant_unit=np.zeros((2, N)), Kn=np.zeros(2))
+    p = SimulatedPilot(truth, remnant=False)
+    e = np.zeros((2, N))
+    e[0, 100] = 1.0  # pilot 0 sees an impulse before the delay grows, pilot 1 after
+    e[1, 200] = 1.0
+    u = np.array([p.act(i, e[:, i]) for i in range(N)]).T
+    first = np.argmax(np.abs(u) > 0, axis=1)
+    assert first.tolist() == [100 + 10 + 1, 200 + 20 + 1]
+
+
+def test_lapses_and_wander_are_in_the_ground_truth():
+    sub = population(1, variant="high-wander")[0]
+    r = simulate([RunSpec(load_scenario("ti1"), sub, seed=2)])
+    ke = r["Ke_true"][0]
+    assert ke.std() / ke.mean() > 0.1  # wanders a lot more than the clean 3-7 %
+    assert np.unique(r["wnm_true"][0]).size > 100
+    assert r["tau_true"][0].min() >= 0.1
+
+
+def test_benchmark_refuses_tuning_and_calibration_seeds():
+    with pytest.raises(LeakError, match="seed 0 tuned PCUSUM"):
+        check_seeds([301, 0], ["PCUSUM", "MA-Kedot"])
+    with pytest.raises(LeakError, match="paper population variant"):
+        check_seeds([CALIBRATION_SEEDS[0]], ["MA-Kedot"])
+    assert check_seeds([301, 302], ["PCUSUM", "CUSUM", "MA-Kedot"]) == {}
+    assert 0 in check_seeds([0], ["CUSUM"], allow=True)
+
+
+def test_benchmark_cli_writes_its_files_and_flags_tuned_seeds(tmp_path):
+    cmd = [sys.executable, "-m", "hoid_fsim.cli", "benchmark", "--variants", "clean", "--detect",
+           "CUSUM,MA-Kedot", "--jobs", "1"]
+    p = subprocess.run(cmd + ["--seeds", "0"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "refusing to score on tuning seeds" in p.stderr, p.stderr
+    p = subprocess.run(cmd + ["--seeds", "0", "--allow-tuned-seeds", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "WARNING: scored on seeds that tuned" in p.stdout
+    js = json.loads((tmp_path / "benchmark.json").read_text())
+    assert js["tuned_seeds_scored"] == {"0": [js["tuned_seeds_scored"]["0"][0]]}
+    s = js["table"]["CUSUM"]["clean"]
+    assert s["runs"] == 192 and s["TP"] + s["FP"] + s["FN"] + s["TN"] == 192
+    assert s["ti_runs"] == 48 and s["fp_before"] + s["fp_after"] <= s["FP"] - s["ti_false_alarms"]
+    assert "WARNING" in (tmp_path / "benchmark.md").read_text()
+    assert (tmp_path / "benchmark.png").stat().st_size > 10_000
