@@ -137,6 +137,7 @@ class Monitor:
         if self.detectors:
             res.summary["detections"] = {d.name: d.t_d for d in self.detectors}
             res.summary["alarms"] = {d.name: d.t_alarm for d in self.detectors}
+            res.summary["detection_events"] = {d.name: detection_events(d) for d in self.detectors}
             t = tr["t"]
             res.extra["detector_traces"] = {  # the latched step of each detector (Figs. 11-12 g)
                 d.name: ((t >= d.t_alarm) if d.t_alarm is not None else np.zeros(t.size, bool)
@@ -176,6 +177,14 @@ def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES):
         return Monitor(nk=nk, lam=lam, dt=scenario.dt, detectors=dets)
 
     return make
+
+
+def detection_events(d) -> list[dict]:
+    """Every detection of a detector: a re-arming one's ``events`` (with the parameters before
+    and after), a latching one's single detection."""
+    if hasattr(d, "events"):
+        return [e.asdict() for e in d.events]
+    return [] if d.t_alarm is None else [{"t_d": d.t_d, "t_alarm": d.t_alarm}]
 
 
 def detector_view(d, state) -> dict:

@@ -3,7 +3,9 @@
 ``PCUSUM`` (the projected four-parameter CUSUM) and ``CUSUM`` (log Kedot only) use the
 configurations that ``hoid-fsim experiment --seed 0`` tuned on its training subjects, with their
 thresholds set for a false-alarm rate on those subjects' no-change data (CUSUM 5 %; PCUSUM's
-tuning chose 2 %); ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
+tuning chose 2 %); ``GLR`` (any direction, its noise learned in flight, re-arming; see
+:mod:`.glr`) has its stated defaults and a threshold for one false alarm per hour on training
+seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
 reference runs (``--reference``).
 
 A detector with a ``lam`` attribute reads an estimator with that forgetting factor (PCUSUM's
@@ -19,6 +21,7 @@ import numpy as np
 
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
+from .glr import GlrConfig, GlrDetector
 from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
@@ -32,6 +35,10 @@ PCUSUM_DEFAULT = ProjCusumConfig(
     k=4.0, h=373.293, Tb=80.0, skip=6.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5,
     lam=0.999)
 
+
+#: ``python benchmarks/tune_glr.py``: the threshold for one false alarm per hour of no-change flight
+#: on training seeds 11-15 (paper population); everything else is the detector's stated default
+GLR_DEFAULT = GlrConfig(h=54.6)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {"MA-Kedot": ("MA", "Kedot", 0.012), "MA-Ke": ("MA", "Ke", 0.025),
@@ -52,8 +59,10 @@ class Tuning:
 
 _SEED0 = Tuning("hoid-fsim experiment --seed 0 --population paper: leave-one-subject-out "
                 "cross-validation on training subjects 1-4", "paper", (0,), (1, 2, 3, 4))
+_GLR = Tuning("benchmarks/tune_glr.py: the threshold for 1 false alarm per hour of no-change "
+               "flight, seeds 11-15 --population paper, all subjects", "paper", tuple(range(11, 16)))
 _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
-TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, **{name: _PAPER for name in BANDS}}
+TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, **{name: _PAPER for name in BANDS}}
 
 
 def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
@@ -62,6 +71,8 @@ def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
         return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM")
     if name == "CUSUM":
         return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM")
+    if name == "GLR":
+        return GlrDetector(GLR_DEFAULT, dt, name="GLR")
     if name in BANDS:
         method, p, delta = BANDS[name]
         if method == "MA":

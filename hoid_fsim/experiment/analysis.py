@@ -12,6 +12,7 @@ from ..detect.band import band_run
 from ..detect.cusum import CusumConfig, cusum_run
 from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, threshold_for
 from ..detect import projcusum as pc
+from ..detect.glr import GlrConfig, glr_run, no_change_alarms, threshold_per_hour
 from ..ident.estimator import BatchEstimator
 from .protocol import ExperimentData
 
@@ -229,6 +230,20 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
             "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
 
 
+def glr_threshold(ds: list[ExperimentData], cfg: GlrConfig, per_hour: float = 1.0) -> float:
+    """The GLR threshold for ``per_hour`` false alarms per hour of no-change flight on the
+    experiments ``ds`` (training seeds only): their TI runs, and their TV runs up to 10 s before M;
+    the tested time of a run starts after the warm-up and the first reference and test window."""
+    peaks, secs = [], []
+    start = cfg.skip + cfg.ref_min + cfg.L_min
+    for d in ds:
+        res = glr_run(detection_estimates(d, cfg.lam), cfg.with_(h=np.inf), d.dt)
+        t_end = np.minimum(no_change_end(d), d.t[-1] + d.dt)
+        peaks.append(no_change_alarms(res, t_end))
+        secs.append(t_end - start)
+    return threshold_per_hour(np.concatenate(peaks), np.concatenate(secs), per_hour)
+
+
 def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
     """``(t_d, t_alarm)`` on every run of ``d`` of the registry's detector ``name``, frozen as
     the monitor runs it (the batch form of the same detector; TICA's reference is each subject's
@@ -239,6 +254,8 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
         r = pc.projcusum_run(detection_estimates(d, reg.PCUSUM_DEFAULT.lam), reg.PCUSUM_DEFAULT, d.dt)
     elif name == "CUSUM":
         r = cusum_run({p: d.est[p] for p in reg.CUSUM_DEFAULT.params}, reg.CUSUM_DEFAULT, d.dt)
+    elif name == "GLR":
+        r = glr_run(detection_estimates(d, reg.GLR_DEFAULT.lam), reg.GLR_DEFAULT, d.dt)
     elif name in reg.BANDS:
         method, param, delta = reg.BANDS[name]
         r = detect_band(d, method, param, delta)
