@@ -29,7 +29,9 @@ in part, and its noise scales are the training pilots'. This detector needs neit
 4. **The test** (Basseville & Nikiforov 1993, Sec. 7.2: GLR for a change of unknown magnitude
    and direction; here against a reference window rather than a known mean). At the end of each
    block, for every test window of the last ``L`` blocks (``L_min`` .. ``L_max`` s) against the
-   reference of the up-to ``ref`` s before it::
+   reference of the up-to ``ref`` s before it (``L_min`` is the persistence an adaptation must
+   have: the paper's dT plays that part for TICA / MA; the simulated pilots' lapses last about a
+   second and are real, short changes, not adaptations)::
 
        D_L = soft(mean(y, test) - mean(y, reference), min_change)
        g_L = D_L' Cov(y)^-1 D_L / v(L, R)
@@ -45,8 +47,9 @@ in part, and its noise scales are the training pilots'. This detector needs neit
    (:func:`threshold_per_hour`).
 
 5. **Events and re-arming.** An alarm is an event: ``t_alarm`` (the end of the block), the onset
-   ``t_d`` (the start of the winning test window ``L*``), and the parameters before (reference
-   mean) and after (test mean). The detector then forgets its reference and builds a new one
+   ``t_d`` (the start of the best test window of any length from one block: the change-point
+   estimate, which may be shorter than ``L_min``), and the parameters before (reference mean)
+   and after (mean from the onset on). The detector then forgets its reference and builds a new one
    from the next blocks (``ref_min`` s of them), so the new behaviour becomes the baseline and
    the next change can be detected. ``t_d`` / ``t_alarm`` are the first event (the paper's
    per-run scoring); ``events`` lists them all.
@@ -61,7 +64,7 @@ per-sample :class:`GlrDetector` buffers a block and calls it with one stream, an
 >>> x[:2, 5000:] *= 1.3                      # Ke and Kedot up 30 % at 50 s (elevator loss-like)
 >>> r = glr_run({p: x[j] for j, p in enumerate(PARAMS)}, GlrConfig(h=40.0, lam=0.99))
 >>> [(round(e.t_d, 1), round(e.t_alarm, 1)) for e in r.events[0]]
-[(50.0, 52.0)]
+[(50.0, 56.0)]
 """
 
 from __future__ import annotations
@@ -83,8 +86,8 @@ class GlrConfig:
     block: float = 1.0  # [s] one block mean per block
     ref: float = 30.0  # [s] longest reference window
     ref_min: float = 10.0  # [s] of reference before testing (at the start and after an alarm)
-    L_min: float = 2.0  # [s] shortest test window
-    L_max: float = 15.0  # [s] longest test window
+    L_min: float = 6.0  # [s] shortest test window: a change must persist (a lapse is shorter)
+    L_max: float = 20.0  # [s] longest test window
     skip: float = 6.0  # [s] ignored at the start (the detection estimator's warm-up)
     Tn: float = 60.0  # [s] time constant of the noise covariance
     n_init: int = 8  # block differences before the noise is trusted
@@ -213,13 +216,13 @@ class GlrState:
         idx = np.arange(first, last + 1) % self.W
         return self.hist[j, idx]
 
-    def _test(self, j: int, since: int, i_end: int) -> None:
-        cfg = self.cfg
-        trusted = self.n_diff[j] >= cfg.n_init
+    def _scan(self, j: int, since: int, L_lo: int):
+        """``(g, L, reference, test)`` of the best test window of at least ``L_lo`` blocks."""
+        trusted = self.n_diff[j] >= self.cfg.n_init
         inv: dict = {}
         last = self.k - 1
-        best, bestL, bestD = -1.0, 0, None
-        for L in range(self.L_min, min(self.L_max, since - self.R_min) + 1):
+        best = (-1.0, 0, None, None)
+        for L in range(L_lo, min(self.L_max, since - self.R_min) + 1):
             R = min(self.R, since - L)
             test = self._window(j, last - L + 1, last)
             ref = self._window(j, last - L - R + 1, last - L)
@@ -233,22 +236,29 @@ class GlrState:
             key = m.tobytes()
             if key not in inv:
                 inv[key] = self._cov_inv(j, m)
-            D = np.sign(D) * np.maximum(np.abs(D) - cfg.min_change, 0.0)
+            D = np.sign(D) * np.maximum(np.abs(D) - self.cfg.min_change, 0.0)
             g = float(D @ inv[key] @ D) / self.vf[L, R]
-            if g > best:
-                best, bestL, bestD = g, L, (ref, test)
-        self.stat[j] = max(best, 0.0)
-        if best > cfg.h:
-            ref, test = bestD
-            i_onset = i_end + 1 - bestL * self.B
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # NaN: no value in the window
-                mb, ma = np.exp(np.nanmean(ref, axis=0)), np.exp(np.nanmean(test, axis=0))
-            self.events[j].append(Event(
-                i_onset * self.dt, i_end * self.dt,
-                {p: float(v) for p, v in zip(cfg.params, mb)},
-                {p: float(v) for p, v in zip(cfg.params, ma)}, best))
-            self.armed_at[j] = self.k  # re-arm: a new reference from the next block on
+            if g > best[0]:
+                best = (g, L, ref, test)
+        return best
+
+    def _test(self, j: int, since: int, i_end: int) -> None:
+        g, _, _, _ = self._scan(j, since, self.L_min)
+        self.stat[j] = max(g, 0.0)
+        if g <= self.cfg.h:
+            return
+        # the decision needs L_min blocks of persistence; the onset is the best split over every
+        # window length (a change that has not yet filled L_min blocks when the alarm comes)
+        _, L, ref, test = self._scan(j, since, 1)
+        i_onset = i_end + 1 - L * self.B
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # NaN: no value in the window
+            mb, ma = np.exp(np.nanmean(ref, axis=0)), np.exp(np.nanmean(test, axis=0))
+        params = self.cfg.params
+        self.events[j].append(Event(i_onset * self.dt, i_end * self.dt,
+                                    {p: float(v) for p, v in zip(params, mb)},
+                                    {p: float(v) for p, v in zip(params, ma)}, g))
+        self.armed_at[j] = self.k  # re-arm: a new reference from the next block on
 
 
 def features(traces: dict, cfg: GlrConfig) -> np.ndarray:

@@ -38,7 +38,7 @@ PCUSUM_DEFAULT = ProjCusumConfig(
 
 #: ``python benchmarks/tune_glr.py``: the threshold for one false alarm per hour of no-change flight
 #: on training seeds 11-15 (paper population); everything else is the detector's stated default
-GLR_DEFAULT = GlrConfig(h=54.6)
+GLR_DEFAULT = GlrConfig(h=26.99)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {"MA-Kedot": ("MA", "Kedot", 0.012), "MA-Ke": ("MA", "Ke", 0.025),

@@ -101,10 +101,10 @@ class Variant:
     real pilots are harder to read (DESIGN.md, "Realism anchor"); each mechanism is seeded and
     its ground truth is in the run's truth traces:
 
-    - gain wander larger and faster than the clean drift, partly common to Ke and Kedot
-      (McRuer & Jex 1967 and Zaal 2016 report run-to-run and within-run spread of the same
-      pilot's gains of tens of percent; Mulder et al. 2018, "Manual control cybernetics: state
-      of the art and current trends", IEEE THMS, call time variation the rule, not the exception);
+    - gain wander larger and faster than the clean drift, partly common to Ke and Kedot (the
+      seed paper, Sec. V: "the HO is more variable and noisy than generally assumed", and its
+      detectors' false positives came from such fluctuations; Sec. IV.A: "individual
+      differences are considerable");
     - wander of the delay and of the neuromuscular parameters within a run (Zaal 2016's sigmoid
       fits leave them constant on average; the paper's own Fig. 6 shows tau 0.29 vs 0.31 s and
       a neuromuscular damping that drops after the transition, Figs. 7f / 8f);
