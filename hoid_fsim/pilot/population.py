@@ -96,8 +96,8 @@ def margins(sub: "Subject") -> dict:
 class Variant:
     """How a seeded population is drawn: ranges (lo, hi) are uniform, spreads log-normal sigmas.
 
-    ``clean`` reproduces the population every result before the variants was measured on: small
-    slow gain drift, first-order remnant at the output, 5-25 % remnant. The others add the ways
+    ``clean`` is the first, easy population (small slow gain drift, first-order remnant at the
+    output, 5-25 % remnant), kept for comparison. The others add the ways
     real pilots are harder to read (DESIGN.md, "Realism anchor"); each mechanism is seeded and
     its ground truth is in the run's truth traces:
 
