@@ -8,10 +8,9 @@ import os
 import sys
 from pathlib import Path
 
-from .detect.names import BUS_DETECT, DEFAULT_DETECT, parse_names
+from .detect.names import BUS_DETECT, DEFAULT_DETECT, NAMES, parse_names
 from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
 from .pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
-from .pilot.names import VARIANT_NAMES as SUITE
 
 
 def _err(msg: str) -> int:
@@ -195,8 +194,6 @@ def cmd_benchmark(a) -> int:
         return _err(str(exc))
     bar.close()
     table, paths = write(r, Path(a.out))
-    if r.leaks:
-        print(leak_banner(r), file=sys.stderr)
     print(terminal_table(r, table))
     print(f"\n{len(r.jobs)} experiments in {r.wall_s:.0f} s -> {', '.join(map(str, paths))}")
     if r.leaks:
@@ -423,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
-    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: PCUSUM, CUSUM, "
+    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
                    "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)")
     i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=cmd_identify)
@@ -437,11 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     _population_arg(x)
     x.set_defaults(func=cmd_experiment)
 
-    from .detect.names import NAMES
-
     b = sub.add_parser("benchmark", help="score the registered detectors over population variants on unseen seeds")
-    b.add_argument("--variants", default=",".join(SUITE),
-                   help=f"population variants, comma-separated (default: the suite, {','.join(SUITE)})")
+    b.add_argument("--variants", default=",".join(VARIANT_NAMES),
+                   help=f"population variants, comma-separated (default: all, {','.join(VARIANT_NAMES)})")
     b.add_argument("--seeds", default=",".join(map(str, BENCH_SEEDS)),
                    help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
                    "tuned a detector or calibrated the population is refused")

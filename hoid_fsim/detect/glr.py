@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -280,7 +280,6 @@ class GlrResult:
     stat: np.ndarray  # (n, n_blocks) statistic at each block end
     block_end: np.ndarray  # (n_blocks,) sample index of each block end
     dt: float
-    extra: dict = field(default_factory=dict)
 
     def t_d(self, t0: float = 0.0) -> np.ndarray:
         return np.array([t0 + e[0].t_d if e else np.nan for e in self.events])
