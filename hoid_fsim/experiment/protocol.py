@@ -14,7 +14,7 @@ import numpy as np
 from ..ident.estimator import BatchEstimator
 from ..pilot.population import DEFAULT_VARIANT, Subject, population
 from ..task.scenario import load_scenario
-from .closedloop import RunSpec, simulate
+from ..sim.loop import RunSpec, simulate
 
 #: (scenario, repetitions) per subject, Table 2 with the paper's three measurement blocks.
 PLAN = [("ti1", 3), ("ti2", 3),

@@ -10,24 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_columns
-from ..pilot.population import DEFAULT_VARIANT, Subject, nominal_subject, population
+from ..pilot.population import DEFAULT_VARIANT, pick_subject
 from ..task.scenario import Scenario
-from .closedloop import LoopResult, RunSpec, simulate
+from ..sim.loop import LoopResult, RunSpec, simulate
 
 RECORDING_COLUMNS = (
     "t", "e", "u", "ft", "y", "Kc", "wc",
     "Ke_true", "Kedot_true", "wnm_true", "zeta_true", "tau_true",
 )
-
-
-def pick_subject(subject: int, seed: int, variant: str = DEFAULT_VARIANT) -> Subject:
-    """Subject 0 is Zaal's nominal operator; 1-8 come from the seeded population ``variant``."""
-    if subject == 0:
-        return nominal_subject(0)
-    subs = population(seed, variant=variant)
-    if not 1 <= subject <= len(subs):
-        raise ValueError(f"--subject must be 0 (nominal) or 1..{len(subs)}, got {subject}")
-    return subs[subject - 1]
 
 
 @dataclass
@@ -69,7 +59,7 @@ def run_scenario(
     sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
     monitor = monitor_factory(scenario) if monitor_factory else None
-    feed = (lambda i, e, u: monitor.update(float(e[0]), float(u[0]))) if monitor else None
+    feed = (lambda i, e, u, y: monitor.update(float(e[0]), float(u[0]))) if monitor else None
     t0 = time.perf_counter()
     lr = simulate([spec], engine=engine, monitor=feed, progress=progress)
     wall = time.perf_counter() - t0

@@ -16,8 +16,8 @@ import numpy as np
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
-from ..experiment.closedloop import RunSpec, prepare
-from ..experiment.single import pick_subject
+from ..sim.loop import RunSpec, prepare
+from ..pilot.population import pick_subject
 from ..pilot.model import SimulatedPilot
 from ..pilot.population import DEFAULT_VARIANT
 from ..task.scenario import Scenario

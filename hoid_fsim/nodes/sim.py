@@ -1,6 +1,7 @@
 """The sim node: the scenario's forcing function and plant on the bus.
 
-Per sample ``i`` (the same order as :func:`hoid_fsim.experiment.closedloop.loop`)::
+It runs the project's one closed loop (:func:`hoid_fsim.sim.loop.loop`) with a pilot port,
+:class:`BusPilot`, that answers each sample from the bus. Per sample ``i``::
 
     e = f_t[i] - y           -> hoid/S/display   {i, t, e}
     u <- hoid/S/stick        lockstep: the stick that answers display i (ref == i)
@@ -26,7 +27,7 @@ import numpy as np
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
-from ..experiment.closedloop import RunSpec, task_signals
+from ..sim.loop import RunSpec, Stopped, loop, task_signals
 from ..task.scenario import Scenario
 from .base import Node, inbox, sleep_until
 
@@ -124,72 +125,89 @@ class SimNode(Node):
         N, dt = sc.n_samples, sc.dt
         t = np.arange(N) * dt
         spec = RunSpec(sc, None)  # task signals do not depend on the subject
-        f, Kc, wc = (a[0] for a in task_signals([spec], t))
+        f, Kc, wc = task_signals([spec], t)
         if not self.wait_for_nodes(wait_for, wait_timeout):
             raise TimeoutError(f"nodes {', '.join(wait_for)} of station {self.station} not alive")
         time.sleep(0.2)  # let the routes to the nodes just seen settle (the first put may be lost)
         eng = make_engine(self.engine_name, 1, dt, sc)
         self.announce()
-        cols = {k: np.full(N, np.nan) for k in ("t", "e", "u", "ft", "y", "Kc", "wc", "button")}
-        events = self.events_at()
         self.event.put(kind="start", t=0.0, scenario=sc.name, scenario_file=sc.path,
                        engine=self.engine_name, dt=dt, n_samples=N, run_in=sc.run_in,
                        i_window=sc.i_window, n_window=sc.n_window, condition=sc.condition,
                        M=sc.M_abs, mode="realtime" if self.realtime else "lockstep")
-        u_arr = np.zeros(1)
+        pilot = BusPilot(self, t, self.events_at())
+        buttons = np.zeros(N)
+
+        def publish(i, e, u, y):  # the loop message of sample i, once its stick is known
+            fields = dict(t=float(t[i]), e=float(e[0]), u=float(u[0]), ft=float(f[0, i]),
+                          y=float(y[0]), Kc=float(Kc[0, i]), wc=float(wc[0, i]),
+                          button=pilot.button)
+            if pilot.truth is not None:
+                fields["truth"] = pilot.truth
+            self.loop_out.put(**fields)
+            buttons[i] = float(pilot.button)
+            self.stats.samples = i + 1
+
         if self.realtime:  # no garbage-collector pause inside the loop (it makes few cycles)
             gc.collect()
             gc.freeze()
             gc.disable()
-        t_wall0 = time.perf_counter()
-        last_tick = None
-        n_done = 0
         try:
-            for i in range(N):
-                if self.stop.is_set():
-                    self.stats.reason = "stopped"
-                    break
-                y = float(eng.y[0])
-                e = float(f[i] - y)
-                if self.realtime:
-                    deadline = t_wall0 + i * dt / self.speed
-                    now = sleep_until(deadline)
-                    if last_tick is not None:
-                        self.stats.periods.append(now - last_tick)
-                    if now - deadline > dt / self.speed:
-                        self.stats.late += 1
-                    last_tick = now
-                ti = float(t[i])
-                self.display.put(i=i, t=ti, e=e)
-                if i in events:
-                    self.event.put(**events[i])
-                if self.realtime:
-                    sleep_until(t_wall0 + (i + 0.9) * dt / self.speed)
-                    while (sample := self._sub.try_recv()) is not None:
-                        self._on_stick(sample)
-                    u, held, truth = self._latest
-                    button, self._pressed = held or self._pressed, False
-                else:
-                    msg = self._await_stick(i, lambda: self.display.put(i=i, t=ti, e=e))
-                    if msg is None:
-                        self.stats.reason = "stopped"
-                        break
-                    u, button, truth = float(msg["u"]), bool(msg.get("button", False)), msg.get("truth")
-                fields = dict(t=ti, e=e, u=u, ft=float(f[i]), y=y, Kc=float(Kc[i]), wc=float(wc[i]),
-                              button=button)
-                if truth is not None:
-                    fields["truth"] = truth
-                self.loop_out.put(**fields)
-                for k in ("t", "e", "u", "ft", "y", "Kc", "wc"):
-                    cols[k][i] = fields[k]
-                cols["button"][i] = float(button)
-                u_arr[0] = u
-                eng.step(u_arr, Kc[i:i + 1], wc[i:i + 1])
-                n_done = i + 1
+            e, u, y = loop(eng, pilot, f, Kc, wc, monitor=publish)
         finally:
             gc.enable()
             eng.close()
-            self.stats.samples = n_done
+            n_done = self.stats.samples
             self.event.put(kind="end", t=n_done * dt, reason=self.stats.reason, samples=n_done)
-        return {k: v[:n_done] for k, v in cols.items()}
+        n = e.shape[1]
+        return {"t": t[:n], "e": e[0], "u": u[0], "ft": f[0, :n], "y": y[0], "Kc": Kc[0, :n],
+                "wc": wc[0, :n], "button": buttons[:n]}
 
+
+class BusPilot:
+    """The pilot port of the sim node: ``act(i, e)`` publishes display ``i`` (and the scenario
+    events due at ``i``) and returns the stick that answers it. Lockstep: the answer to this
+    display of this run; realtime: the latest stick when 90 % of the 10 ms tick has passed.
+    Raises :class:`~hoid_fsim.sim.loop.Stopped` when the node is asked to stop."""
+
+    def __init__(self, node: SimNode, t: np.ndarray, events: dict[int, dict]):
+        self.node, self.t, self.events = node, t, events
+        self.dt = float(t[1] - t[0]) if t.size > 1 else node.sc.dt
+        self.t_wall0 = 0.0  # the wall clock of sample 0, set when the loop reaches it
+        self.last_tick: float | None = None
+        self.button, self.truth = False, None  # of the last answer
+        self._u = np.zeros(1)
+
+    def act(self, i: int, e: np.ndarray) -> np.ndarray:
+        node, st = self.node, self.node.stats
+        if node.stop.is_set():
+            st.reason = "stopped"
+            raise Stopped
+        ei, ti = float(e[0]), float(self.t[i])
+        if i == 0:
+            self.t_wall0 = time.perf_counter()
+        if node.realtime:
+            deadline = self.t_wall0 + i * self.dt / node.speed
+            now = sleep_until(deadline)
+            if self.last_tick is not None:
+                st.periods.append(now - self.last_tick)
+            if now - deadline > self.dt / node.speed:
+                st.late += 1
+            self.last_tick = now
+        node.display.put(i=i, t=ti, e=ei)
+        if i in self.events:
+            node.event.put(**self.events[i])
+        if node.realtime:
+            sleep_until(self.t_wall0 + (i + 0.9) * self.dt / node.speed)
+            while (sample := node._sub.try_recv()) is not None:
+                node._on_stick(sample)
+            u, held, self.truth = node._latest
+            self.button, node._pressed = held or node._pressed, False
+        else:
+            msg = node._await_stick(i, lambda: node.display.put(i=i, t=ti, e=ei))
+            if msg is None:
+                st.reason = "stopped"
+                raise Stopped
+            u, self.button, self.truth = float(msg["u"]), bool(msg.get("button", False)), msg.get("truth")
+        self._u[0] = u
+        return self._u

@@ -355,3 +355,13 @@ def stack_truth(items: list[tuple[dict, np.ndarray]], dt: float) -> PilotTruth:
         remnant_unit=np.stack([r for _, r in items]), Kn=np.zeros(len(items)),
         observe=observe if observe.any() else None,
     )
+
+
+def pick_subject(subject: int, seed: int, variant: str = DEFAULT_VARIANT) -> Subject:
+    """Subject 0 is Zaal's nominal operator; 1-8 come from the seeded population ``variant``."""
+    if subject == 0:
+        return nominal_subject(0)
+    subs = population(seed, variant=variant)
+    if not 1 <= subject <= len(subs):
+        raise ValueError(f"--subject must be 0 (nominal) or 1..{len(subs)}, got {subject}")
+    return subs[subject - 1]

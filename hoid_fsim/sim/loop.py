@@ -1,27 +1,16 @@
-"""The closed tracking loop, for a batch of runs at once (no I/O).
+"""The closed tracking loop, for a batch of runs at once (no I/O): the one loop of the project.
 
 Per sample ``i`` (every array has one entry per run)::
 
     e[i]  = f_t[i] - y[i]           display error [deg]
-    u[i]  = pilot.act(i, e[i])      stick [-]  (delayed McRuer pilot + remnant)
-    monitor(i, e[i], u[i])          optional online consumer (estimator, detectors)
+    u[i]  = pilot.act(i, e[i])      stick [-]: a :class:`~hoid_fsim.contracts.PilotPort`
+    monitor(i, e[i], u[i], y[i])    optional consumer (online monitor, bus publisher)
     y[i+1] = engine.step(u[i], Kc[i], wc[i])
 
-Remnant scaling. The simulated pilot and the CE are linear in (f_t, remnant) for given parameter
-traces, so ``u = u_f + Kn u_n`` exactly, with ``u_f`` the response to the forcing function alone
-and ``u_n`` the response to the unit remnant alone. One calibration pass of both (as one batch on
-the native engine) gives the gain Kn that makes ``var(n) = fraction * var(u)`` over the
-measurement window exactly; the real pass then runs on the requested engine. A pilot whose
-remnant is observation noise (``truth.observe``) is scaled the same way on the error it sees:
-``var(n) = fraction * var(e)``, with ``e = e_f + Kn e_n``.
-
-On a time-varying CE the fraction holds in each phase, not over the whole window: the remnant
-gain is ``Kn(t) = Kn1 (1 - b(t)) + Kn2 b(t)`` with ``b`` the CE's own transition (0 on H_c1, 1 on
-H_c2). ``Kn1`` is solved on the window up to ``M - 10 s`` and ``Kn2`` on the window from
-``M + 10 s`` (with ``Kn1``'s share of ``u`` counted as known), from the responses to ``(1 - b) r``
-and ``b r``: both exact by linearity. (One gain for the whole window, as before, put three
-times the asked-for remnant fraction before M, because H_c2 needs about five times the stick
-variance of H_c1: the same pilot was far noisier in a TV run's first half than in TI1.)
+``hoid-fsim run`` and the experiment call :func:`simulate` with the simulated pilot; the bus
+sim node calls :func:`loop` with a pilot port that asks the bus for each stick answer.
+:func:`prepare` turns run specifications into task signals and pilot truth, with the remnant gain
+solved by one calibration pass of the loop (:mod:`hoid_fsim.pilot.remnant`).
 """
 
 from __future__ import annotations
@@ -33,10 +22,15 @@ import numpy as np
 
 from ..pilot.model import PilotTruth, SimulatedPilot
 from ..pilot.population import Subject, behaviour_state_of, run_rng, stack_truth, truth_for
+from ..pilot.remnant import phase_slices, solve_remnant_gain, two_phase_gain
 from ..plant.native import NativeCE
 from ..task.scenario import Scenario
 
-Monitor = Callable[[int, np.ndarray, np.ndarray], None]
+Monitor = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+class Stopped(Exception):
+    """Raised by a pilot port to end a run early (the loop returns the samples done)."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +128,8 @@ def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.nda
 
 
 def loop(engine, pilot, f, Kc, wc, monitor: Monitor | None = None, progress=None):
-    """Run the closed loop; returns (e, u, y) arrays (n, N)."""
+    """Run the closed loop; returns (e, u, y) arrays (n, N'), N' < N when the pilot port raised
+    :class:`Stopped`."""
     n, N = f.shape
     e = np.empty((n, N))
     u = np.empty((n, N))
@@ -142,37 +137,17 @@ def loop(engine, pilot, f, Kc, wc, monitor: Monitor | None = None, progress=None
     for i in range(N):
         yi = engine.y.copy()
         ei = f[:, i] - yi
-        ui = pilot.act(i, ei)
+        try:
+            ui = pilot.act(i, ei)
+        except Stopped:
+            return e[:, :i], u[:, :i], y[:, :i]
         if monitor is not None:
-            monitor(i, ei, ui)
+            monitor(i, ei, ui, yi)
         engine.step(ui, Kc[:, i], wc[:, i])
         e[:, i], u[:, i], y[:, i] = ei, ui, yi
         if progress is not None and i % 500 == 0:
             progress(i, N)
     return e, u, y
-
-
-REMNANT_CLIP = 0.75
-
-
-def solve_remnant_gain(r, u_f, u_n, frac):
-    """Kn such that var(Kn r) = frac var(u_f + Kn u_n) (per row; arrays (n, T) over the window).
-
-    As Kn grows the fraction tends to ``var(r) / var(u_n)``: a loop that amplifies its own
-    remnant cannot reach more. Such rows are clipped to :data:`REMNANT_CLIP` of that limit (at
-    75 % the remnant's share of u is three times the forcing's; nearer the limit Kn, and the
-    error, grow without bound). Returns ``(Kn, clipped)``."""
-    c = u_f.var(axis=1)
-    a = u_n.var(axis=1)
-    b = np.mean((u_f - u_f.mean(1, keepdims=True)) * (u_n - u_n.mean(1, keepdims=True)), axis=1)
-    sr = r.var(axis=1)
-    limit = sr / a
-    clipped = (frac > 0) & (frac >= REMNANT_CLIP * limit)
-    frac = np.where(clipped, REMNANT_CLIP * limit, frac)
-    A = sr - frac * a
-    with np.errstate(invalid="ignore", divide="ignore"):
-        Kn = (frac * b + np.sqrt((frac * b) ** 2 + A * frac * c)) / A
-    return np.where(frac > 0, Kn, 0.0), clipped
 
 
 @dataclass
@@ -207,9 +182,6 @@ def prepare(specs: list[RunSpec]) -> Prepared:
     return Prepared(t, f, Kc, wc, truth, frac, clipped, w)
 
 
-PHASE_MARGIN = 10.0  # [s] either side of M left out when a TV run's two remnant gains are solved
-
-
 def transition_weight(specs: list[RunSpec], Kc: np.ndarray) -> np.ndarray:
     """``b`` (n, N): the CE's transition, 0 on H_c1 and 1 on H_c2 (0 for time-invariant runs)."""
     b = np.zeros(Kc.shape)
@@ -218,17 +190,6 @@ def transition_weight(specs: list[RunSpec], Kc: np.ndarray) -> np.ndarray:
         if ce is not None and ce.time_varying and ce.Kc2 != ce.Kc1:
             b[k] = np.clip((Kc[k] - ce.Kc1) / (ce.Kc2 - ce.Kc1), 0.0, 1.0)
     return b
-
-
-def phase_slices(spec: RunSpec, w: slice, dt: float) -> tuple[slice, slice] | None:
-    """A TV run's two remnant phases in the window: up to M - 10 s and from M + 10 s (None when
-    either is shorter than 5 s: a short test window; that run keeps one gain for the window)."""
-    M = int(round(spec.scenario.M_abs / dt))
-    g = int(round(PHASE_MARGIN / dt))
-    A, B = slice(w.start, M - g), slice(M + g, w.stop)
-    if min(A.stop - A.start, B.stop - B.start) < int(round(5.0 / dt)):
-        return None
-    return A, B
 
 
 def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
@@ -261,46 +222,14 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
         return Kn, clipped
     Kn_t = np.repeat(Kn[:, None], N, axis=1)
     for j, k in enumerate(np.flatnonzero(tv)):
-        ra, rb = (1.0 - b[k]) * r[k], b[k] * r[k]
         uf, ua, ub = u_f[k], u_a[k], u3[2 * n + j]
-        phases = phase_slices(specs[k], w, dt)
+        phases = phase_slices(specs[k].scenario.M_abs, w, dt)
         if phases is None:  # one gain over the window: the response to r is u_a + u_b
             kn, c = solve_remnant_gain(r[k:k + 1, w], uf[None, w], (ua + ub)[None, w], frac[k:k + 1])
             Kn_t[k], clipped[k] = kn[0], c[0]
-            continue
-        A, B = phases
-        fr = frac[k:k + 1]
-        # first guesses from the one-gain formula per phase, then exact: the remnant in A is
-        # kn1 (1 - b) r + kn2 b r (b is small but not 0 there on the slow sigmoid), and so on
-        kn1, c1 = solve_remnant_gain(r[k:k + 1, A], uf[None, A], ua[None, A], fr)
-        kn2, c2 = solve_remnant_gain(r[k:k + 1, B], (uf + kn1[0] * ua)[None, B], ub[None, B], fr)
-        kn1, kn2 = float(kn1[0]), float(kn2[0])
-        target = [min(fr[0], REMNANT_CLIP * r[k, ph].var() / (ua if i == 0 else ub)[ph].var())
-                  for i, ph in enumerate((A, B))]
-
-        def phase_frac(x1, x2, ph):
-            return (x1 * ra[ph] + x2 * rb[ph]).var() / (uf[ph] + x1 * ua[ph] + x2 * ub[ph]).var()
-
-        for _ in range(3):  # the phases barely couple: a few fixed-point steps are exact to 1e-12
-            kn1 = _root(lambda x: phase_frac(x, kn2, A) - target[0], kn1)
-            kn2 = _root(lambda x: phase_frac(kn1, x, B) - target[1], kn2)
-        Kn_t[k] = kn1 * (1.0 - b[k]) + kn2 * b[k]
-        clipped[k] = bool(c1[0] or c2[0])
+        else:
+            Kn_t[k], clipped[k] = two_phase_gain(r[k], b[k], uf, ua, ub, float(frac[k]), phases)
     return Kn_t, clipped
-
-
-def _root(fun, x0: float) -> float:
-    """The root of ``fun`` (increasing through 0) bracketed from ``x0``."""
-    from scipy.optimize import brentq
-
-    if x0 <= 0.0:
-        return 0.0
-    lo, hi = 0.5 * x0, 2.0 * x0
-    while fun(lo) > 0.0 and lo > 1e-12:
-        lo *= 0.5
-    while fun(hi) < 0.0 and hi < 1e6 * x0:
-        hi *= 2.0
-    return float(brentq(fun, lo, hi, xtol=1e-14, rtol=1e-13))
 
 
 def simulate(
@@ -332,7 +261,7 @@ def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
     phases = np.full((len(specs), 2), np.nan)
     b = transition_weight(specs, p.Kc)
     for k in np.flatnonzero(np.any(b > 0, axis=1)):
-        for j, ph in enumerate(phase_slices(specs[k], w, float(p.t[1] - p.t[0])) or ()):
+        for j, ph in enumerate(phase_slices(specs[k].scenario.M_abs, w, float(p.t[1] - p.t[0])) or ()):
             phases[k, j] = rem[k, ph].var() / ref[k, ph].var()
     signals = dict(
         e=e, u=u, ft=p.f, y=y, Kc=p.Kc, wc=p.wc, n=rem,
