@@ -22,7 +22,7 @@ def job(args):
     scenario, seed, names = args
     warnings.simplefilter("ignore", RuntimeWarning)
     from hoid_fsim.detect.registry import detect_on_traces
-    from hoid_fsim.experiment.closedloop import RunSpec, simulate
+    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.ident.replay import identify_arrays
     from hoid_fsim.pilot.population import population
     from hoid_fsim.task.scenario import load_scenario

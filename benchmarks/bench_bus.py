@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "tests"))
 
 
 def signals(n=8000):
-    from hoid_fsim.experiment.closedloop import RunSpec, simulate
+    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.pilot.population import population
     from hoid_fsim.task.scenario import load_scenario
 

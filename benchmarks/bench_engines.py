@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from hoid_fsim.experiment.closedloop import RunSpec, loop, pilot_truth, task_signals
+from hoid_fsim.sim.loop import RunSpec, loop, pilot_truth, task_signals
 from hoid_fsim.pilot.model import SimulatedPilot
 from hoid_fsim.pilot.population import population
 from hoid_fsim.plant import make_engine

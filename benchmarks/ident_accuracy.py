@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import numpy as np
 
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.d2c import Status
 from hoid_fsim.ident.estimator import BatchEstimator, DelayBank
 from hoid_fsim.pilot.population import nominal_subject, population

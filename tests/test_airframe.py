@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.pilot.population import population
 from hoid_fsim.plant.airframe import AirframeEngine, AirframeSpec
 from hoid_fsim.plant.jsbsim_ce import EngineError

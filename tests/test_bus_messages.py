@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode, encode, make
 from hoid_fsim.detect.registry import make_detector
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.monitor import Monitor
 from hoid_fsim.nodes.monitor import StationMonitor
 from hoid_fsim.pilot.population import population

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.pilot.population import population
 from hoid_fsim.task.scenario import ce_scenario_names, load_scenario
 

@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 from scipy import signal
 
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.d2c import Status, c2d_arx, d2c
 from hoid_fsim.ident.estimator import BatchEstimator, DelayBank, OnlineEstimator
 from hoid_fsim.pilot.population import nominal_subject

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hoid_fsim.experiment.benchmark import LeakError, check_seeds
-from hoid_fsim.experiment.closedloop import RunSpec, simulate
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.estimator import BatchEstimator
 from hoid_fsim.pilot.model import PilotTruth, SimulatedPilot
 from hoid_fsim.pilot.names import CALIBRATION_SEEDS, VARIANT_NAMES
