@@ -86,15 +86,12 @@ def cpu_seconds(pid):
 
 
 def in_process_cost(n=8000, estimate_every=1, names=("CUSUM", "MA-Kedot")):
-    from hoid_fsim.detect.registry import make_detector
-    from hoid_fsim.monitor import Monitor
+    from hoid_fsim.monitor import monitor_factory
     from hoid_fsim.nodes.monitor import StationMonitor
 
     e, u = signals(n)
     msgs = [payload(i, float(e[i]), float(u[i])) for i in range(n)]
-
-    def factory(t0):
-        return Monitor(nk=28, detectors=[make_detector(k) for k in names], keep=False, t0=t0)
+    factory = monitor_factory(28, detectors=names, keep=False)
 
     st = StationMonitor("x", factory, estimate_every=estimate_every)
     for m in msgs[:200]:  # JIT

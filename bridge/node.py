@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode
-from hoid_fsim.nodes.base import Node, exit_guard, inbox, undeclare
+from hoid_fsim.nodes.base import Node, exit_guard, inbox, stop_on_signals, undeclare
 
 from .mavlink import BridgeCore
 
@@ -132,7 +132,6 @@ class BridgeNode(Node):
 
 def run_bridge(a) -> int:
     """``hoid-fsim bridge``."""
-    import signal
     import sys
 
     from hoid_fsim.bus.session import open_session
@@ -143,8 +142,7 @@ def run_bridge(a) -> int:
     s = open_session("client", connect=a.connect, config_file=a.config)
     node = BridgeNode(s, a.station, a.mavlink, key=key, tlog=a.tlog, rate=a.rate,
                       debug_array=a.debug_array, sysid=a.sysid, compid=a.compid)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: node.stop.set())
+    stop_on_signals(node.stop)
     print(f"[bridge] station {a.station} -> {a.mavlink} (system {a.sysid}, component {a.compid}"
           f"{', signed' if key else ''}{', tlog ' + str(a.tlog) if a.tlog else ''})",
           file=sys.stderr, flush=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .detect.names import BUS_DETECT, DEFAULT_DETECT, NAMES, parse_names
 from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
+from .params import LAMBDA, NK, PARAMS
 from .pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 
 
@@ -63,7 +64,7 @@ def _expand_inputs(items: list[str]) -> list[Path]:
 
 
 def cmd_identify(a) -> int:
-    from .io import RecordingError, read_recording, write_columns
+    from .recording import RecordingError, read_recording, write_columns
     from .ident.replay import TRACE_COLUMNS, identify_arrays
     from .monitor import parse_nk
 
@@ -121,7 +122,7 @@ def cmd_identify(a) -> int:
             m = s["median_last_20s"]
             fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
             print(f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
-                  + "  ".join(f"{k} {fmt(m[k])}" for k in ("Ke", "Kedot", "wnm", "zeta_nm")))
+                  + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS))
     return 1 if failed else 0
 
 
@@ -391,6 +392,14 @@ def _population_arg(p) -> None:
                    "paper's real pilots; clean: the easier first population)")
 
 
+def _estimator_args(p) -> None:
+    """The online estimator's options, the same for every command that runs one."""
+    p.add_argument("--nk", default=str(NK),
+                   help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})")
+    p.add_argument("--lam", type=float, default=LAMBDA,
+                   help=f"RLS forgetting factor (default {LAMBDA}, the paper's)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
@@ -406,8 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
     r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    r.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
-    r.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
+    _estimator_args(r)
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
     r.add_argument("--detect", default=DEFAULT_DETECT,
                    help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})")
@@ -416,8 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
     i.add_argument("files", nargs="+", help="CSV files with a header containing t, e, u; or folders")
-    i.add_argument("--nk", default="28", help="ARX delay in samples, or 'auto' for the delay bank")
-    i.add_argument("--lam", type=float, default=0.99609, help="RLS forgetting factor")
+    _estimator_args(i)
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
     i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
@@ -508,8 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--detect", default=BUS_DETECT,
                     help=f"detectors (default {BUS_DETECT}: the capacity figures were measured with "
                     "these; PCUSUM adds a second estimator per station)")
-    mo.add_argument("--nk", default="28")
-    mo.add_argument("--lam", type=float, default=0.99609)
+    _estimator_args(mo)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
     mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
@@ -536,8 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--station", default="s1")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
     st.add_argument("--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})")
-    st.add_argument("--nk", default="28")
-    st.add_argument("--lam", type=float, default=0.99609)
+    _estimator_args(st)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
     st.add_argument("--bridge", nargs="?", const="udpout:127.0.0.1:14550", metavar="MAVLINK",
                     help="also run the MAVLink bridge (default udpout:127.0.0.1:14550)")

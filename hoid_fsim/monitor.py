@@ -6,11 +6,15 @@ only moves data between the estimator, the detectors and its trace buffer (no nu
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from .contracts import Detector, DetectorView, StreamEstimator
 from .detect.names import DEFAULT_NAMES
 from .ident.d2c import Status
-from .ident.estimator import NK, LAMBDA, DelayBank, Estimate, OnlineEstimator
+from .ident.estimator import Estimate, make_estimator
+from .params import ESTIMATED, LAMBDA, NK, PARAMS, TRUTH
 from .ident.rls import FIELDS, NF
 from .ident.summary import summarize_traces
 
@@ -31,33 +35,27 @@ def parse_nk(nk) -> int | str:
 class Monitor:
     """Estimator (+ detectors) for one stream with a growing trace of every estimate."""
 
-    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=None,
-                 keep: bool = True, t0: float = 0.0):
-        """``keep``: store every estimate (for :meth:`traces`); a long-running bus monitor does
-        not. ``t0``: the time of the first sample (detection times count from it)."""
+    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=(),
+                 keep: bool = True, t0: float = 0.0, reference: dict | None = None):
+        """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
+        ``reference``). ``keep``: store every estimate (for :meth:`traces`); a long-running bus
+        monitor does not. ``t0``: the time of the first sample (detection times count from it)."""
+        from .detect.registry import make_detector
+
         self.nk = parse_nk(nk)
         self.dt = dt
         self.keep = keep
         self.t0 = float(t0)
-        if self.nk == "auto":
-            self.bank = DelayBank(1, lam=lam, dt=dt)
-            self.est = None
-        else:
-            self.bank = None
-            self.est = OnlineEstimator(nk=self.nk, lam=lam, dt=dt)
         self.lam = lam
-        self.detectors = list(detectors or [])
-        for d in self.detectors:
-            d.t0 = self.t0
-            d.keep = keep
-        # a detector that reads an estimator of its own memory (``d.lam``, e.g. the projected
+        self.est: StreamEstimator = make_estimator(self.nk, lam, dt)
+        self.detectors: list[Detector] = [
+            make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors]
+        # a detector that reads an estimator of its own memory (its ``lam``, e.g. the projected
         # CUSUM's slower detection estimator) gets one, run next to the paper's estimator
-        self._det_lams = [getattr(d, "lam", None) for d in self.detectors]
-        self.det_est: dict[float, object] = {}
-        for dl in self._det_lams:
-            if dl is not None and dl != lam and dl not in self.det_est:
-                self.det_est[dl] = (DelayBank(1, lam=dl, dt=dt) if self.nk == "auto"
-                                    else OnlineEstimator(nk=self.nk, lam=dl, dt=dt))
+        self.det_est: dict[float, StreamEstimator] = {}
+        for d in self.detectors:
+            if d.lam is not None and d.lam != lam and d.lam not in self.det_est:
+                self.det_est[d.lam] = make_estimator(self.nk, d.lam, dt)
         self._det_x: dict[float, Estimate] = {}
         self.det_states: list = [None] * len(self.detectors)  # each detector's last output
         self._rows = np.empty((4096 if keep else 1, NF))
@@ -66,17 +64,9 @@ class Monitor:
 
     def update(self, e: float, u: float) -> Estimate:
         for dl, est in self.det_est.items():
-            if isinstance(est, DelayBank):
-                self._det_x[dl] = Estimate.from_row(est.update(np.array([e]), np.array([u]))[0])
-            else:
-                self._det_x[dl] = est.update(e, u)
-        if self.bank is not None:
-            row = self.bank.update(np.array([e]), np.array([u]))[0]
-            x = Estimate.from_row(row)
-        else:
-            x = self.est.update(e, u)
-            row = self.est.batch._out[0]
-        self._advance(row, x)
+            self._det_x[dl] = est.update(e, u)
+        x = self.est.update(e, u)
+        self._advance(self.est.row, x)
         return x
 
     def _advance(self, row, x) -> None:
@@ -86,7 +76,7 @@ class Monitor:
             self._rows[self.i] = row
         t = self.t0 + self.i * self.dt
         for j, d in enumerate(self.detectors):
-            dl = self._det_lams[j]
+            dl = d.lam
             self.det_states[j] = d.update(t, x if dl is None or dl == self.lam else self._det_x[dl])
         self.i += 1
         self.last = x
@@ -95,24 +85,25 @@ class Monitor:
         """``k`` samples that never arrived (or were rejected): the estimator refills its
         history before it updates again (theta and P kept); the detectors see no estimate, so
         their sample clock stays on the stream's."""
-        if self.bank is not None:
-            self.bank.est.gap()
-        else:
-            self.est.gap()
+        self.est.gap()
         row = np.full(NF, np.nan)
         row[FIELDS.index("status")] = Status.WARMUP.value
         x = Estimate.from_row(row)
         for dl, est in self.det_est.items():
-            (est.est if isinstance(est, DelayBank) else est).gap()
+            est.gap()
             self._det_x[dl] = x
         for _ in range(int(k)):
             self._advance(row, x)
+
+    def views(self) -> dict[str, DetectorView]:
+        """Each detector's view after the last sample (what the bus publishes)."""
+        return {d.name: d.view(st) for d, st in zip(self.detectors, self.det_states)}
 
     def traces(self) -> dict[str, np.ndarray]:
         if not self.keep:
             raise RuntimeError("this Monitor keeps no traces (keep=False)")
         rows = self._rows[: self.i]
-        tr = {k: rows[:, j].copy() for j, k in enumerate(FIELDS)}
+        tr: dict[str, np.ndarray] = {k: rows[:, j].copy() for j, k in enumerate(FIELDS)}
         tr["status"] = tr["status"].astype(int)
         tr["t"] = self.t0 + np.arange(self.i) * self.dt
         return tr
@@ -120,13 +111,11 @@ class Monitor:
     def finish(self, res) -> None:
         """Add the estimate traces and their summary to a :class:`RunResult`."""
         tr = self.traces()
-        for k in ("Ke", "Kedot", "wnm", "zeta_nm", "tau", "status"):
+        for k in (*ESTIMATED, "status"):
             res.columns[f"{k}_est"] = tr[k]
         s = summarize_traces(tr["t"], tr)
-        truth = {"Ke": "Ke_true", "Kedot": "Kedot_true", "wnm": "wnm_true", "zeta_nm": "zeta_true",
-                 "tau": "tau_true"}
         tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
-        s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in truth.items()}
+        s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in TRUTH.items()}
         s["estimator"] = {"model": "ARX(2,2) RLS", "nk": self.nk, "lam": self.lam,
                           "tau_convention": "tau = (nk - 1) dt"}
         M = res.summary.get("M")
@@ -151,9 +140,9 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     out = {}
     for label, (a, b) in (("before", before), ("after", after)):
         m = (t >= M + a) & (t < M + b)
-        w = {"window": [M + a, M + b]}
-        for k, truth in (("Ke", "Ke_true"), ("Kedot", "Kedot_true"), ("wnm", "wnm_true"),
-                         ("zeta_nm", "zeta_true")):
+        w: dict[str, Any] = {"window": [M + a, M + b]}
+        for k in PARAMS:
+            truth = TRUTH[k]
             v = tr[k][m & ok]
             w[k] = float(np.median(v)) if v.size else None
             w[f"{k}_true"] = float(np.median(columns[truth][m])) if m.any() else None
@@ -162,37 +151,24 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     return out
 
 
-def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES):
-    """A ``scenario -> Monitor`` factory for :func:`hoid_fsim.experiment.single.run_scenario`;
-    ``detectors``: names from :mod:`hoid_fsim.detect.registry` (they start with the run)."""
-    from .detect.registry import make_detector
+def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES, dt: float = 0.01,
+                    keep: bool = True, reference: dict | None = None):
+    """The one way to build monitors: ``make(t0=0.0, dt=None) -> Monitor`` with these settings
+    (``dt`` defaults to the factory's). ``detectors``: names from :mod:`hoid_fsim.detect.registry`,
+    checked now, so that a bad name fails before any run starts; ``keep=False`` for a
+    long-running bus monitor (no traces)."""
+    from .detect.names import check_names
 
     nk = parse_nk(nk)
-    names = list(detectors)
-    for n in names:
-        make_detector(n) if not n.startswith("TICA") else None  # fail early on a bad name
+    names = check_names(detectors)
 
-    def make(scenario):
-        dets = [make_detector(n, scenario.dt) for n in names]
-        return Monitor(nk=nk, lam=lam, dt=scenario.dt, detectors=dets)
+    def make(t0: float = 0.0, dt_: float | None = None) -> Monitor:
+        return Monitor(nk=nk, lam=lam, dt=dt if dt_ is None else dt_, detectors=names, keep=keep,
+                       t0=t0, reference=reference)
 
     return make
 
 
-def detection_events(d) -> list[dict]:
-    """Every detection of a detector: a re-arming one's ``events`` (with the parameters before
-    and after), a latching one's single detection."""
-    if hasattr(d, "events"):
-        return [e.asdict() for e in d.events]
-    return [] if d.t_alarm is None else [{"t_d": d.t_d, "t_alarm": d.t_alarm}]
-
-
-def detector_view(d, state) -> dict:
-    """One detector's state after a sample, as plain values (what the bus publishes)."""
-    out = {"alarm": d.t_alarm is not None, "t_alarm": d.t_alarm, "t_d": d.t_d}
-    if hasattr(state, "center"):  # band detectors (TICA / MA): the three levels of Figs. 11-12
-        out.update(center=state.center, delta=state.delta,
-                   level=2 if state.filtered else (1 if state.unfiltered else 0))
-    elif state is not None:  # CUSUM: the statistic and its threshold
-        out.update(stat=float(state), h=float(d.cfg.h))
-    return out
+def detection_events(d: Detector) -> list[dict]:
+    """Every detection of a detector (a re-arming one's with the parameters before and after)."""
+    return [e.asdict() for e in d.events]

@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode, encode, make
-from hoid_fsim.detect.registry import make_detector
 from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.monitor import Monitor
 from hoid_fsim.nodes.monitor import StationMonitor
@@ -25,7 +24,7 @@ def loop_msg(seq, e, u, run="r1", t=None, **kw):
 
 def new_station(**kw):
     def factory(t0):
-        return Monitor(nk=28, dt=0.01, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")],
+        return Monitor(nk=28, dt=0.01, detectors=["CUSUM", "MA-Kedot"],
                        keep=True, t0=t0)
     return StationMonitor("s1", factory, **kw)
 
@@ -82,7 +81,7 @@ def test_keys():
 
 def test_clean_stream_matches_the_in_process_monitor(stream):
     e, u = stream
-    ref = Monitor(nk=28, dt=0.01, detectors=[make_detector("CUSUM"), make_detector("MA-Kedot")])
+    ref = Monitor(nk=28, dt=0.01, detectors=["CUSUM", "MA-Kedot"])
     for a, b in zip(e, u):
         ref.update(a, b)
     st = new_station()

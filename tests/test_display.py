@@ -225,7 +225,7 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
     and the push at its time; the display shows the run's RMS(e) afterwards."""
     from hoid_fsim.human.report import load_run
     from hoid_fsim.nodes.display import DisplayNode
-    from hoid_fsim.nodes.recorder import columns_from_log, read_log
+    from hoid_fsim.recording import columns_from_log, read_log
 
     sc = tmp_path / "short.toml"
     sc.write_text(short_scenario())

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from busutil import short_scenario
-from hoid_fsim.human.report import evaluate, load_run, push_times
+from hoid_fsim.human.report import evaluate, load_run
+from hoid_fsim.recording import push_times
 from hoid_fsim.human.session import PlanError, balanced_latin_square, load_plan
 from hoid_fsim.nodes.stack import run_stack
 
@@ -142,9 +143,11 @@ def test_plan_errors_are_clear(tmp_path):
     cases = {
         "participant = 'P1'\nconditions = ['ti1']\ncolour = 3\n": "unknown key",
         "participant = 'P1'\nconditions = ['nope']\n": "scenario 'nope'",
-        "participant = 'P1'\nconditions = 'ti1'\n": "wrong type",
-        "conditions = ['ti1']\n": "missing participant",
-        "participant = 'P 1'\nconditions = ['ti1']\n": "participant must be",
+        "participant = 'P1'\nconditions = 'ti1'\n": "conditions must be a list",
+        "conditions = ['ti1']\n": "missing required key participant",
+        "participant = 'P 1'\nconditions = ['ti1']\n": "participant = 'P 1' must be",
+        "participant = 'P1'\nconditions = ['ti1']\ndetect = 'PCUSUM,NOPE'\n": "detect .* unknown detector 'NOPE'",
+        "participant = 'P1'\nconditions = ['ti1']\nblocks = -1\n": "blocks = -1 must be >= 0",
         "participant = 'P1'\nconditions = ['ti1']\npause = 'later'\n": "pause",
         "participant = 'P1'\nconditions = ['ti1'\n": "not valid TOML",
     }

@@ -186,3 +186,11 @@ def decode(payload: bytes | str, schema: str | None = None) -> dict:
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise MessageError("malformed", f"not JSON ({exc.__class__.__name__}: {str(exc)[:60]})") from None
     return check(msg, schema)
+
+
+def view_kind(view: dict) -> str:
+    """``"band"`` (:class:`~hoid_fsim.contracts.BandView`) or ``"statistic"``
+    (:class:`~hoid_fsim.contracts.StatisticView`): the shape of one detector's view in
+    ``hoid.estimate``'s ``detectors`` (recordings of schema v1 carry no kind field, so the shape
+    is told by its keys)."""
+    return "band" if "center" in view else "statistic"

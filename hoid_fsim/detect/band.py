@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from .event import DetectionEvent, latched
+
 MODE_REF, MODE_MA = 0, 1
 
 
@@ -140,7 +142,7 @@ def band_run(x, delta: float, dT: float, dt: float = 0.01, ref=None, ns: int | N
         mode, ns_ = MODE_REF, 1
     else:
         ref = np.zeros((1, 1))
-        mode, ns_ = MODE_MA, int(ns)
+        mode, ns_ = MODE_MA, int(ns or 0)
         if ns_ < 1:
             raise ValueError("ns must be >= 1")
     ring, ist, fst = _state(n, ns_)
@@ -169,9 +171,11 @@ class BandDetector:
     >>> det = BandDetector("Kedot", delta=0.012, dT=3.0, ns=1500, name="MA-Kedot")
     """
 
+    lam = None  # reads the monitor's own estimator
+
     def __init__(self, param: str, delta: float, dT: float = 3.0, dt: float = 0.01,
                  ref: np.ndarray | None = None, ns: int | None = None, name: str | None = None,
-                 t0: float = 0.0):
+                 t0: float = 0.0, keep: bool = True):
         if (ref is None) == (ns is None):
             raise ValueError("give either ref (TICA) or ns (MA)")
         self.param, self.delta, self.dT, self.dt, self.t0 = param, float(delta), float(dT), dt, t0
@@ -185,7 +189,7 @@ class BandDetector:
         self._c = np.empty(1)
         self._l = np.empty(1, dtype=np.int8)
         self.n_dT = n_persist(dT, dt)
-        self.keep = True  # False: no per-sample history (a long-running monitor)
+        self.keep = keep  # False: no per-sample history (a long-running monitor)
         self.levels: list[int] = []
         self.centers: list[float] = []
 
@@ -193,7 +197,7 @@ class BandDetector:
         x = getattr(est, self.param) if not isinstance(est, (float, int)) else est
         i = int(self.ist[0, 0])
         self._x[0] = x
-        if self.mode == MODE_REF:
+        if self.ref is not None:  # TICA: the reference trace at this sample
             self._r[0] = self.ref[i] if i < self.ref.size else np.nan
         _band_stream(0, self._x, self._r, 0, 1, self.mode, self.ns, self.delta, self.n_dT, self.dt,
                      self.ring, self.ist, self.fst, self._c, self._l, 0)
@@ -215,3 +219,15 @@ class BandDetector:
     def t_alarm(self) -> float | None:
         i = int(self.ist[0, 3])
         return self.t0 + i * self.dt if i >= 0 else None
+
+    @property
+    def events(self) -> list[DetectionEvent]:
+        return latched(self.t_d, self.t_alarm)
+
+    def view(self, state: BandState | None) -> dict:
+        """:class:`~hoid_fsim.contracts.BandView`: the band and the three levels of Figs. 11-12."""
+        out = {"alarm": self.t_alarm is not None, "t_alarm": self.t_alarm, "t_d": self.t_d}
+        if state is not None:
+            out.update(center=state.center, delta=state.delta,
+                       level=2 if state.filtered else (1 if state.unfiltered else 0))
+        return out

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
 
 
@@ -224,13 +225,16 @@ def calibrate_h(traces: dict, cfg: CusumConfig, fa_rate: float, dt: float = 0.01
 class CusumDetector:
     """Per-sample form: ``update(t, estimate)`` with an :class:`~hoid_fsim.ident.estimator.Estimate`."""
 
-    def __init__(self, cfg: CusumConfig, dt: float = 0.01, name: str = "CUSUM", t0: float = 0.0):
+    lam = None  # reads the monitor's own estimator
+
+    def __init__(self, cfg: CusumConfig, dt: float = 0.01, name: str = "CUSUM", t0: float = 0.0,
+                 keep: bool = True):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.P, self.signs, self.alpha, self.n_skip, self.n_init = _prep(cfg, dt)
         self.ist, self.fst, self.ring = _new_state(1, self.P)
         self.X = np.empty((self.P, 1))
         self.s = np.empty(1)
-        self.keep = True  # False: no per-sample history (a long-running monitor)
+        self.keep = keep  # False: no per-sample history (a long-running monitor)
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
@@ -253,3 +257,10 @@ class CusumDetector:
     @property
     def t_alarm(self) -> float | None:
         return self.t0 + int(self.ist[0, 1]) * self.dt if self.ist[0, 1] >= 0 else None
+
+    @property
+    def events(self) -> list[DetectionEvent]:
+        return latched(self.t_d, self.t_alarm)
+
+    def view(self, state) -> dict:
+        return statistic_view(self, state, self.cfg.h)

@@ -75,9 +75,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .event import DetectionEvent, statistic_view
+from ..params import PARAMS
 from .metrics import threshold_for
 
-PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 
 
 @dataclass(frozen=True)
@@ -113,22 +114,6 @@ class GlrConfig:
                 "rho": float(self.lam ** B), "alpha": min(1.0, self.block / self.Tn)}
 
 
-@dataclass
-class Event:
-    """One detected change: onset ``t_d`` and alarm ``t_alarm`` [s], and the parameters (exp of
-    the mean log estimates) of the reference window before and the test window after."""
-
-    t_d: float
-    t_alarm: float
-    before: dict
-    after: dict
-    stat: float
-
-    def asdict(self) -> dict:
-        return {"t_d": self.t_d, "t_alarm": self.t_alarm, "before": self.before,
-                "after": self.after, "stat": self.stat}
-
-
 def variance_factor(L: int, R: int, rho: float) -> float:
     """``Var(mean of the last L - mean of the R before) / Var(y)`` for a stationary AR(1) ``y``
     with coefficient ``rho`` (exact, by summing the autocorrelation over both windows)."""
@@ -158,7 +143,7 @@ class GlrState:
         self.S = np.zeros((n, P, P))  # covariance of block differences
         self.n_diff = np.zeros((n, P), np.int64)  # differences learned, per parameter
         self.stat = np.zeros(n)
-        self.events: list[list[Event]] = [[] for _ in range(n)]
+        self.events: list[list[DetectionEvent]] = [[] for _ in range(n)]
         # v(L, R) for every window pair a test can use
         self.vf = np.array([[variance_factor(L, R, self.rho) if min(L, R) >= 1 else np.inf
                              for R in range(self.R + 1)] for L in range(self.L_max + 1)])
@@ -182,7 +167,7 @@ class GlrState:
         # blocks, frozen while evidence builds up
         d = x - self.prev
         ok = np.isfinite(d)
-        for j in np.flatnonzero(ok.any(axis=1) & (self.stat <= cfg.freeze)):
+        for j in np.flatnonzero(ok.any(axis=1) & (self.stat <= cfg.freeze)).tolist():
             m = ok[j]
             c = self.n_diff[j]
             dj = d[j]
@@ -200,7 +185,7 @@ class GlrState:
         for j in range(self.n):
             self.stat[j] = 0.0
             if since[j] >= self.R_min + self.L_min and np.isfinite(x[j, 0]):
-                self._test(j, since[j], i_end)
+                self._test(j, int(since[j]), i_end)
 
     def _cov_inv(self, j: int, m: np.ndarray) -> np.ndarray:
         """The inverse covariance of the block means of parameters ``m`` (a mask)."""
@@ -221,7 +206,7 @@ class GlrState:
         trusted = self.n_diff[j] >= self.cfg.n_init
         inv: dict = {}
         last = self.k - 1
-        best = (-1.0, 0, None, None)
+        best: tuple = (-1.0, 0, None, None)
         for L in range(L_lo, min(self.L_max, since - self.R_min) + 1):
             R = min(self.R, since - L)
             test = self._window(j, last - L + 1, last)
@@ -255,7 +240,7 @@ class GlrState:
             warnings.simplefilter("ignore", RuntimeWarning)  # NaN: no value in the window
             mb, ma = np.exp(np.nanmean(ref, axis=0)), np.exp(np.nanmean(test, axis=0))
         params = self.cfg.params
-        self.events[j].append(Event(i_onset * self.dt, i_end * self.dt,
+        self.events[j].append(DetectionEvent(i_onset * self.dt, i_end * self.dt,
                                     {p: float(v) for p, v in zip(params, mb)},
                                     {p: float(v) for p, v in zip(params, ma)}, g))
         self.armed_at[j] = self.k  # re-arm: a new reference from the next block on
@@ -276,7 +261,7 @@ class GlrResult:
     """A batch run: every stream's events, the statistic per block end, and (like the CUSUMs'
     results) the first event's ``t_d()`` / ``t_alarm()``."""
 
-    events: list[list[Event]]
+    events: list[list[DetectionEvent]]
     stat: np.ndarray  # (n, n_blocks) statistic at each block end
     block_end: np.ndarray  # (n_blocks,) sample index of each block end
     dt: float
@@ -324,13 +309,14 @@ class GlrDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator;
     returns the statistic of the last finished block."""
 
-    def __init__(self, cfg: GlrConfig, dt: float = 0.01, name: str = "GLR", t0: float = 0.0):
+    def __init__(self, cfg: GlrConfig, dt: float = 0.01, name: str = "GLR", t0: float = 0.0,
+                 keep: bool = True):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.lam = cfg.lam
         self.st = GlrState(1, cfg, dt)
         self.buf = np.full((len(cfg.params), 1, self.st.B), np.nan)
         self.i = 0
-        self.keep = True
+        self.keep = keep
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
@@ -350,8 +336,8 @@ class GlrDetector:
         return s
 
     @property
-    def events(self) -> list[Event]:
-        return [Event(e.t_d + self.t0, e.t_alarm + self.t0, e.before, e.after, e.stat)
+    def events(self) -> list[DetectionEvent]:
+        return [DetectionEvent(e.t_d + self.t0, e.t_alarm + self.t0, e.before, e.after, e.stat)
                 for e in self.st.events[0]]
 
     @property
@@ -363,3 +349,6 @@ class GlrDetector:
     def t_alarm(self) -> float | None:
         ev = self.st.events[0]
         return self.t0 + ev[0].t_alarm if ev else None
+
+    def view(self, state) -> dict:
+        return statistic_view(self, state, self.cfg.h)

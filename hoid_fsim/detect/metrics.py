@@ -32,7 +32,7 @@ def classify(t_d, time_varying, M: float = M_PAPER, t_max: float = T_MAX) -> np.
 
 def counts(labels) -> dict:
     labels = np.asarray(labels)
-    c = {k: int(np.sum(labels == k)) for k in ("TP", "FP", "FN", "TN")}
+    c: dict[str, float] = {k: int(np.sum(labels == k)) for k in ("TP", "FP", "FN", "TN")}
     n = sum(c.values())
     c["sum"] = n
     c["acc"] = 100.0 * (c["TP"] + c["TN"]) / n if n else float("nan")

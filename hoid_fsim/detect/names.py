@@ -21,7 +21,12 @@ def parse_names(spec: str) -> list[str]:
     >>> parse_names("PCUSUM, MA-Kedot")
     ['PCUSUM', 'MA-Kedot']
     """
-    names = [s.strip() for s in spec.split(",") if s.strip()]
+    return check_names(s.strip() for s in spec.split(",") if s.strip())
+
+
+def check_names(names) -> list[str]:
+    """The names as a list; a ValueError naming the first unknown one (before any run starts)."""
+    names = list(names)
     for n in names:
         if n not in NAMES:
             raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")

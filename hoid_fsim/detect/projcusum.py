@@ -56,9 +56,10 @@ import numpy as np
 from numba import njit, prange
 
 from .cusum import CusumResult
+from .event import DetectionEvent, latched, statistic_view
+from ..params import PARAMS
 from .metrics import no_change_peaks, threshold_for
 
-PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
 # integer state per stream: i, i_alarm, i_onset, n_init_seen, last zeros (g+, g-, g2+, g2-)
 _I, _IA, _IO, _CNT, _LZP, _LZM, _LZP2, _LZM2 = range(8)
@@ -273,7 +274,8 @@ def learn_direction(traces: dict, cfg: ProjCusumConfig, before: tuple, after: tu
 class ProjCusumDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator."""
 
-    def __init__(self, cfg: ProjCusumConfig, dt: float = 0.01, name: str = "PCUSUM", t0: float = 0.0):
+    def __init__(self, cfg: ProjCusumConfig, dt: float = 0.01, name: str = "PCUSUM", t0: float = 0.0,
+                 keep: bool = True):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.lam = cfg.lam
         self.w, self.alpha, self.n_skip, self.n_init = _prep(cfg, dt)
@@ -283,7 +285,7 @@ class ProjCusumDetector:
         self.par = np.array([cfg.k, cfg.h, self.alpha, cfg.freeze, cfg.phi, cfg.k_onset], float)
         self.ipar = np.array([self.n_skip, self.n_init], np.int64)
         self._sc = [(p, float(sc)) for p, sc in zip(cfg.params, cfg.scales)]
-        self.keep = True
+        self.keep = keep
         self.stats: list[float] = []
 
     def update(self, t: float, est) -> float:
@@ -304,3 +306,10 @@ class ProjCusumDetector:
     @property
     def t_alarm(self) -> float | None:
         return self.t0 + int(self.ist[0, _IA]) * self.dt if self.ist[0, _IA] >= 0 else None
+
+    @property
+    def events(self) -> list[DetectionEvent]:
+        return latched(self.t_d, self.t_alarm)
+
+    def view(self, state) -> dict:
+        return statistic_view(self, state, self.cfg.h)

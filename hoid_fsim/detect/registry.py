@@ -8,20 +8,22 @@ tuning chose 2 %); ``GLR`` (any direction, its noise learned in flight, re-armin
 seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
 reference runs (``--reference``).
 
-A detector with a ``lam`` attribute reads an estimator with that forgetting factor (PCUSUM's
-slower detection estimator); :class:`~hoid_fsim.monitor.Monitor` and :func:`detect_on_traces`
-run it next to the paper's estimator.
+A detector whose ``lam`` is not None reads an estimator with that forgetting factor (PCUSUM's
+and GLR's slower detection estimator, :func:`estimator_lam`); :class:`~hoid_fsim.monitor.Monitor`,
+:func:`detect_on_traces` and the experiment's analysis run it next to the paper's estimator.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
 from .glr import GlrConfig, GlrDetector
+from ..params import BAND_DT, MA_NS, NK, PARAMS
 from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
@@ -65,28 +67,40 @@ _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); 
 TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, **{name: _PAPER for name in BANDS}}
 
 
-def make_detector(name: str, dt: float = 0.01, reference: dict | None = None):
-    """A fresh per-sample detector by name; TICA needs ``reference[param]`` (a trace)."""
+def make_detector(name: str, dt: float = 0.01, reference: dict | None = None, t0: float = 0.0,
+                  keep: bool = True):
+    """A fresh per-sample detector by name (a :class:`~hoid_fsim.contracts.Detector`); TICA
+    needs ``reference[param]`` (a trace). ``t0``: the time of the stream's first sample;
+    ``keep``: store the per-sample history (a long-running monitor does not)."""
+    kw: dict[str, Any] = dict(t0=t0, keep=keep)
     if name == "PCUSUM":
-        return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM")
+        return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM", **kw)
     if name == "CUSUM":
-        return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM")
+        return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM", **kw)
     if name == "GLR":
-        return GlrDetector(GLR_DEFAULT, dt, name="GLR")
+        return GlrDetector(GLR_DEFAULT, dt, name="GLR", **kw)
     if name in BANDS:
         method, p, delta = BANDS[name]
         if method == "MA":
-            return BandDetector(p, delta, 3.0, dt, ns=1500, name=name)
+            return BandDetector(p, delta, BAND_DT, dt, ns=MA_NS, name=name, **kw)
         if not reference or p not in reference:
             raise ValueError(f"{name} needs reference runs (--reference FILE...)")
-        return BandDetector(p, delta, 3.0, dt, ref=np.asarray(reference[p], float), name=name)
+        return BandDetector(p, delta, BAND_DT, dt, ref=np.asarray(reference[p], float), name=name,
+                            **kw)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
+
+
+def estimator_lam(name: str) -> float | None:
+    """The forgetting factor of the estimator the detector ``name`` reads (None: the paper's,
+    the monitor's own). The monitor, :func:`detect_on_traces` and the experiment's analysis all
+    build a detector's estimator from this."""
+    return {"PCUSUM": PCUSUM_DEFAULT.lam, "GLR": GLR_DEFAULT.lam}.get(name)
 
 
 class _Row:
     """One sample of estimate traces with attribute access (what detectors read)."""
 
-    __slots__ = ("Ke", "Kedot", "wnm", "zeta_nm")
+    __slots__ = PARAMS
 
 
 def reference_from_traces(traces: list[dict]) -> dict:
@@ -100,14 +114,14 @@ def reference_from_traces(traces: list[dict]) -> dict:
 
 
 def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | None = None,
-                     signals: tuple | None = None, nk=28, lam: float | None = None):
+                     signals: tuple | None = None, nk=NK, lam: float | None = None):
     """Feed recorded estimate traces sample by sample through the named online detectors.
     Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None.
 
     ``tr`` comes from an estimator with forgetting ``lam`` (default: the paper's). A detector
     that reads another estimator (``d.lam``) gets its traces from ``signals = (e, u)``, run
     through that estimator with the same ``nk``."""
-    from ..ident.estimator import LAMBDA
+    from ..params import LAMBDA
     from ..ident.replay import identify_arrays
 
     lam = LAMBDA if lam is None else lam
@@ -115,7 +129,7 @@ def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | No
     sources = []
     own: dict[float, dict] = {}
     for d in dets:
-        dl = getattr(d, "lam", None)
+        dl = d.lam
         if dl is None or dl == lam:
             sources.append(tr)
             continue

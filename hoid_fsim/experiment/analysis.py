@@ -14,6 +14,7 @@ from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, thres
 from ..detect import projcusum as pc
 from ..detect.glr import GlrConfig, glr_run, no_change_alarms, threshold_per_hour
 from ..ident.estimator import BatchEstimator
+from ..params import NK
 from .protocol import ExperimentData
 
 #: The paper's hyperparameters: initial (Sec. IV.E.1) and after tuning (Sec. IV.E.2).
@@ -191,7 +192,7 @@ def detection_estimates(d: ExperimentData, lam: float) -> dict:
     """The estimates of a detection estimator with forgetting ``lam`` on every run (cached)."""
     cache = d.extra.setdefault("detection_estimates", {})
     if lam not in cache:
-        cache[lam] = BatchEstimator(d.n, nk=28, lam=lam, dt=d.dt).run(d.signals["e"], d.signals["u"])
+        cache[lam] = BatchEstimator(d.n, nk=NK, lam=lam, dt=d.dt).run(d.signals["e"], d.signals["u"])
     return cache[lam]
 
 

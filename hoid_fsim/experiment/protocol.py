@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..ident.estimator import BatchEstimator
+from ..params import NK, PARAMS, TRUTH_COLUMNS
 from ..pilot.population import DEFAULT_VARIANT, Subject, population
 from ..task.scenario import load_scenario
 from ..sim.loop import RunSpec, simulate
@@ -21,7 +22,7 @@ PLAN = [("ti1", 3), ("ti2", 3),
         ("tv12s-t5", 3), ("tv12s-t10", 3), ("tv12s-t15", 3),
         ("tv12f-t5", 3), ("tv12f-t10", 3), ("tv12f-t15", 3)]
 
-TRUTH = {"Ke": "Ke_true", "Kedot": "Kedot_true", "wnm": "wnm_true", "zeta_nm": "zeta_true"}
+TRUTH = {k: dict(TRUTH_COLUMNS)[k] for k in PARAMS}
 
 
 @dataclass
@@ -88,7 +89,7 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
         done += len(idx)
         if progress:
             progress(done, n, "simulated")
-    est = BatchEstimator(n, nk=28).run(e, u)
+    est = BatchEstimator(n, nk=NK).run(e, u)
     if progress:
         progress(n, n, "identified")
     sc0 = specs[0].scenario

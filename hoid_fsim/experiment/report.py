@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import warnings  # noqa: E402
 
 from ..detect.metrics import lags  # noqa: E402
-from ..pilot.model import PARAMS  # noqa: E402
+from ..params import LAMBDA, NK, PARAMS  # noqa: E402
 from .analysis import onset_error, paired_lags  # noqa: E402
 from .protocol import ExperimentData  # noqa: E402
 
@@ -238,7 +238,7 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         "",
         f"Seed {seed}, population variant `{d.extra.get('variant')}`: 8 simulated subjects x "
         f"(3 TI1, 3 TI2, 9 TV12S, 9 TV12F) = {d.n} runs, "
-        f"native exact-ZOH engine, online RLS-ARX(2,2) (nk = 28, lambda = 0.99609) on each 81.92 s "
+        f"native exact-ZOH engine, online RLS-ARX(2,2) (nk = {NK}, lambda = {LAMBDA}) on each 81.92 s "
         f"measurement window. M = {d.M} s; a detection is a TP only for M < t_d < 60 s on a "
         f"time-varying run; any detection on a TI run is a FP. Simulation {timing['simulate_s']:.1f} s, "
         f"analysis {timing['analyse_s']:.1f} s (the figures' time is printed by the command).",

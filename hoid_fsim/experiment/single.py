@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import write_columns
+from ..recording import write_columns
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
 from ..task.scenario import Scenario
 from ..sim.loop import LoopResult, RunSpec, simulate
@@ -52,13 +52,14 @@ def run_scenario(
 ) -> RunResult:
     """Fly ``scenario`` with a simulated subject; deterministic from ``seed``.
 
-    ``monitor_factory(scenario) -> monitor`` builds the online monitor (estimator + detectors);
+    ``monitor_factory(t0, dt) -> monitor`` (:func:`hoid_fsim.monitor.monitor_factory`) builds the
+    online monitor (estimator + detectors);
     it is fed every sample inside the loop, exactly as the bus monitor node would be.
     """
     engine = engine or scenario.engine or "jsbsim"
     sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
-    monitor = monitor_factory(scenario) if monitor_factory else None
+    monitor = monitor_factory(0.0, scenario.dt) if monitor_factory else None
     feed = (lambda i, e, u, y: monitor.update(float(e[0]), float(u[0]))) if monitor else None
     t0 = time.perf_counter()
     lr = simulate([spec], engine=engine, monitor=feed, progress=progress)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detect.metrics import T_MAX, classify, counts
+from ..params import LAMBDA, NK
 
 PAPER_PUSH = {"accuracy_tv": 88.0, "lag_median_TV12F": 5.2, "lag_median_TV12S": 11.4}
 
@@ -48,21 +49,6 @@ class RecordedRun:
         return self.pushes[0] if self.pushes else None
 
 
-def push_times(t: np.ndarray, button: np.ndarray) -> list[float]:
-    """Times of the rising edges of the button column (a press held over many samples is one
-    push; a missing sample (NaN) neither starts nor ends a press)."""
-    b = np.asarray(button, dtype=float)
-    out, prev = [], False
-    for ti, bi in zip(np.asarray(t, dtype=float), b):
-        if not math.isfinite(bi):
-            continue
-        now = bi > 0.5
-        if now and not prev:
-            out.append(float(ti))
-        prev = now
-    return out
-
-
 def find_recordings(paths) -> list[Path]:
     """``bus.jsonl`` files: given directly, or searched for under each folder (sorted)."""
     found: list[Path] = []
@@ -76,10 +62,10 @@ def find_recordings(paths) -> list[Path]:
     return found
 
 
-def load_run(path: str | Path, detect: list[str] | None = None, nk: int = 28,
-             lam: float = 0.99609) -> RecordedRun:
+def load_run(path: str | Path, detect: list[str] | None = None, nk: int = NK,
+             lam: float = LAMBDA) -> RecordedRun:
     """One recorded run (the last run of the file)."""
-    from ..nodes.recorder import columns_from_log, read_log, summary_from_log
+    from ..recording import columns_from_log, push_times, read_log, summary_from_log
 
     path = Path(path)
     entries, _ = read_log(path)

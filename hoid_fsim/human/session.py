@@ -27,7 +27,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..detect.names import DEFAULT_DETECT
+from ..detect.names import DEFAULT_DETECT, parse_names
+from ..validate import REQUIRED, ConfigError, nonneg, one_of, take
 
 PAPER_PLAN = '''# The seed paper's session (Sec. III.D): training with each time-invariant condition and the two
 # time-varying conditions (5 s run-in), then three blocks of the eight conditions, each block in
@@ -43,8 +44,8 @@ conditions = ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15", "tv12f-t5", "t
 '''
 
 
-class PlanError(ValueError):
-    pass
+class PlanError(ConfigError):
+    """A session plan is missing or invalid (the message names the file and the key)."""
 
 
 @dataclass(frozen=True)
@@ -112,10 +113,29 @@ def balanced_latin_square(n: int) -> list[list[int]]:
     return [[(b + r) % n for b in base] for r in range(n)]
 
 
-_KEYS = {"participant": str, "conditions": list, "training": list, "blocks": int,
-         "latin_row": int, "pilot": str, "subject": int, "seed": int, "realtime": bool,
-         "rt_priority": int,
-         "engine": str, "detect": str, "pause": (str, int, float)}
+def _participant(v):
+    return None if re.match(r"^[A-Za-z0-9_.-]{1,64}$", v) else "must be 1-64 characters of [A-Za-z0-9_.-]"
+
+
+def _pause(v):
+    return None if v == "enter" or (not isinstance(v, str) and v >= 0) else \
+        "must be 'enter' or a number of seconds >= 0"
+
+
+def _detect(v):
+    try:
+        parse_names(v)
+    except ValueError as exc:
+        return f"is not a detector list: {exc}"
+    return None
+
+
+_SPEC = {"participant": (str, _participant, REQUIRED), "conditions": (list, None, REQUIRED),
+         "training": (list, None, []), "blocks": (int, nonneg, 3), "latin_row": (int, nonneg, None),
+         "pilot": (str, one_of("human", "simulated"), "human"), "subject": (int, None, 1),
+         "seed": (int, None, 0), "realtime": (bool, None, None), "rt_priority": (int, None, 50),
+         "engine": (str, None, None), "detect": (str, _detect, DEFAULT_DETECT),
+         "pause": ((str, int, float), _pause, "enter")}
 
 
 def load_plan(path: str) -> Plan:
@@ -131,29 +151,14 @@ def load_plan(path: str) -> Plan:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise PlanError(f"{src}: not valid TOML: {exc}") from None
-    unknown = sorted(set(d) - set(_KEYS))
-    if unknown:
-        raise PlanError(f"{src}: unknown key(s) {', '.join(unknown)} (known: {', '.join(_KEYS)})")
-    for k, typ in _KEYS.items():
-        if k in d and (not isinstance(d[k], typ) or (typ is int and isinstance(d[k], bool))):
-            raise PlanError(f"{src}: {k} has the wrong type ({type(d[k]).__name__})")
-    for k in ("participant", "conditions"):
-        if k not in d:
-            raise PlanError(f"{src}: missing {k}")
-    if not re.match(r"^[A-Za-z0-9_.-]{1,64}$", d["participant"]):
-        raise PlanError(f"{src}: participant must be 1-64 characters of [A-Za-z0-9_.-]")
-    if d.get("pilot", "human") not in ("human", "simulated"):
-        raise PlanError(f"{src}: pilot must be 'human' or 'simulated'")
-    pause = d.get("pause", "enter")
-    if not (pause == "enter" or (isinstance(pause, (int, float)) and pause >= 0)):
-        raise PlanError(f"{src}: pause must be 'enter' or a number of seconds >= 0")
-    if d.get("blocks", 3) < 0 or not d["conditions"]:
-        raise PlanError(f"{src}: needs at least one condition and blocks >= 0")
+    d = take(d, _SPEC, "", src, PlanError)
+    if not d["conditions"]:
+        raise PlanError(f"{src}: needs at least one condition")
     from ..task.scenario import ScenarioError, load_scenario
 
     base = Path(path).parent if path != "paper" else Path(".")
     resolved = {}
-    for s in {*d["conditions"], *d.get("training", [])}:
+    for s in {*d["conditions"], *d["training"]}:
         if not isinstance(s, str):
             raise PlanError(f"{src}: scenarios are names or paths, got {s!r}")
         cand = base / s
@@ -164,8 +169,7 @@ def load_plan(path: str) -> Plan:
             raise PlanError(f"{src}: scenario {s!r}: {exc}") from None
         resolved[s] = name
     return Plan(participant=d["participant"], conditions=[resolved[s] for s in d["conditions"]],
-                training=[resolved[s] for s in d.get("training", [])], blocks=d.get("blocks", 3),
-                latin_row=d.get("latin_row"), pilot=d.get("pilot", "human"),
-                subject=d.get("subject", 1), seed=d.get("seed", 0), realtime=d.get("realtime"), rt_priority=d.get("rt_priority", 50),
-                engine=d.get("engine"), detect=d.get("detect", DEFAULT_DETECT), pause=pause,
-                source=src)
+                training=[resolved[s] for s in d["training"]], blocks=d["blocks"],
+                latin_row=d["latin_row"], pilot=d["pilot"], subject=d["subject"], seed=d["seed"],
+                realtime=d["realtime"], rt_priority=d["rt_priority"], engine=d["engine"],
+                detect=d["detect"], pause=d["pause"], source=src)

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from ..validate import NUM, ConfigError, finite, take
 
-class CalibrationError(ValueError):
-    pass
+
+class CalibrationError(ConfigError):
+    """A stick calibration is invalid or its file unreadable (the message says which and why)."""
 
 
 @dataclass(frozen=True)
@@ -80,10 +82,15 @@ class Calibration:
             raise CalibrationError(f"{p}: not JSON ({exc})") from None
         if not isinstance(d, dict) or d.pop("hoid_stick_calibration", None) != 1:
             raise CalibrationError(f"{p}: not a hoid-fsim stick calibration (version 1)")
+        d = take(d, _CALIBRATION, "", str(p), CalibrationError)
         try:
             return cls(**d)
-        except TypeError as exc:
+        except CalibrationError as exc:
             raise CalibrationError(f"{p}: {exc}") from None
+
+
+_CALIBRATION = {f.name: ((int, None, f.default) if f.type in ("int", int) else (NUM, finite, f.default))
+                for f in fields(Calibration)}
 
 
 class Calibrator:

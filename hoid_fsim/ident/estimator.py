@@ -27,8 +27,7 @@ import numpy as np
 from .d2c import Status
 from .rls import F_MSPE, F_STATUS, FIELDS, NF, rls_run, rls_update
 
-LAMBDA = 0.99609
-NK = 28
+from ..params import LAMBDA, NK  # noqa: F401 (the estimator's defaults, re-exported)
 _STATUS = tuple(Status)
 
 
@@ -180,6 +179,15 @@ class OnlineEstimator:
         self.batch.gap()
 
     @property
+    def row(self) -> np.ndarray:
+        """The last estimate as a row of :data:`~hoid_fsim.ident.rls.FIELDS` (a view)."""
+        return self.batch._out[0]
+
+    @property
+    def lam(self) -> float:
+        return self.batch.lam
+
+    @property
     def theta(self) -> np.ndarray:
         return self.batch.theta[0]
 
@@ -212,7 +220,7 @@ class DelayBank:
                                   lam_sel=lam_sel, **kw)
         self.choice = np.full(self.n, self.D // 2)
 
-    def _select(self, mspe: np.ndarray) -> np.ndarray:
+    def _select(self, mspe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Index of the chosen delay per stream from the criterion, array (n, D) or (n, T, D)."""
         bad = ~np.isfinite(mspe) | (mspe <= 0)
         crit = np.where(bad, np.inf, mspe)
@@ -247,3 +255,39 @@ class DelayBank:
     @property
     def rejected(self) -> dict:
         return {k: v // self.D for k, v in self.est.rejected.items()}
+
+
+class OnlineDelayBank:
+    """The per-sample form of a :class:`DelayBank` for one stream (``nk = "auto"``): the same
+    interface as :class:`OnlineEstimator`."""
+
+    nk = "auto"
+
+    def __init__(self, lam: float = LAMBDA, dt: float = 0.01, **kw):
+        self.bank = DelayBank(1, lam=lam, dt=dt, **kw)
+        self.lam = float(lam)
+        self._row = np.full(NF, np.nan)
+
+    def update(self, e: float, u: float) -> Estimate:
+        self._row = self.bank.update(np.array([e]), np.array([u]))[0]
+        return Estimate.from_row(self._row)
+
+    def gap(self) -> None:
+        self.bank.est.gap()
+
+    @property
+    def row(self) -> np.ndarray:
+        return self._row
+
+    @property
+    def rejected(self) -> dict:
+        return self.bank.rejected
+
+
+def make_estimator(nk=NK, lam: float = LAMBDA, dt: float = 0.01):
+    """The per-sample estimator of one stream: an :class:`OnlineEstimator` with delay ``nk``
+    samples, or with ``nk = "auto"`` an :class:`OnlineDelayBank` (a
+    :class:`~hoid_fsim.contracts.StreamEstimator` either way)."""
+    if nk == "auto":
+        return OnlineDelayBank(lam=lam, dt=dt)
+    return OnlineEstimator(nk=nk, lam=lam, dt=dt)

@@ -17,6 +17,7 @@ def identify_arrays(t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None
     """
     t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t))) if dt is None else dt
+    est: DelayBank | BatchEstimator
     if nk == "auto":
         est = DelayBank(1, lam=lam, dt=dt)
     else:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..pilot.model import PARAMS as _PILOT
+from ..params import PARAMS as _PILOT
 from .d2c import Status
 
 PARAMS = (*_PILOT, "tau")

@@ -3,13 +3,41 @@ and a stop flag set by SIGINT / SIGTERM (no numerics here)."""
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import signal
+import sys
 import threading
 import time
 
 from ..bus import keys
 from ..bus.schema import encode, encoding_for, make
+
+
+def stop_on_signals(stop: threading.Event) -> None:
+    """SIGINT / SIGTERM set ``stop`` (main thread only): how every node process is asked to stop
+    cleanly."""
+    def handler(signum, frame):
+        stop.set()
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def run_node(name: str, stop: threading.Event, *closers, report=None, guard: float = 5.0):
+    """The life of one node process around its ``with`` body: SIGINT / SIGTERM set ``stop``;
+    on the way out (normal, stopped or failed) the :func:`exit_guard`, the one-line ``report()``
+    on stderr, then each closer called in order (the node, then its session)."""
+    stop_on_signals(stop)
+    try:
+        yield
+    finally:
+        exit_guard(name, guard)
+        if report is not None:
+            print(f"[{name}] {report()}", file=sys.stderr, flush=True)
+        for close in closers:
+            close()
 
 
 def exit_guard(name: str, seconds: float = 5.0) -> None:
@@ -18,9 +46,7 @@ def exit_guard(name: str, seconds: float = 5.0) -> None:
 
     Two layers: a Python timer (status 3), and, one second later, faulthandler's C watchdog,
     which needs no GIL: it prints every thread's stack to stderr (the evidence for a root cause)
-    and exits with status 1. It is a safety net: the bridge's hang after a hub restart, which it
-    was first written for, turned out to come before any clean-up (the stop request was lost in
-    a queue wait, see :func:`inbox`)."""
+    and exits with status 1. It is a safety net, not the fix for any known hang."""
     import faulthandler
     import os
     import sys
@@ -44,11 +70,10 @@ def inbox() -> queue.Queue:
 
     A ``queue.Queue``, not a ``queue.SimpleQueue``: on CPython 3.7-3.12, ``SimpleQueue.get(timeout=t)``
     blocks for good when a signal interrupts the wait and the GIL comes back after the deadline
-    (the time left goes negative, and its C loop takes that as "no timeout"; fixed in 3.13). So a
-    SIGTERM that landed in the bridge's 10 ms wait left it hanging until a SIGKILL: once in a CI
-    run, and in 17 of 145 hub-restart runs here (0 of 180 with ``Queue``; the rate grows with
-    the machine's load). ``Queue.get`` recomputes its deadline correctly (test:
-    tests/test_bridge.py, stops while signals keep interrupting its wait)."""
+    (the time left goes negative, and its C loop takes that as "no timeout"; fixed in 3.13): a
+    SIGTERM landing in a short wait can leave a node hanging until a SIGKILL. ``Queue.get``
+    recomputes its deadline correctly (test: tests/test_bridge.py, stops while signals keep
+    interrupting its wait)."""
     return queue.Queue()
 
 
@@ -144,14 +169,6 @@ class Node:
             return want <= seen
         finally:
             sub.undeclare()
-
-    def install_signal_handlers(self) -> None:
-        """SIGINT / SIGTERM ask the node to stop cleanly (main thread only)."""
-        def handler(signum, frame):
-            self.stop.set()
-
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, handler)
 
     def close(self) -> None:
         for o in self._outlets:

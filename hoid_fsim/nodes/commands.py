@@ -4,26 +4,17 @@ build the node, serve until done or stopped, close. Argument parsing lives in :m
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
 from ..bus.session import open_session
-from .base import exit_guard
+from .base import run_node
 
 
 def _log(name: str, msg: str) -> None:
     print(f"[{name}] {msg}", file=sys.stderr, flush=True)
-
-
-def _stop_on_signals(stop: threading.Event) -> None:
-    def handler(signum, frame):
-        stop.set()
-
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, handler)
 
 
 def _session(a, mode="client"):
@@ -33,16 +24,12 @@ def _session(a, mode="client"):
 
 def run_hub(a) -> int:
     stop = threading.Event()
-    _stop_on_signals(stop)
     s = _session(a, "router")
-    _log("hub", f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}"
-         if not a.config else f"router from {a.config}")
-    try:
+    with run_node("hub", stop, s.close):
+        _log("hub", f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}"
+             if not a.config else f"router from {a.config}")
         while not stop.wait(0.5):
             pass
-    finally:
-        exit_guard("hub")
-        s.close()
     return 0
 
 
@@ -65,13 +52,16 @@ def run_sim(a, scenario) -> int:
         _realtime_priority(a.rt_priority)
     node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime,
                    retry=a.retry, speed=a.speed)
-    node.install_signal_handlers()
     wait = [w for w in (a.wait_for or "").split(",") if w]
     _log("sim", f"{scenario.name} on {node.engine_name}, station {a.station}, "
          f"{'realtime' if a.realtime else 'lockstep'}; waiting for {', '.join(wait) or 'nobody'}")
-    try:
-        t0 = time.perf_counter()
-        cols = node.run(wait_for=wait, wait_timeout=a.wait_timeout)
+    with run_node("sim", node.stop, node.close, s.close):
+        try:
+            t0 = time.perf_counter()
+            node.run(wait_for=wait, wait_timeout=a.wait_timeout)
+        except TimeoutError as exc:
+            _log("sim", str(exc))
+            return 3
         st = node.stats
         out = {"station": a.station, "run": node.run_id, "samples": st.samples,
                "reason": st.reason, "sticks": st.sticks, "rejected_sticks": st.rejected,
@@ -85,14 +75,6 @@ def run_sim(a, scenario) -> int:
             if a.periods:
                 np.savetxt(a.periods, p, fmt="%.4f", header="tick period [ms]")
         print(json.dumps(out), flush=True)
-        del cols
-    except TimeoutError as exc:
-        _log("sim", str(exc))
-        return 3
-    finally:
-        exit_guard("sim")
-        node.close()
-        s.close()
     return 0 if node.stats.reason == "complete" else 1
 
 
@@ -105,16 +87,11 @@ def run_pilot(a, scenario) -> int:
         pushes.append(scenario.M_abs + a.push_after)
     node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes,
                               variant=a.population)
-    node.install_signal_handlers()
     _log("pilot", f"simulated subject {a.subject} (seed {a.seed}) on station {a.station}, ready")
-    try:
+    with run_node("pilot", node.stop, node.close, s.close,
+                  report=lambda: f"answered {node.answered} displays, rejected {node.rejected}"):
         while not node.stop.wait(0.5):
             pass
-    finally:
-        exit_guard("pilot")
-        _log("pilot", f"answered {node.answered} displays, rejected {node.rejected}")
-        node.close()
-        s.close()
     return 0
 
 
@@ -146,54 +123,36 @@ def run_display(a) -> int:
     s = _session(a)
     node = DisplayNode(s, a.station, cal, geom, rate=a.rate, fps=a.fps, button=a.button,
                        joystick=a.joystick, calibrate=calibrator)
-    _stop_on_signals(node.stop)
     _log("display", f"station {a.station}: stick from {node.source}"
          + (f" ({node.joystick.get_name()})" if node.joystick is not None else "")
          + ("; calibrating" if calibrator else f"; calibration {cal_path if cal_path.is_file() else 'default'}"))
-    try:
-        node.serve()
-    finally:
-        exit_guard("display")
+
+    def save_calibration():
         if calibrator is not None and calibrator.result is not None:
             calibrator.result.save(cal_path)
             _log("display", f"calibration saved to {cal_path}: {calibrator.result}")
-        _log("display", json.dumps({"frames": node.frames, "sticks": node.sent,
-                                    "presses": node.stick.presses, "rejected": node.rejected}))
-        node.close()
-        s.close()
+
+    with run_node("display", node.stop, save_calibration, node.close, s.close,
+                  report=lambda: json.dumps({"frames": node.frames, "sticks": node.sent,
+                                             "presses": node.stick.presses, "rejected": node.rejected})):
+        node.serve()
     return 0 if calibrator is None or calibrator.result is not None else 1
-
-
-def make_monitor_factory(names, nk, lam, dt):
-    from ..detect.registry import make_detector
-    from ..monitor import Monitor
-
-    def make(t0: float):
-        return Monitor(nk=nk, lam=lam, dt=dt, detectors=[make_detector(n, dt) for n in names],
-                       keep=False, t0=t0)
-
-    return make
 
 
 def run_monitor(a) -> int:
     from ..detect.names import parse_names
-    from ..monitor import parse_nk
+    from ..monitor import monitor_factory
     from .monitor import MonitorNode
 
     names = parse_names(a.detect) if a.detect else []
-    factory = make_monitor_factory(names, parse_nk(a.nk), a.lam, a.dt)
+    factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False)
     s = _session(a)
     node = MonitorNode(s, factory, stations=a.stations, timeout=a.timeout,
                        estimate_every=a.estimate_every)
-    _stop_on_signals(node.stop)
     _log("monitor", f"serving hoid/{a.stations}/loop with {', '.join(names) or 'no detectors'}")
-    try:
+    with run_node("monitor", node.stop, node.close, s.close,
+                  report=lambda: json.dumps(node.node_status())):
         node.serve()
-    finally:
-        exit_guard("monitor")
-        _log("monitor", json.dumps(node.node_status()))
-        node.close()
-        s.close()
     return 0
 
 
@@ -203,28 +162,26 @@ def run_recorder(a) -> int:
     out = Path(a.out)
     s = _session(a)
     node = RecorderNode(s, a.station, out / "bus.jsonl")
-    _stop_on_signals(node.stop)
     _log("recorder", f"station {a.station} -> {out / 'bus.jsonl'}")
-    try:
-        while not node.stop.wait(0.2):
-            if a.exit_on_end and node.ended.is_set():
-                time.sleep(a.drain)  # the monitor's last estimates and alerts
-                break
-    finally:
-        exit_guard("recorder", 15.0)  # the export of a long run takes a few seconds
-        node.close()  # the file is flushed and closed first
+
+    def export_csv():  # after the node closed: the file is flushed and closed first
         try:
             export(out)
         except ValueError as exc:
             _log("recorder", f"no recording.csv written: {exc}")
-        s.close()
+
+    # the guard allows 15 s: the export of a long run takes a few seconds
+    with run_node("recorder", node.stop, node.close, export_csv, s.close, guard=15.0):
+        while not node.stop.wait(0.2):
+            if a.exit_on_end and node.ended.is_set():
+                time.sleep(a.drain)  # the monitor's last estimates and alerts
+                break
     return 0
 
 
 def export(out: Path) -> dict:
     """``bus.jsonl`` in ``out`` -> ``recording.csv`` and ``summary.json`` (as ``hoid-fsim run``)."""
-    from ..io import write_columns
-    from .recorder import columns_from_log, read_log, summary_from_log
+    from ..recording import columns_from_log, read_log, summary_from_log, write_columns
 
     entries, bad = read_log(out / "bus.jsonl")
     cols = columns_from_log(entries)

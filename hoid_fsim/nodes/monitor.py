@@ -37,7 +37,8 @@ from collections import deque
 from ..bus import keys
 from ..bus.schema import REASONS, MessageError, decode, encode, encoding_for
 from ..ident.d2c import Status
-from ..monitor import Monitor, detector_view
+from ..monitor import Monitor
+from ..params import ESTIMATED
 from .base import Outlet, undeclare
 
 HEALTHY = (Status.OK, Status.IDLE)
@@ -148,8 +149,7 @@ class StationMonitor:
             out.append(("estimate", dict(
                 sample=seq, t=msg["t"], status=x.status.name, Ke=_fin(x.Ke), Kedot=_fin(x.Kedot),
                 wnm=_fin(x.wnm), zeta_nm=_fin(x.zeta_nm), tau=_fin(x.tau),
-                detectors={d.name: _clean(detector_view(d, st))
-                           for d, st in zip(m.detectors, m.det_states)})))
+                detectors={name: _clean(v) for name, v in m.views().items()})))
         return out
 
     def _health(self, out, x, t: float) -> None:
@@ -209,13 +209,12 @@ class StationMonitor:
         m = self.monitor
         est = None
         if m is not None:
-            b = m.est.batch if m.est is not None else m.bank.est
             x = m.last
             est = {"samples": m.i, "status": x.status.name if x is not None else None,
-                   "rejected": dict(b.rejected), "nk": m.nk,
+                   "rejected": dict(m.est.rejected), "nk": m.nk,
                    "healthy": not self.health_alerted,
                    "last": None if x is None else {k: getattr(x, k) for k in
-                                                   ("Ke", "Kedot", "wnm", "zeta_nm", "tau")}}
+                                                   ESTIMATED}}
         return dict(
             station=self.station, run=self.run, received=self.received, accepted=self.accepted,
             rejected=dict(self.rejected), missing=self.missing, gaps=self.gaps, runs=self.runs,

@@ -27,7 +27,8 @@ import numpy as np
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
-from ..sim.loop import RunSpec, Stopped, loop, task_signals
+from ..sim import loop as simloop
+from ..sim.loop import RunSpec, Stopped, task_signals
 from ..task.scenario import Scenario
 from .base import Node, inbox, sleep_until
 
@@ -153,7 +154,7 @@ class SimNode(Node):
             gc.freeze()
             gc.disable()
         try:
-            e, u, y = loop(eng, pilot, f, Kc, wc, monitor=publish)
+            e, u, y = simloop.loop(eng, pilot, f, Kc, wc, monitor=publish)
         finally:
             gc.enable()
             eng.close()

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..params import LAMBDA, NK
 from ..detect.names import DEFAULT_DETECT
 
 
@@ -111,7 +112,7 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
 def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=None, engine=None,
               realtime=False,
               speed=1.0, web=None,
-              station="s1", endpoint=None, detect=DEFAULT_DETECT, nk="28", lam=0.99609,
+              station="s1", endpoint=None, detect=DEFAULT_DETECT, nk=str(NK), lam=LAMBDA,
               bridge_args=None, config_dir=None, pilot_args=(), log=print) -> dict:
     """Run one scenario over the bus; returns the summary (also written to ``out``)."""
     from .commands import export

@@ -26,7 +26,6 @@ import numpy as np
 
 from ..lti import nms_zoh
 
-PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 
 
 @dataclass

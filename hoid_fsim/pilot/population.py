@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from scipy.special import expit
@@ -145,7 +146,7 @@ class Variant:
 
 
 #: the ``paper`` variant: ``python benchmarks/calibrate_population.py`` on CALIBRATION_SEEDS
-_PAPER = dict(
+_PAPER: dict[str, Any] = dict(
     remnant=(0.08, 0.25), remnant_tau=(0.12, 0.35), lag=(0.8, 3.0), G_max=(0.5, 2.0),
     drift=(0.05, 0.10), drift_T=(3.0, 8.0), Ke2_spread=0.25, Kedot2_spread=0.25,
     common_wander=(0.02, 0.06), Ke_wander=(0.15, 0.30), nms_wander=(0.05, 0.12),
@@ -198,7 +199,7 @@ def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> lis
     while len(subs) < n:
         ln = lambda s: float(np.exp(rng.normal(0.0, s)))  # noqa: E731
         Ke1 = 0.09 * ln(0.12)
-        kw = dict(
+        kw: dict[str, Any] = dict(
             id=len(subs) + 1,
             Ke1=Ke1,
             Ke2=Ke1 * (0.07 / 0.09) * ln(v.Ke2_spread),

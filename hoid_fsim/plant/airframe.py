@@ -17,7 +17,8 @@ What the pilot sees and does (the compensatory task of the paper on a real aircr
 - a wings-leveller ``fcs/aileron-cmd-norm = -(kphi phi + kp p)`` keeps the lateral axis from
   wandering off; throttle stays at its trimmed value.
 
-Events (``[[event]]`` tables in the scenario), each at time ``t`` [s from the run start]:
+Events (``[[event]]`` tables in the scenario, parsed by :mod:`hoid_fsim.task.airframe`), each at
+time ``t`` [s from the run start]:
 
 - ``elevator_effectiveness``: ``value`` is the remaining fraction of elevator effectiveness
   (the command is scaled: equivalent to a smaller Cm_delta_e while the surface is not saturated);
@@ -31,77 +32,9 @@ The simulated pilot adapts after the first event with its own lag, scaling its g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-EVENT_KINDS = ("elevator_effectiveness", "cg_shift", "sas_off")
-
-
-@dataclass(frozen=True)
-class AirframeSpec:
-    model: str = "c172r"
-    altitude_ft: float = 5000.0
-    speed_kts: float = 100.0
-    stick_gain: float = 0.35
-    sas_kq: float = 0.0  # elevator-cmd-norm per rad/s of pitch rate
-    sas_ktheta: float = 0.0  # elevator-cmd-norm per deg of attitude deviation
-    kphi: float = 0.03  # aileron-cmd-norm per deg of bank
-    kp: float = 0.3  # aileron-cmd-norm per rad/s of roll rate
-    pilot_Ke0: float = 1.0  # the pilot's behaviour on this airframe: state 1 scaled by these
-    pilot_Kedot0: float = 0.1
-    pilot_Ke: float = 1.0  # and after adapting to the event: the scalings multiply again
-    pilot_Kedot: float = 2.0
-
-
-@dataclass(frozen=True)
-class Event:
-    t: float
-    kind: str
-    value: float = 0.0
-    mass: int = -1
-    weight: float | None = None
-
-
-def parse_airframe(table: dict, events: list, file: str, duration: float):
-    """Validate ``[airframe]`` and ``[[event]]`` tables; raise ScenarioError naming the key."""
-    from ..task.scenario import ScenarioError
-
-    spec_keys = AirframeSpec.__dataclass_fields__
-    for k, v in table.items():
-        if k not in spec_keys:
-            raise ScenarioError(f"{file}: unknown key airframe.{k} (allowed: {', '.join(spec_keys)})")
-        if k == "model":
-            if not isinstance(v, str):
-                raise ScenarioError(f"{file}: airframe.model must be a string")
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ScenarioError(f"{file}: airframe.{k} must be a finite number, got {v!r}")
-    spec = AirframeSpec(**{k: (float(v) if k != "model" else v) for k, v in table.items()})
-    if spec.speed_kts <= 0 or spec.stick_gain <= 0:
-        raise ScenarioError(f"{file}: airframe.speed_kts and airframe.stick_gain must be > 0")
-    if not isinstance(events, list) or not events:
-        raise ScenarioError(f"{file}: an [airframe] scenario needs at least one [[event]]")
-    out = []
-    for j, ev in enumerate(events):
-        where = f"event[{j}]"
-        if not isinstance(ev, dict):
-            raise ScenarioError(f"{file}: {where} must be a table")
-        unknown = set(ev) - {"t", "kind", "value", "mass", "weight"}
-        if unknown:
-            raise ScenarioError(f"{file}: unknown key {where}.{sorted(unknown)[0]}")
-        kind = ev.get("kind")
-        if kind not in EVENT_KINDS:
-            raise ScenarioError(f"{file}: {where}.kind must be one of {', '.join(EVENT_KINDS)}")
-        t = ev.get("t")
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < duration:
-            raise ScenarioError(f"{file}: {where}.t = {t!r} must lie inside the run (0, {duration})")
-        value = float(ev.get("value", 0.0))
-        if kind == "elevator_effectiveness" and not 0 < value <= 1:
-            raise ScenarioError(f"{file}: {where}.value = {value} must be a fraction in (0, 1]")
-        out.append(Event(float(t), kind, value, int(ev.get("mass", -1)),
-                         None if ev.get("weight") is None else float(ev["weight"])))
-    return spec, tuple(sorted(out, key=lambda e: e.t))
-
+from ..task.airframe import AirframeSpec, Event
 
 class AirframeEngine:
     """A batch of ``n`` trimmed JSBSim airframes with the CE engine interface (``y``, ``step``);
@@ -113,7 +46,9 @@ class AirframeEngine:
         from .jsbsim_ce import EngineError, captured_stdout, new_fdm
 
         self.n, self.dt, self.spec, self.events = int(n), float(dt), spec, tuple(events)
-        self.fdms, self.nodes, self.theta0 = [], [], []
+        self.fdms: list = []
+        self.nodes: list = []
+        theta0: list[float] = []
         for _ in range(self.n):
             fdm = new_fdm(spec.model, dt)
             fdm["ic/h-sl-ft"] = spec.altitude_ft
@@ -135,9 +70,9 @@ class AirframeEngine:
                 ("theta", "attitude/theta-deg"), ("q", "velocities/q-rad_sec"),
                 ("phi", "attitude/phi-deg"), ("p", "velocities/p-rad_sec"),
                 ("elev", "fcs/elevator-cmd-norm"), ("ail", "fcs/aileron-cmd-norm"))})
-            self.theta0.append(fdm["attitude/theta-deg"])
+            theta0.append(fdm["attitude/theta-deg"])
             self.fdms.append(fdm)
-        self.theta0 = np.array(self.theta0)
+        self.theta0 = np.array(theta0)
         self.eff = 1.0
         self.sas = spec.sas_kq != 0.0 or spec.sas_ktheta != 0.0
         self.i = 0

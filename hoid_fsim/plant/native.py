@@ -42,8 +42,8 @@ class NativeCE:
         self.n, self.dt = int(n), float(dt)
         self.y = np.zeros(self.n)
         self.yd = np.zeros(self.n)
-        self._wc = None  # gains are recomputed only when wc changes (a TI run: never)
-        self._gains = None
+        self._wc: np.ndarray | None = None  # gains recomputed only when wc changes (a TI run: never)
+        self._gains: tuple = ()
 
     def reset(self) -> None:
         self.y[:] = 0.0

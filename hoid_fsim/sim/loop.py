@@ -108,7 +108,9 @@ def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.nda
         initial = None
         if ce is not None:
             k1 = behaviour_state_of(ce.Kc1, ce.wc1)
-            k2 = behaviour_state_of(ce.Kc2, ce.wc2) if ce.time_varying else k1
+            k2 = k1
+            if ce.time_varying and ce.Kc2 is not None and ce.wc2 is not None:
+                k2 = behaviour_state_of(ce.Kc2, ce.wc2)
             G, target = ce.G, None
         else:  # airframe: state 1 scaled to the airframe, then the event's scaling
             k1 = k2 = 1
@@ -187,7 +189,7 @@ def transition_weight(specs: list[RunSpec], Kc: np.ndarray) -> np.ndarray:
     b = np.zeros(Kc.shape)
     for k, s in enumerate(specs):
         ce = s.scenario.ce
-        if ce is not None and ce.time_varying and ce.Kc2 != ce.Kc1:
+        if ce is not None and ce.time_varying and ce.Kc2 is not None and ce.Kc2 != ce.Kc1:
             b[k] = np.clip((Kc[k] - ce.Kc1) / (ce.Kc2 - ce.Kc1), 0.0, 1.0)
     return b
 

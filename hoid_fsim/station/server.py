@@ -102,7 +102,7 @@ class ReplaySource:
     """A recorder file (``bus.jsonl``) played into ``views`` at ``speed`` x the run's clock."""
 
     def __init__(self, views: Views, path: str | Path, speed: float = 1.0, loop: bool = False):
-        from ..nodes.recorder import read_log
+        from ..recording import read_log
 
         if not 0.1 <= speed <= 100:
             raise ValueError(f"replay speed must be in 0.1 .. 100, got {speed}")
@@ -266,9 +266,8 @@ def url(host: str, port: int, token: str | None) -> str:
 
 def run_station(a) -> int:
     """The ``station`` subcommand."""
-    import signal
-
     from ..bus.session import open_session
+    from ..nodes.base import stop_on_signals
     from ..nodes.commands import _log
 
     host, _, port = a.listen.rpartition(":")
@@ -283,8 +282,7 @@ def run_station(a) -> int:
         _log("station", f"bound to {host}, not loopback: a token is required; generated one")
     views = Views(history_s=a.history, decimate=a.decimate)
     stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+    stop_on_signals(stop)
     session = src = None
     if a.replay:
         src = ReplaySource(views, a.replay, a.speed, loop=a.loop)

@@ -12,11 +12,12 @@ import math
 import threading
 from collections import deque
 
-from ..bus.schema import MessageError, check, decode
+from ..params import ESTIMATED
+from ..bus.schema import MessageError, check, decode, view_kind
 
 TOPIC_SCHEMA = {"loop": "hoid.loop", "estimate": "hoid.estimate", "alert": "hoid.alert",
                 "event": "hoid.event"}
-EST = ("Ke", "Kedot", "wnm", "zeta_nm", "tau")
+EST = ESTIMATED
 RMS_WINDOW_S = 10.0
 
 
@@ -118,7 +119,7 @@ class StationView:
         for name, d in (m.get("detectors") or {}).items():
             if not isinstance(d, dict):
                 continue
-            if "center" in d:
+            if view_kind(d) == "band":
                 kind, vals = "band", (_num(d.get("center")), _num(d.get("delta")), d.get("level"))
             else:
                 kind, vals = "cusum", (_num(d.get("stat")), _num(d.get("h")), bool(d.get("alarm")))

@@ -31,7 +31,6 @@ Every key is checked: an unknown key, a wrong type or an impossible value raises
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -41,73 +40,41 @@ from typing import Any
 import numpy as np
 
 from ..plant import ENGINES
+from .airframe import parse_airframe
+from ..validate import (NUM, REQUIRED, ConfigError, all_of, finite, nonneg, one_of, positive,
+                        take)
 from .forcing import T_M, Forcing, sigmoid
 
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file is missing, unreadable or invalid (the message names file and key)."""
 
 
-# ---------------------------------------------------------------- schema
-# Each key: (types, check(value) -> reason or None, default). A default of REQUIRED must be given.
-REQUIRED = object()
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _nonneg(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _finite(v):
-    return None if math.isfinite(v) else "must be finite"
-
-
-def _one_of(*names):
-    def check(v):
-        return None if v in names else f"must be one of {', '.join(map(repr, names))}"
-
-    return check
-
-
-def _all(*checks):
-    def check(v):
-        for c in checks:
-            r = c(v)
-            if r:
-                return r
-        return None
-
-    return check
-
-
-NUM = (int, float)
+# ---------------------------------------------------------------- schema (see hoid_fsim.validate)
 _TOP = {
     "name": (str, None, REQUIRED),
     "condition": (str, None, ""),
     "description": (str, None, ""),
 }
 _RUN = {
-    "dt": (NUM, _all(_finite, _positive), 0.01),
-    "run_in": (NUM, _all(_finite, _nonneg), 5.0),
-    "T_m": (NUM, _all(_finite, _positive), T_M),
-    "duration": (NUM, _all(_finite, _positive), None),
-    "engine": (str, _one_of(*ENGINES), None),
+    "dt": (NUM, all_of(finite, positive), 0.01),
+    "run_in": (NUM, all_of(finite, nonneg), 5.0),
+    "T_m": (NUM, all_of(finite, positive), T_M),
+    "duration": (NUM, all_of(finite, positive), None),
+    "engine": (str, one_of(*ENGINES), None),
 }
 _FORCING = {
-    "shift": (NUM, _finite, 10.5),
-    "scale": (NUM, _all(_finite, _nonneg), 1.0),
+    "shift": (NUM, finite, 10.5),
+    "scale": (NUM, all_of(finite, nonneg), 1.0),
 }
 _CE = {
-    "Kc1": (NUM, _all(_finite, _positive), REQUIRED),
-    "wc1": (NUM, _all(_finite, _nonneg), REQUIRED),
-    "Kc2": (NUM, _all(_finite, _positive), None),
-    "wc2": (NUM, _all(_finite, _nonneg), None),
-    "G": (NUM, _all(_finite, _positive), None),
-    "M": (NUM, _finite, None),
+    "Kc1": (NUM, all_of(finite, positive), REQUIRED),
+    "wc1": (NUM, all_of(finite, nonneg), REQUIRED),
+    "Kc2": (NUM, all_of(finite, positive), None),
+    "wc2": (NUM, all_of(finite, nonneg), None),
+    "G": (NUM, all_of(finite, positive), None),
+    "M": (NUM, finite, None),
 }
 _PILOT = {
     "remnant": (NUM, lambda v: None if 0 <= v < 0.9 else "must be in [0, 0.9)", None),
@@ -116,35 +83,7 @@ _PILOT = {
 
 
 def _take(table: dict, spec: dict, where: str, file: str) -> dict:
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{file}: [{where}] must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(spec))
-    if unknown:
-        raise ScenarioError(
-            f"{file}: unknown key {where + '.' if where else ''}{unknown[0]!s} "
-            f"(allowed: {', '.join(sorted(spec))})"
-        )
-    out = {}
-    for key, (types, check, default) in spec.items():
-        name = f"{where}.{key}" if where else key
-        if key not in table:
-            if default is REQUIRED:
-                raise ScenarioError(f"{file}: missing required key {name}")
-            out[key] = default
-            continue
-        v = table[key]
-        # bool is an int subclass: do not let `true` pass as a number
-        if (isinstance(v, bool) and types is not bool) or not isinstance(v, types):
-            want = types.__name__ if isinstance(types, type) else "number"
-            raise ScenarioError(f"{file}: {name} must be a {want}, got {type(v).__name__} {v!r}")
-        if types is NUM:
-            v = float(v)
-        if check is not None:
-            reason = check(v)
-            if reason:
-                raise ScenarioError(f"{file}: {name} = {v!r} {reason}")
-        out[key] = v
-    return out
+    return take(table, spec, where, file, error=ScenarioError)
 
 
 # ---------------------------------------------------------------- model
@@ -217,7 +156,7 @@ class Scenario:
     @property
     def M_abs(self) -> float | None:
         """Moment of transition M [s from run start], None for time-invariant CE."""
-        if self.ce is not None and self.ce.time_varying:
+        if self.ce is not None and self.ce.time_varying and self.ce.M is not None:
             return self.run_in + self.ce.M
         if self.events:
             return float(self.events[0].t)
@@ -277,12 +216,12 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
             )
         ce = CESchedule(**c)
     elif "airframe" in data:
-        from ..plant.airframe import parse_airframe
 
         if run["engine"] is not None:
             raise ScenarioError(f"{file}: an [airframe] scenario runs on its own engine; "
                                 "remove run.engine")
-        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration)
+        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration,
+                                          ScenarioError)
         run["engine"] = "airframe"
     else:
         raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")

@@ -1,0 +1,120 @@
+"""The written contracts between the layers: small structural types (``typing.Protocol``; a
+class meets one by having the methods, nothing to inherit) and the typed views on the bus.
+
+Who provides and who consumes each:
+
+- :class:`PilotPort` - ``act(i, e) -> u``. Provided by the simulated pilot
+  (:class:`~hoid_fsim.pilot.model.SimulatedPilot`) and the sim node's bus adapter
+  (:class:`~hoid_fsim.nodes.sim.BusPilot`); consumed by the one loop, :func:`hoid_fsim.sim.loop.loop`.
+- :class:`Engine` - the controlled element or airframe, ``y`` and ``step(u, Kc, wc)``. Provided by
+  :mod:`hoid_fsim.plant` (``make_engine``); consumed by the loop.
+- :class:`StreamEstimator` - one pilot stream, one sample at a time. Provided by
+  :func:`hoid_fsim.ident.estimator.make_estimator`; consumed by :class:`hoid_fsim.monitor.Monitor`.
+- :class:`Detector` - reads one estimate per sample and reports its events. Provided by
+  :func:`hoid_fsim.detect.registry.make_detector`; consumed by the monitor. ``lam`` is the spec of
+  the estimator it reads: None for the monitor's own, else a forgetting factor; the monitor, the
+  trace replay and the experiment's analysis all build that estimator from it.
+- :data:`DetectorView` - what a detector publishes on the bus after a sample (inside
+  ``hoid.estimate``); consumed by the station and the MAVLink bridge, which tell the two shapes
+  apart with :func:`hoid_fsim.bus.schema.view_kind`.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Protocol, TypedDict, Union, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .detect.event import DetectionEvent
+    from .ident.estimator import Estimate
+
+
+@runtime_checkable
+class PilotPort(Protocol):
+    def act(self, i: int, e: np.ndarray) -> np.ndarray:
+        """The stick (one value per run) answering display error ``e`` of sample ``i``."""
+        ...
+
+
+@runtime_checkable
+class Engine(Protocol):
+    y: np.ndarray  # attitude [deg] per run, before the next step
+
+    def step(self, u, Kc, wc) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class StreamEstimator(Protocol):
+    nk: int | str  # the ARX delay in samples, or "auto" (a delay bank)
+    lam: float
+
+    def update(self, e: float, u: float) -> Estimate:
+        """Feed one sample; a rejected sample leaves the state untouched (its status says why)."""
+        ...
+
+    def gap(self) -> None:
+        """Samples were lost: refill the history before updating again (theta and P kept)."""
+        ...
+
+    @property
+    def row(self) -> np.ndarray:
+        """The last estimate as one row of :data:`hoid_fsim.ident.rls.FIELDS`."""
+        ...
+
+    @property
+    def rejected(self) -> dict[str, int]: ...
+
+
+@runtime_checkable
+class Detector(Protocol):
+    name: str
+    lam: float | None
+    t0: float
+
+    def update(self, t: float, est) -> object:
+        """One estimate (anything with attributes Ke, Kedot, wnm, zeta_nm); returns the state
+        that :meth:`view` turns into the published view."""
+        ...
+
+    @property
+    def t_d(self) -> float | None:
+        """Onset of the first detection [s], or None."""
+        ...
+
+    @property
+    def t_alarm(self) -> float | None: ...
+
+    @property
+    def events(self) -> list[DetectionEvent]:
+        """Every detection so far (a latching detector has at most one)."""
+        ...
+
+    def view(self, state) -> DetectorView: ...
+
+
+class _View(TypedDict):
+    alarm: bool
+    t_alarm: float | None
+    t_d: float | None
+
+
+class BandView(_View, total=False):
+    """TICA / MA: the band centre and half-width, and the level (0 inside the band, 1 outside,
+    2 outside for longer than dT)."""
+
+    center: float | None
+    delta: float
+    level: int
+
+
+class StatisticView(_View, total=False):
+    """CUSUM / PCUSUM / GLR: the statistic and its threshold (an alarm when ``stat > h``)."""
+
+    stat: float | None
+    h: float
+
+
+DetectorView = Union[BandView, StatisticView]
