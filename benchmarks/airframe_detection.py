@@ -22,9 +22,9 @@ def job(args):
     scenario, seed, names = args
     warnings.simplefilter("ignore", RuntimeWarning)
     from hoid_fsim.detect.registry import detect_on_traces
-    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.ident.replay import identify_arrays
     from hoid_fsim.pilot.population import population
+    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.task.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -51,8 +51,10 @@ def main() -> int:
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(job, work))
     print(f"{len(work) * 8} flights in {time.perf_counter() - t0:.0f} s; seeds {a.seeds}, subjects 1-8")
-    print(f"{'scenario':20s} {'detector':10s} {'in (event, +15 s)':>18s} {'before event':>13s} "
-          f"{'any detection':>14s} {'median t_d - event':>19s}")
+    print(
+        f"{'scenario':20s} {'detector':10s} {'in (event, +15 s)':>18s} {'before event':>13s} "
+        f"{'any detection':>14s} {'median t_d - event':>19s}"
+    )
     for sc in SCENARIOS:
         rows = [r for r in res if r[0] == sc]
         for n in names:
@@ -60,8 +62,10 @@ def main() -> int:
             M = rows[0][2]
             hit = (td > M) & (td < M + 15.0)
             lag = np.median(td[hit] - M) if hit.any() else float("nan")
-            print(f"{sc:20s} {n:10s} {int(hit.sum()):>10d} / {td.size:<5d} {int(np.sum(td <= M)):>13d} "
-                  f"{int(np.isfinite(td).sum()):>14d} {lag:>19.2f}")
+            print(
+                f"{sc:20s} {n:10s} {int(hit.sum()):>10d} / {td.size:<5d} {int(np.sum(td <= M)):>13d} "
+                f"{int(np.isfinite(td).sum()):>14d} {lag:>19.2f}"
+            )
     print(f"max |e| {max(r[4] for r in res):.2f} deg")
     return 0
 

@@ -38,8 +38,16 @@ def run(n, hz, signed, tmp):
         extra = ["--signing-key", os.path.join(tmp, "key")]
         key = passphrase_key("bench-passphrase")
     rx = receiver(port, key)
-    br = node("bridge", "--connect", hub.endpoint, "--station", "s1", "--mavlink",
-              f"udpout:127.0.0.1:{port}", *extra)
+    br = node(
+        "bridge",
+        "--connect",
+        hub.endpoint,
+        "--station",
+        "s1",
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        *extra,
+    )
     s = open_session("client", connect=[hub.endpoint])
     try:
         assert _wait_token(s, "bridge")
@@ -48,8 +56,17 @@ def run(n, hz, signed, tmp):
         lat = []
         for i in range(n):
             text = f"CUSUM adaptation t_d={i:.2f}s alarm={i + 2:.2f}s"
-            msg = make("hoid.alert", i, "bench", kind="adaptation", severity="warning", text=text,
-                       detector="CUSUM", t_d=float(i), t_alarm=float(i + 2))
+            msg = make(
+                "hoid.alert",
+                i,
+                "bench",
+                kind="adaptation",
+                severity="warning",
+                text=text,
+                detector="CUSUM",
+                t_d=float(i),
+                t_alarm=float(i + 2),
+            )
             stamps["s1: " + text] = msg["stamp"]
             pub.put(encode(msg))
             end = time.monotonic() + 1.0 / hz
@@ -82,9 +99,11 @@ def main():
         for signed in (False, True):
             lat, lost = run(a.alerts, a.hz, signed, tmp)
             res[signed] = lat
-            print(f"{'signed  ' if signed else 'unsigned'}: {lat.size} alerts, {lost} lost; "
-                  f"bus alert -> MAVLink datagram p50 {np.percentile(lat, 50):.2f} ms, "
-                  f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms")
+            print(
+                f"{'signed  ' if signed else 'unsigned'}: {lat.size} alerts, {lost} lost; "
+                f"bus alert -> MAVLink datagram p50 {np.percentile(lat, 50):.2f} ms, "
+                f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms"
+            )
     print(f"signed / unsigned p50 ratio {np.percentile(res[True], 50) / np.percentile(res[False], 50):.2f}")
 
 

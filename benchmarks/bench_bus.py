@@ -35,8 +35,8 @@ sys.path.insert(0, os.path.join(HERE, "..", "tests"))
 
 
 def signals(n=8000):
-    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.pilot.population import population
+    from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.task.scenario import load_scenario
 
     lr = simulate([RunSpec(load_scenario("tv12f-t5"), population(0)[0], seed=1)], engine="native")
@@ -44,8 +44,10 @@ def signals(n=8000):
 
 
 def payload(seq, e, u, run="bench", stamp=0.0):
-    return (f'{{"schema":"hoid.loop","version":1,"seq":{seq},"stamp":{stamp!r},"run":"{run}",'
-            f'"t":{seq * 0.01!r},"e":{e!r},"u":{u!r}}}').encode()
+    return (
+        f'{{"schema":"hoid.loop","version":1,"seq":{seq},"stamp":{stamp!r},"run":"{run}",'
+        f'"t":{seq * 0.01!r},"e":{e!r},"u":{u!r}}}'
+    ).encode()
 
 
 def generator(endpoint, n_stations, seconds):
@@ -56,8 +58,10 @@ def generator(endpoint, n_stations, seconds):
 
     e, u = signals()
     s = open_session("client", connect=[endpoint])
-    pubs = [s.declare_publisher(f"hoid/b{k}/loop", congestion_control=zenoh.CongestionControl.BLOCK)
-            for k in range(n_stations)]
+    pubs = [
+        s.declare_publisher(f"hoid/b{k}/loop", congestion_control=zenoh.CongestionControl.BLOCK)
+        for k in range(n_stations)
+    ]
     time.sleep(1.0)
     n = int(seconds * 100)
     t0 = time.time() + 0.2
@@ -72,8 +76,7 @@ def generator(endpoint, n_stations, seconds):
             late += 1
         j = i % e.size
         for k, p in enumerate(pubs):
-            p.put(payload(i, float(e[(j + 37 * k) % e.size]), float(u[(j + 37 * k) % e.size]),
-                          stamp=due))
+            p.put(payload(i, float(e[(j + 37 * k) % e.size]), float(u[(j + 37 * k) % e.size]), stamp=due))
     print(json.dumps({"sent": n, "late_ticks": late}), flush=True)
     time.sleep(0.5)
     s.close()
@@ -120,8 +123,9 @@ def main():
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estimate-every", type=int, default=1)
     ap.add_argument("--detect", default="CUSUM,MA-Kedot", help="the monitor's detectors (default: its own)")
-    ap.add_argument("--pin", action="store_true",
-                    help="monitor alone on CPU 1; hub, generator and this process on CPU 0")
+    ap.add_argument(
+        "--pin", action="store_true", help="monitor alone on CPU 1; hub, generator and this process on CPU 0"
+    )
     ap.add_argument("--role", default="main")
     ap.add_argument("--endpoint")
     ap.add_argument("--n", type=int)
@@ -133,17 +137,29 @@ def main():
         os.sched_setaffinity(0, {0})  # children inherit: the hub and the generator
     names = parse_names(a.detect)
     per, per_monitor = in_process_cost(estimate_every=a.estimate_every, names=names)
-    print(f"in-process: StationMonitor.on_loop {per * 1e6:.1f} us/sample (decode, sequencing, "
-          f"estimator, {' + '.join(names)}, estimate message), Monitor.update alone "
-          f"{per_monitor * 1e6:.1f} us -> {1 / (per * 100):.0f} stations at 100 Hz per core")
+    print(
+        f"in-process: StationMonitor.on_loop {per * 1e6:.1f} us/sample (decode, sequencing, "
+        f"estimator, {' + '.join(names)}, estimate message), Monitor.update alone "
+        f"{per_monitor * 1e6:.1f} us -> {1 / (per * 100):.0f} stations at 100 Hz per core"
+    )
     rows = []
     for n_st in [int(x) for x in a.stations.split(",")]:
         hub = Hub()
-        args = ["monitor", "--connect", hub.endpoint, "--estimate-every", str(a.estimate_every),
-                "--detect", ",".join(names)]
+        args = [
+            "monitor",
+            "--connect",
+            hub.endpoint,
+            "--estimate-every",
+            str(a.estimate_every),
+            "--detect",
+            ",".join(names),
+        ]
         if a.pin:  # every thread of the monitor on CPU 1 from its start
-            mon = subprocess.Popen(["taskset", "-c", "1", sys.executable, "-P", "-m", "hoid_fsim.cli", *args],
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            mon = subprocess.Popen(
+                ["taskset", "-c", "1", sys.executable, "-P", "-m", "hoid_fsim.cli", *args],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
         else:
             mon = node(*args)
         s = open_session("client", connect=[hub.endpoint])
@@ -158,11 +174,25 @@ def main():
         # the monitor is ready when its token is alive
         end = time.monotonic() + 30
         while time.monotonic() < end and not list(
-                r for r in s.liveliness().get("hoid/*/node/monitor", timeout=0.5) if r.ok):
+            r for r in s.liveliness().get("hoid/*/node/monitor", timeout=0.5) if r.ok
+        ):
             time.sleep(0.1)
-        gen = subprocess.Popen([sys.executable, __file__, "--role", "generator", "--endpoint",
-                                hub.endpoint, "--n", str(n_st), "--seconds", str(a.seconds)],
-                               stdout=subprocess.PIPE, text=True)
+        gen = subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--role",
+                "generator",
+                "--endpoint",
+                hub.endpoint,
+                "--n",
+                str(n_st),
+                "--seconds",
+                str(a.seconds),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         t0 = json.loads(gen.stdout.readline())["t0"]
         c0 = cpu_seconds(mon.pid)
         w0 = time.monotonic()
@@ -190,16 +220,26 @@ def main():
         s.close()
         stop(mon)
         hub.stop()
-        ok = caught and backlog_s < 0.1 and np.percentile(d, 99) < 100.0 \
-            and accepted == n * len(sts) and sent["late_ticks"] < 0.05 * n
+        ok = (
+            caught
+            and backlog_s < 0.1
+            and np.percentile(d, 99) < 100.0
+            and accepted == n * len(sts)
+            and sent["late_ticks"] < 0.05 * n
+        )
         rows.append((n_st, d, backlog_s, cores, ok, sent["late_ticks"], n))
-        print(f"{n_st:4d} stations x 100 Hz: latency p50 {np.percentile(d, 50):7.2f} ms  p99 "
-              f"{np.percentile(d, 99):8.2f} ms  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
-              f"  | monitor {cores:4.2f} cores | generator late ticks {sent['late_ticks']}/{n}"
-              f"  -> {'keeps up' if ok else 'FALLS BEHIND'}", flush=True)
+        print(
+            f"{n_st:4d} stations x 100 Hz: latency p50 {np.percentile(d, 50):7.2f} ms  p99 "
+            f"{np.percentile(d, 99):8.2f} ms  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
+            f"  | monitor {cores:4.2f} cores | generator late ticks {sent['late_ticks']}/{n}"
+            f"  -> {'keeps up' if ok else 'FALLS BEHIND'}",
+            flush=True,
+        )
     best = max((r[0] for r in rows if r[4]), default=0)
-    print(f"most stations sustained: {best} (estimates every {a.estimate_every} sample(s)); "
-          f"in-process cost alone would allow {1 / (per * 100):.0f} per core")
+    print(
+        f"most stations sustained: {best} (estimates every {a.estimate_every} sample(s)); "
+        f"in-process cost alone would allow {1 / (per * 100):.0f} per core"
+    )
 
 
 if __name__ == "__main__":

@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from hoid_fsim.sim.loop import RunSpec, loop, pilot_truth, task_signals
 from hoid_fsim.pilot.model import SimulatedPilot
 from hoid_fsim.pilot.population import population
 from hoid_fsim.plant import make_engine
+from hoid_fsim.sim.loop import RunSpec, loop, pilot_truth, task_signals
 from hoid_fsim.task.scenario import load_scenario
 
 
@@ -46,11 +46,15 @@ def main():
             step = min(step, time.perf_counter() - t0)
             eng.close()
         res[name] = (best, step)
-        print(f"{name:7s} closed loop: {sc.duration / best:8.1f} simulated s per wall s "
-              f"({best * 1e6 / t.size:6.1f} us per sample);  engine step alone "
-              f"{step * 1e6 / t.size:6.1f} us")
-    print(f"JSBSim / native cost ratio: closed loop {res['jsbsim'][0] / res['native'][0]:.2f}x, "
-          f"engine step {res['jsbsim'][1] / res['native'][1]:.2f}x")
+        print(
+            f"{name:7s} closed loop: {sc.duration / best:8.1f} simulated s per wall s "
+            f"({best * 1e6 / t.size:6.1f} us per sample);  engine step alone "
+            f"{step * 1e6 / t.size:6.1f} us"
+        )
+    print(
+        f"JSBSim / native cost ratio: closed loop {res['jsbsim'][0] / res['native'][0]:.2f}x, "
+        f"engine step {res['jsbsim'][1] / res['native'][1]:.2f}x"
+    )
     af = load_scenario("c172-elevator-loss")
     aspec = RunSpec(af, population(0)[0], seed=0, remnant=0.0)
     fa, Ka, wa = task_signals([aspec], af.t)
@@ -62,9 +66,11 @@ def main():
         loop(eng, SimulatedPilot(ta), fa, Ka, wa)
         best = min(best, time.perf_counter() - t0)
         eng.close()
-    print(f"airframe (c172r, trimmed, with events) closed loop: {af.duration / best:8.1f} simulated "
-          f"s per wall s ({best * 1e6 / af.t.size:6.1f} us per sample), "
-          f"{best / res['jsbsim'][0]:.2f}x the JSBSim CE run")
+    print(
+        f"airframe (c172r, trimmed, with events) closed loop: {af.duration / best:8.1f} simulated "
+        f"s per wall s ({best * 1e6 / af.t.size:6.1f} us per sample), "
+        f"{best / res['jsbsim'][0]:.2f}x the JSBSim CE run"
+    )
 
 
 if __name__ == "__main__":

@@ -32,14 +32,15 @@ def best(f, repeat=3):
 
 
 def main():
+    import numba
     import padasip
 
     from hoid_fsim.ident.estimator import BatchEstimator, OnlineEstimator
 
-    import numba
-
-    print(f"numba threads for BatchEstimator.run: {numba.get_num_threads()} "
-          "(set NUMBA_NUM_THREADS=1 for a single-core figure)")
+    print(
+        f"numba threads for BatchEstimator.run: {numba.get_num_threads()} "
+        "(set NUMBA_NUM_THREADS=1 for a single-core figure)"
+    )
     T = 20000
     e, u = data(1, T)
     el, ul = e[0].tolist(), u[0].tolist()
@@ -59,8 +60,10 @@ def main():
 
     t_ours = best(ours) / T
     t_peer = best(peer, 1) / (T - 29)
-    print(f"per sample, one stream:  ours {t_ours * 1e6:7.2f} us   padasip {t_peer * 1e6:7.2f} us"
-          f"   ratio (peer / ours) {t_peer / t_ours:6.1f}x")
+    print(
+        f"per sample, one stream:  ours {t_ours * 1e6:7.2f} us   padasip {t_peer * 1e6:7.2f} us"
+        f"   ratio (peer / ours) {t_peer / t_ours:6.1f}x"
+    )
     peer_rate = 1.0 / t_peer
     print(f"{'streams':>8s} {'stream-samples/s':>18s} {'vs padasip':>11s}   (BatchEstimator.run)")
     for n in (1, 100, 1000):
@@ -69,7 +72,9 @@ def main():
         dt = best(lambda: BatchEstimator(n, nk=28).run(e, u))
         rate = n * Tn / dt
         print(f"{n:8d} {rate:18.3e} {rate / peer_rate:10.0f}x")
-    print(f"{'streams':>8s} {'stream-samples/s':>18s} {'vs padasip':>11s}   (BatchEstimator.update, one call per sample)")
+    print(
+        f"{'streams':>8s} {'stream-samples/s':>18s} {'vs padasip':>11s}   (BatchEstimator.update, one call per sample)"  # noqa: E501 (one table row / message)
+    )
     for n in (1, 100, 1000):
         Tn = max(500, 200_000 // n)
         e, u = data(n, Tn, seed=n)

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from busutil import short_scenario  # noqa: E402
+from busutil import short_scenario
 
-from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port  # noqa: E402
+from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port
 
 SCEN = """name = "BENCH-RT"
 condition = "TV12F"
@@ -46,8 +46,13 @@ EDGES = [-np.inf, -2, -1, -0.5, -0.2, -0.1, 0.1, 0.2, 0.5, 1, 2, np.inf]
 def spawn(*args, cpu=None):
     e = dict(os.environ, PYTHONUNBUFFERED="1", SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy")
     pre = ["taskset", "-c", str(cpu)] if cpu is not None else []
-    return subprocess.Popen([*pre, *NODE_CMD, *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, env=e, text=True)
+    return subprocess.Popen(
+        [*pre, *NODE_CMD, *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        env=e,
+        text=True,
+    )
 
 
 def one(tmp: Path, seconds: float, engine: str, display: bool, prio: int, pin: bool = False) -> np.ndarray:
@@ -65,8 +70,21 @@ def one(tmp: Path, seconds: float, engine: str, display: bool, prio: int, pin: b
         procs.append(spawn("display", "--connect", ep, cpu=other))
         wait = ["monitor", "recorder", "display"]
     per = tmp / "periods.txt"
-    args = ["sim", sc, "--connect", ep, "--realtime", "--engine", engine, "--periods", per,
-            "--wait-for", ",".join(wait), "--wait-timeout", "60"]
+    args = [
+        "sim",
+        sc,
+        "--connect",
+        ep,
+        "--realtime",
+        "--engine",
+        engine,
+        "--periods",
+        per,
+        "--wait-for",
+        ",".join(wait),
+        "--wait-timeout",
+        "60",
+    ]
     if prio:
         args += ["--rt-priority", prio]
     sim = spawn(*args, cpu=mine)
@@ -99,21 +117,29 @@ def main() -> int:
     bare = np.array(bare)
     dev = bare - 10.0
     rows.append(("bare timer loop (no bus)", bare, np.histogram(dev, bins=EDGES)[0]))
-    print(f"{'bare timer loop (no bus)':38s} n={bare.size}  p50 {np.percentile(bare, 50):.3f}  "
-          f"p99 {np.percentile(bare, 99):.3f}  max {bare.max():.3f} ms   |dev| p99 "
-          f"{np.percentile(np.abs(dev), 99):.3f} ms", flush=True)
+    print(
+        f"{'bare timer loop (no bus)':38s} n={bare.size}  p50 {np.percentile(bare, 50):.3f}  "
+        f"p99 {np.percentile(bare, 99):.3f}  max {bare.max():.3f} ms   |dev| p99 "
+        f"{np.percentile(np.abs(dev), 99):.3f} ms",
+        flush=True,
+    )
     with tempfile.TemporaryDirectory() as td:
         for label, disp, prio, pin in (
-                ("loop alone", False, 0, False), ("with display + nodes", True, 0, False),
-                ("with display + nodes, SCHED_FIFO 50", True, 50, False),
-                ("display + nodes on CPU 0, sim on CPU 1", True, 0, True),
-                ("... and SCHED_FIFO 50", True, 50, True)):
+            ("loop alone", False, 0, False),
+            ("with display + nodes", True, 0, False),
+            ("with display + nodes, SCHED_FIFO 50", True, 50, False),
+            ("display + nodes on CPU 0, sim on CPU 1", True, 0, True),
+            ("... and SCHED_FIFO 50", True, 50, True),
+        ):
             p = one(Path(td), a.seconds, a.engine, disp, prio, pin)
             dev = p - 10.0
             h, _ = np.histogram(dev, bins=EDGES)
             rows.append((label, p, h))
-            print(f"{label:38s} n={p.size}  p50 {np.percentile(p, 50):.3f}  p99 {np.percentile(p, 99):.3f}  "
-                  f"max {p.max():.3f} ms   |dev| p99 {np.percentile(np.abs(dev), 99):.3f} ms", flush=True)
+            print(
+                f"{label:38s} n={p.size}  p50 {np.percentile(p, 50):.3f}  p99 {np.percentile(p, 99):.3f}  "
+                f"max {p.max():.3f} ms   |dev| p99 {np.percentile(np.abs(dev), 99):.3f} ms",
+                flush=True,
+            )
     print("\nhistogram of the tick period's deviation from 10 ms [ms]:")
     names = [f"{lo:g}..{hi:g}" for lo, hi in zip(EDGES[:-1], EDGES[1:])]
     print(f"{'':38s}" + "".join(f"{n:>10s}" for n in names))

@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser import chrome  # noqa: E402
-from busutil import Hub, node, stop  # noqa: E402
+from browser import chrome
+from busutil import Hub, node, stop
 
-from hoid_fsim.nodes.stack import free_port, wait_port  # noqa: E402
+from hoid_fsim.nodes.stack import free_port, wait_port
 
 
 def main() -> int:
@@ -40,20 +40,37 @@ def main() -> int:
     try:
         ids = [f"s{k + 1}" for k in range(a.stations)]
         for k, s in enumerate(ids):
-            procs.append(node("pilot", "tv12f-t5", "--connect", hub.endpoint, "--station", s,
-                              "--subject", str(k + 1)))
+            procs.append(
+                node("pilot", "tv12f-t5", "--connect", hub.endpoint, "--station", s, "--subject", str(k + 1))
+            )
         procs.append(node("station", "--connect", hub.endpoint, "--listen", f"127.0.0.1:{port}"))
         assert wait_port("127.0.0.1", port, 20)
         time.sleep(2.0)  # the monitor's warm-up
         for s in ids:
-            procs.append(node("sim", "tv12f-t5", "--connect", hub.endpoint, "--station", s,
-                              "--engine", "native", "--realtime", "--wait-for", "pilot,monitor",
-                              "--wait-timeout", "60"))
+            procs.append(
+                node(
+                    "sim",
+                    "tv12f-t5",
+                    "--connect",
+                    hub.endpoint,
+                    "--station",
+                    s,
+                    "--engine",
+                    "native",
+                    "--realtime",
+                    "--wait-for",
+                    "pilot,monitor",
+                    "--wait-timeout",
+                    "60",
+                )
+            )
         d = chrome(a.width, 1100 if a.stations == 1 else 1500)
         d.get(f"http://127.0.0.1:{port}/")
         end = time.monotonic() + 30
-        while time.monotonic() < end and d.execute_script(
-                "return document.querySelectorAll('.station').length") < a.stations:
+        while (
+            time.monotonic() < end
+            and d.execute_script("return document.querySelectorAll('.station').length") < a.stations
+        ):
             time.sleep(0.2)
         time.sleep(2.0)
         d.execute_script("hoidStats.lat = []; hoidStats.frames = 0;")
@@ -65,10 +82,12 @@ def main() -> int:
         st = json.loads(d.execute_script("return JSON.stringify(hoidStats)"))
         lat = np.array(st["lat"]) * 1e3
         shown = d.execute_script("return document.querySelectorAll('.station').length")
-        print(f"{a.stations} stations at 100 Hz, {shown} shown, {a.seconds:.0f} s: "
-              f"sample -> page delay p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms "
-              f"(n={lat.size}); page {st['frames'] / a.seconds:.1f} frames/s "
-              f"(per-second readings min {min(fps):.1f}, median {np.median(fps):.1f})")
+        print(
+            f"{a.stations} stations at 100 Hz, {shown} shown, {a.seconds:.0f} s: "
+            f"sample -> page delay p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms "
+            f"(n={lat.size}); page {st['frames'] / a.seconds:.1f} frames/s "
+            f"(per-second readings min {min(fps):.1f}, median {np.median(fps):.1f})"
+        )
         if a.screenshot:
             d.save_screenshot(a.screenshot)
             print(f"screenshot: {a.screenshot}")

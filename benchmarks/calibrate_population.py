@@ -23,8 +23,12 @@ import numpy as np
 from hoid_fsim.pilot import population as pop
 
 #: Table 5 of the paper (accuracy %, time-varying runs) and the MA-Kedot TP lag medians [s]
-TABLE5 = {("TICA", "Ke"): (22, 15), ("TICA", "Kedot"): (57, 58),
-          ("MA", "Ke"): (12, 13), ("MA", "Kedot"): (43, 42)}
+TABLE5 = {
+    ("TICA", "Ke"): (22, 15),
+    ("TICA", "Kedot"): (57, 58),
+    ("MA", "Ke"): (12, 13),
+    ("MA", "Kedot"): (43, 42),
+}
 LAGS = {"TICA-Kedot": (6.4, 9.9), "MA-Kedot": (4.6, 6.9)}
 
 
@@ -41,8 +45,7 @@ def one_seed(args):
     out = {}
     for k, v in res.items():
         s = v["score"]
-        out[k] = {c: (s[c]["acc"], s[c]["lag_median"], s[c]["FP"], s[c]["FN"])
-                  for c in ("TV12F", "TV12S")}
+        out[k] = {c: (s[c]["acc"], s[c]["lag_median"], s[c]["FP"], s[c]["FN"]) for c in ("TV12F", "TV12S")}
     out["max_abs_e"] = float(d.extra["max_abs_e"].max())
     out["rms_e"] = float(np.median(d.rms_e))
     return out
@@ -70,20 +73,28 @@ def main() -> int:
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(one_seed, [(s, a.variant, over) for s in seeds]))
     print(f"variant {a.variant} {over or ''} seeds {seeds} ({time.perf_counter() - t0:.0f} s)")
-    print(f"{'detector':12s} {'TV12F ours':>11s} {'paper':>6s} {'TV12S ours':>11s} {'paper':>6s}"
-          f" {'TP lag F / S ours':>18s} {'paper':>11s}")
+    print(
+        f"{'detector':12s} {'TV12F ours':>11s} {'paper':>6s} {'TV12S ours':>11s} {'paper':>6s}"
+        f" {'TP lag F / S ours':>18s} {'paper':>11s}"
+    )
     for (m, p), (pf, ps) in TABLE5.items():
         k = f"{m}-{p}"
         acc = [np.mean([r[k][c][0] for r in rows]) for c in ("TV12F", "TV12S")]
-        lag = [np.nanmedian([np.nan if r[k][c][1] is None else r[k][c][1] for r in rows])
-               for c in ("TV12F", "TV12S")]
+        lag = [
+            np.nanmedian([np.nan if r[k][c][1] is None else r[k][c][1] for r in rows])
+            for c in ("TV12F", "TV12S")
+        ]
         fp = [np.mean([r[k][c][2] for r in rows]) for c in ("TV12F", "TV12S")]
         fn = [np.mean([r[k][c][3] for r in rows]) for c in ("TV12F", "TV12S")]
         pl = LAGS.get(k)
-        print(f"{k:12s} {acc[0]:10.1f}% {pf:5d}% {acc[1]:10.1f}% {ps:5d}% {lag[0]:8.1f} / {lag[1]:4.1f} s"
-              f" {(f'{pl[0]} / {pl[1]} s') if pl else '':>11s}   FP {fp[0]:.1f}/{fp[1]:.1f} FN {fn[0]:.1f}/{fn[1]:.1f}")
-    print(f"max |e| over all runs {max(r['max_abs_e'] for r in rows):.2f} deg, "
-          f"median RMS(e) {np.median([r['rms_e'] for r in rows]):.2f} deg")
+        print(
+            f"{k:12s} {acc[0]:10.1f}% {pf:5d}% {acc[1]:10.1f}% {ps:5d}% {lag[0]:8.1f} / {lag[1]:4.1f} s"
+            f" {(f'{pl[0]} / {pl[1]} s') if pl else '':>11s}   FP {fp[0]:.1f}/{fp[1]:.1f} FN {fn[0]:.1f}/{fn[1]:.1f}"  # noqa: E501 (one table row / message)
+        )
+    print(
+        f"max |e| over all runs {max(r['max_abs_e'] for r in rows):.2f} deg, "
+        f"median RMS(e) {np.median([r['rms_e'] for r in rows]):.2f} deg"
+    )
     return 0
 
 

@@ -13,12 +13,13 @@
 from __future__ import annotations
 
 import argparse
+
 import numpy as np
 
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.d2c import Status
 from hoid_fsim.ident.estimator import BatchEstimator, DelayBank
 from hoid_fsim.pilot.population import nominal_subject, population
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
 
 TRUTH = {"Ke": "Ke_true", "Kedot": "Kedot_true", "wnm": "wnm_true", "zeta_nm": "zeta_true"}
@@ -31,22 +32,29 @@ def delay_bank(seed):
     for cond in ("ti1", "ti2"):
         sc = load_scenario(cond)
         for rem in (0.0, 0.15):
-            specs = [RunSpec(sc, nominal_subject(0, tau=float(t)), seed=seed, remnant=rem, drift=rem > 0)
-                     for t in taus]
+            specs = [
+                RunSpec(sc, nominal_subject(0, tau=float(t)), seed=seed, remnant=rem, drift=rem > 0)
+                for t in taus
+            ]
             r = simulate(specs)
             w = r.window(0)
             tr = DelayBank(len(specs)).run(r["e"][:, w], r["u"][:, w])
             got = np.median(tr["tau"][:, -2000:], axis=1)
             exact = np.mean(np.isclose(got, taus))
             near = np.mean(np.abs(got - taus) <= 0.0101)
-            print(f"{cond:5s} {rem:8.2f} " + " ".join(f"{g:5.2f}" for g in got)
-                  + f"   {100 * exact:4.0f} %  {100 * near:4.0f} %")
+            print(
+                f"{cond:5s} {rem:8.2f} "
+                + " ".join(f"{g:5.2f}" for g in got)
+                + f"   {100 * exact:4.0f} %  {100 * near:4.0f} %"
+            )
 
 
 def bias(seed):
     subs = population(seed)
-    print("\nBias of ARX(2,2) nk=28 vs truth: median [IQR] of est/truth - 1 over 24 runs per cell"
-          " (last 40 s of the window)")
+    print(
+        "\nBias of ARX(2,2) nk=28 vs truth: median [IQR] of est/truth - 1 over 24 runs per cell"
+        " (last 40 s of the window)"
+    )
     print(f"{'cond':5s} {'remnant':>8s}" + "".join(f"{k:>22s}" for k in TRUTH) + f"{'no d2c':>9s}")
     for cond in ("ti1", "ti2"):
         sc = load_scenario(cond)
@@ -65,10 +73,15 @@ def bias(seed):
                 cells.append(f"{100 * q2:+7.0f}% [{100 * q1:+4.0f},{100 * q3:+4.0f}]")
             no_d2c = 1 - ok.mean()
             clip = int(r.extra["remnant_clipped"].sum())
-            note = f"   ({clip} runs capped at 90 % of the attainable fraction, achieved median " \
-                   f"{np.median(r.remnant_achieved):.2f})" if clip else ""
-            print(f"{cond:5s} {rem:8.2f}" + "".join(f"{c:>22s}" for c in cells) + f"{100 * no_d2c:8.0f}%"
-                  + note)
+            note = (
+                f"   ({clip} runs capped at 90 % of the attainable fraction, achieved median "
+                f"{np.median(r.remnant_achieved):.2f})"
+                if clip
+                else ""
+            )
+            print(
+                f"{cond:5s} {rem:8.2f}" + "".join(f"{c:>22s}" for c in cells) + f"{100 * no_d2c:8.0f}%" + note
+            )
 
 
 if __name__ == "__main__":

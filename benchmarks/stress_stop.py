@@ -39,8 +39,15 @@ def udp_port() -> int:
 
 def node_args(kind: str, endpoint: str) -> list[str]:
     if kind == "bridge":  # its datagrams go to a loopback port nobody reads
-        return ["bridge", "--connect", endpoint, "--station", "s1",
-                "--mavlink", f"udpout:127.0.0.1:{udp_port()}"]
+        return [
+            "bridge",
+            "--connect",
+            endpoint,
+            "--station",
+            "s1",
+            "--mavlink",
+            f"udpout:127.0.0.1:{udp_port()}",
+        ]
     if kind == "monitor":
         return ["monitor", "--connect", endpoint]
     raise SystemExit(f"--nodes: unknown node {kind!r} (bridge, monitor)")
@@ -133,9 +140,11 @@ def main() -> int:
             codes[str(r["rc"])] = codes.get(str(r["rc"]), 0) + 1
         hangs = codes.get("hang", 0)
         back = sum(r["back"] for r in rs)
-        print(f"{k:8s}: {len(rs)} runs, {hangs} hangs, exit codes {codes}, token back after the "
-              f"restart in {back}/{len(rs)}" + (f", stop p50 {np.median(t):.2f} s, max {t.max():.2f} s"
-                                                if t.size else ""))
+        print(
+            f"{k:8s}: {len(rs)} runs, {hangs} hangs, exit codes {codes}, token back after the "
+            f"restart in {back}/{len(rs)}"
+            + (f", stop p50 {np.median(t):.2f} s, max {t.max():.2f} s" if t.size else "")
+        )
     return 1 if any(r["rc"] == "hang" for rs in rows.values() for r in rs) else 0
 
 

@@ -91,7 +91,7 @@ def main() -> int:
             for p, v in zip(PARAMS, d2c(*th, 0.01)[:4]):
                 biv[p].append(float(v) / truth[p][i] - 1)
         print(f"{c} bias  RLS {bias(d.est, m)}")
-        print(f"{c} bias  batch IV {({p: pct(np.nanmedian(v)) for p, v in biv.items()})}")
+        print(f"{c} bias  batch IV { ({p: pct(np.nanmedian(v)) for p, v in biv.items()}) }")
         print(f"{c} bias  RIV (lambda {a.lam}) {bias(riv, m)}")
     m = cond == "TI1"
 
@@ -109,10 +109,14 @@ def main() -> int:
             dd.est = {**d.est, **est}
         c = tune_cusum(dd, train)
         s = score(dd, c["t_d"], c["t_alarm"], val)
-        row = {p: f"TP {s[p]['TP']} FP {s[p]['FP']} FN {s[p]['FN']} TN {s[p]['TN']} acc {s[p]['acc']:.0f}%"
-               for p in ("TV", "TI", "all")}
-        print(f"CUSUM on {name} traces (h {c['config'].h:.1f}), validation subjects: {row}; "
-              f"median TP lag {s['TV']['lag_median']}")
+        row = {
+            p: f"TP {s[p]['TP']} FP {s[p]['FP']} FN {s[p]['FN']} TN {s[p]['TN']} acc {s[p]['acc']:.0f}%"
+            for p in ("TV", "TI", "all")
+        }
+        print(
+            f"CUSUM on {name} traces (h {c['config'].h:.1f}), validation subjects: {row}; "
+            f"median TP lag {s['TV']['lag_median']}"
+        )
     return 0
 
 

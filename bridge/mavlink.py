@@ -33,10 +33,26 @@ import hashlib
 import math
 from pathlib import Path
 
-SEVERITY = {"emergency": 0, "alert": 1, "critical": 2, "error": 3, "warning": 4, "notice": 5,
-            "info": 6, "debug": 7}
-VALUE_NAMES = {"Ke": "HO_Ke", "Kedot": "HO_Kedot", "wnm": "HO_wnm", "zeta_nm": "HO_zeta",
-               "tau": "HO_tau", "ok": "HO_ok", "alarms": "HO_alarm", "cusum": "HO_cusum"}
+SEVERITY = {
+    "emergency": 0,
+    "alert": 1,
+    "critical": 2,
+    "error": 3,
+    "warning": 4,
+    "notice": 5,
+    "info": 6,
+    "debug": 7,
+}
+VALUE_NAMES = {
+    "Ke": "HO_Ke",
+    "Kedot": "HO_Kedot",
+    "wnm": "HO_wnm",
+    "zeta_nm": "HO_zeta",
+    "tau": "HO_tau",
+    "ok": "HO_ok",
+    "alarms": "HO_alarm",
+    "cusum": "HO_cusum",
+}
 assert all(len(n) <= 10 for n in VALUE_NAMES.values())
 CHUNK = 50
 
@@ -66,8 +82,10 @@ def read_key_file(path: str | Path) -> bytes:
     if not phrase.isascii() or any(c.isspace() for c in phrase):
         # MAVProxy's 'signing key' takes one word and encodes it as ASCII: anything else could
         # never be typed at the other end
-        raise KeyFileError(f"signing key file {p}: the passphrase must be one ASCII word "
-                           "(no spaces), as MAVProxy's 'signing key PASSPHRASE' takes it")
+        raise KeyFileError(
+            f"signing key file {p}: the passphrase must be one ASCII word "
+            "(no spaces), as MAVProxy's 'signing key PASSPHRASE' takes it"
+        )
     return passphrase_key(phrase)
 
 
@@ -78,15 +96,14 @@ def chunks(text: str, msg_id: int) -> list[tuple[bytes, int, int]]:
     b = text.encode("utf-8", "replace")
     if len(b) <= CHUNK:
         return [(b, 0, 0)]
-    out = [(b[i:i + CHUNK], msg_id, k) for k, i in enumerate(range(0, len(b), CHUNK))]
+    out = [(b[i : i + CHUNK], msg_id, k) for k, i in enumerate(range(0, len(b), CHUNK))]
     if len(out[-1][0]) == CHUNK:
         out.append((b"", msg_id, len(out)))
     return out
 
 
 def _num(v) -> float:
-    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None \
-        else math.nan
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None else math.nan
 
 
 class BridgeCore:
@@ -104,8 +121,10 @@ class BridgeCore:
         sev = SEVERITY.get(str(msg.get("severity", "info")).lower(), SEVERITY["info"])
         text = f"{self.station}: {msg.get('text', msg.get('kind', 'alert'))}"
         self._id = self._id % 65535 + 1
-        return [("STATUSTEXT", {"severity": sev, "text": t, "id": i, "chunk_seq": k})
-                for t, i, k in chunks(text, self._id)]
+        return [
+            ("STATUSTEXT", {"severity": sev, "text": t, "id": i, "chunk_seq": k})
+            for t, i, k in chunks(text, self._id)
+        ]
 
     def on_estimate(self, msg: dict) -> None:
         self.latest = msg
@@ -116,8 +135,11 @@ class BridgeCore:
         cusum = dets.get("CUSUM") or {}
         stat, h = _num(cusum.get("stat")), _num(cusum.get("h"))
         return {
-            "Ke": _num(m.get("Ke")), "Kedot": _num(m.get("Kedot")), "wnm": _num(m.get("wnm")),
-            "zeta_nm": _num(m.get("zeta_nm")), "tau": _num(m.get("tau")),
+            "Ke": _num(m.get("Ke")),
+            "Kedot": _num(m.get("Kedot")),
+            "wnm": _num(m.get("wnm")),
+            "zeta_nm": _num(m.get("zeta_nm")),
+            "tau": _num(m.get("tau")),
             "ok": 1.0 if m.get("status") == "OK" else 0.0,
             "alarms": float(sum(1 for d in dets.values() if isinstance(d, dict) and d.get("alarm"))),
             "cusum": stat / h if h and math.isfinite(h) and h > 0 else math.nan,
@@ -130,10 +152,16 @@ class BridgeCore:
             return []
         self.next_values = now + self.period
         v = self.values()
-        out = [("NAMED_VALUE_FLOAT", {"time_boot_ms": boot_ms, "name": VALUE_NAMES[k].encode(),
-                                      "value": v[k]}) for k in VALUE_NAMES]
+        out = [
+            ("NAMED_VALUE_FLOAT", {"time_boot_ms": boot_ms, "name": VALUE_NAMES[k].encode(), "value": v[k]})
+            for k in VALUE_NAMES
+        ]
         if self.debug_array:
             data = [v[k] for k in VALUE_NAMES] + [math.nan] * (58 - len(VALUE_NAMES))
-            out.append(("DEBUG_FLOAT_ARRAY", {"time_usec": boot_ms * 1000, "name": b"hoid_est",
-                                              "array_id": 1, "data": data}))
+            out.append(
+                (
+                    "DEBUG_FLOAT_ARRAY",
+                    {"time_usec": boot_ms * 1000, "name": b"hoid_est", "array_id": 1, "data": data},
+                )
+            )
         return out

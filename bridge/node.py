@@ -39,9 +39,18 @@ def mavlink2():
 class BridgeNode(Node):
     name = "bridge"
 
-    def __init__(self, session, station: str, url: str = "udpout:127.0.0.1:14550",
-                 key: bytes | None = None, tlog: str | Path | None = None, rate: float = 4.0,
-                 debug_array: bool = False, sysid: int = 1, compid: int = 191):
+    def __init__(
+        self,
+        session,
+        station: str,
+        url: str = "udpout:127.0.0.1:14550",
+        key: bytes | None = None,
+        tlog: str | Path | None = None,
+        rate: float = 4.0,
+        debug_array: bool = False,
+        sysid: int = 1,
+        compid: int = 191,
+    ):
         super().__init__(session, station)
         self.core = BridgeCore(station, rate, debug_array)
         mavutil = mavlink2()
@@ -57,8 +66,10 @@ class BridgeNode(Node):
         self.latency: list[float] = []  # alert stamp -> datagram sent [s]
         self._q = inbox()
         self._t0 = time.monotonic()
-        self._subs = [session.declare_subscriber(keys.key(station, "alert"), self._on("alert")),
-                      session.declare_subscriber(keys.key(station, "estimate"), self._on("estimate"))]
+        self._subs = [
+            session.declare_subscriber(keys.key(station, "alert"), self._on("alert")),
+            session.declare_subscriber(keys.key(station, "estimate"), self._on("estimate")),
+        ]
         self.announce()
 
     def _on(self, topic):
@@ -71,6 +82,7 @@ class BridgeNode(Node):
                 self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
                 return
             self._q.put((topic, msg))
+
         return cb
 
     def send(self, kind: str, fields: dict) -> None:
@@ -82,8 +94,16 @@ class BridgeNode(Node):
         self.sent[kind] = self.sent.get(kind, 0) + 1
 
     def heartbeat(self) -> None:
-        self.send("HEARTBEAT", {"type": MAV_TYPE_ONBOARD_CONTROLLER, "autopilot": MAV_AUTOPILOT_INVALID,
-                                "base_mode": 0, "custom_mode": 0, "system_status": MAV_STATE_ACTIVE})
+        self.send(
+            "HEARTBEAT",
+            {
+                "type": MAV_TYPE_ONBOARD_CONTROLLER,
+                "autopilot": MAV_AUTOPILOT_INVALID,
+                "base_mode": 0,
+                "custom_mode": 0,
+                "system_status": MAV_STATE_ACTIVE,
+            },
+        )
 
     def serve(self, until=None) -> None:
         next_hb = time.monotonic()
@@ -117,10 +137,18 @@ class BridgeNode(Node):
         import numpy as np
 
         lat = np.asarray(self.latency) * 1e3
-        return {"sent": dict(self.sent), "rejected": dict(self.rejected), "signed": self.signed,
-                "alert_latency_ms": None if not lat.size else
-                {"n": int(lat.size), "p50": float(np.percentile(lat, 50)),
-                 "p99": float(np.percentile(lat, 99))}}
+        return {
+            "sent": dict(self.sent),
+            "rejected": dict(self.rejected),
+            "signed": self.signed,
+            "alert_latency_ms": None
+            if not lat.size
+            else {
+                "n": int(lat.size),
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+            },
+        }
 
     def close(self) -> None:
         undeclare(*self._subs)
@@ -140,12 +168,24 @@ def run_bridge(a) -> int:
 
     key = read_key_file(a.signing_key) if a.signing_key else None
     s = open_session("client", connect=a.connect, config_file=a.config)
-    node = BridgeNode(s, a.station, a.mavlink, key=key, tlog=a.tlog, rate=a.rate,
-                      debug_array=a.debug_array, sysid=a.sysid, compid=a.compid)
+    node = BridgeNode(
+        s,
+        a.station,
+        a.mavlink,
+        key=key,
+        tlog=a.tlog,
+        rate=a.rate,
+        debug_array=a.debug_array,
+        sysid=a.sysid,
+        compid=a.compid,
+    )
     stop_on_signals(node.stop)
-    print(f"[bridge] station {a.station} -> {a.mavlink} (system {a.sysid}, component {a.compid}"
-          f"{', signed' if key else ''}{', tlog ' + str(a.tlog) if a.tlog else ''})",
-          file=sys.stderr, flush=True)
+    print(
+        f"[bridge] station {a.station} -> {a.mavlink} (system {a.sysid}, component {a.compid}"
+        f"{', signed' if key else ''}{', tlog ' + str(a.tlog) if a.tlog else ''})",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         node.serve()
     finally:

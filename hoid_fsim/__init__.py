@@ -9,5 +9,9 @@ import os as _os
 # Set before any submodule imports numba; an explicit NUMBA_CACHE_DIR wins.
 _os.environ.setdefault(
     "NUMBA_CACHE_DIR",
-    _os.path.join(_os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache"),
-                  "hoid-fsim", "numba"))
+    _os.path.join(
+        _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache"),
+        "hoid-fsim",
+        "numba",
+    ),
+)

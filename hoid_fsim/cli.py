@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from .detect.names import BUS_DETECT, DEFAULT_DETECT, NAMES, parse_names
-from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
 from .params import LAMBDA, NK, PARAMS
+from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
 from .pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 
 
@@ -38,8 +38,9 @@ def cmd_run(a) -> int:
         except ValueError as exc:
             return _err(str(exc))
     try:
-        res = run_scenario(sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory,
-                           variant=a.population)
+        res = run_scenario(
+            sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory, variant=a.population
+        )
     except (ValueError, RuntimeError) as exc:
         return _err(str(exc))
     if a.out:
@@ -64,11 +65,10 @@ def _expand_inputs(items: list[str]) -> list[Path]:
 
 
 def cmd_identify(a) -> int:
-    from .recording import RecordingError, read_recording, write_columns
+    from .detect.registry import detect_on_traces, reference_from_traces
     from .ident.replay import TRACE_COLUMNS, identify_arrays
     from .monitor import parse_nk
-
-    from .detect.registry import detect_on_traces, reference_from_traces
+    from .recording import RecordingError, read_recording, write_columns
 
     try:
         nk = parse_nk(a.nk)
@@ -84,7 +84,8 @@ def cmd_identify(a) -> int:
         except RecordingError as exc:
             return _err(f"reference: {exc}")
         reference = reference_from_traces(
-            [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs])
+            [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs]
+        )
     files = _expand_inputs(a.files)
     if not files:
         return _err("no input files (a folder is searched for *.csv)")
@@ -104,15 +105,19 @@ def cmd_identify(a) -> int:
         tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
         s = {"file": str(f), **s}
         if names:
-            det, alarm = detect_on_traces(tr, names, dt, reference, signals=(cols["e"], cols["u"]),
-                                          nk=nk, lam=a.lam)
+            det, alarm = detect_on_traces(
+                tr, names, dt, reference, signals=(cols["e"], cols["u"]), nk=nk, lam=a.lam
+            )
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
             s["detections"] = {k: rnd(v) for k, v in det.items()}
             s["alarms"] = {k: rnd(v) for k, v in alarm.items()}
             s["time_origin"] = "seconds from the file's first sample"
         if out:
-            name = f.stem if len(files) == 1 or f.parent == files[0].parent else \
-                "_".join(f.with_suffix("").parts[-2:])
+            name = (
+                f.stem
+                if len(files) == 1 or f.parent == files[0].parent
+                else "_".join(f.with_suffix("").parts[-2:])
+            )
             dest = out / f"{name}.estimates.csv"
             write_columns(dest, {k: tr[k] for k in TRACE_COLUMNS})
             s["estimates_file"] = str(dest)
@@ -121,8 +126,10 @@ def cmd_identify(a) -> int:
         else:
             m = s["median_last_20s"]
             fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
-            print(f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
-                  + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS))
+            print(
+                f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
+                + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS)
+            )
     return 1 if failed else 0
 
 
@@ -136,8 +143,13 @@ def cmd_experiment(a) -> int:
     from .experiment.report import write_report
 
     out = Path(a.out or "out/experiment")
-    bar = tqdm(total=192 * 2, desc="experiment", unit="run", disable=a.json or not sys.stderr.isatty(),
-               file=sys.stderr)
+    bar = tqdm(
+        total=192 * 2,
+        desc="experiment",
+        unit="run",
+        disable=a.json or not sys.stderr.isatty(),
+        file=sys.stderr,
+    )
 
     def progress(done, total, label):
         bar.total = 2 * total
@@ -158,14 +170,20 @@ def cmd_experiment(a) -> int:
         print(json.dumps(js))
     else:
         v = js["validation"]
-        print(f"{d.n} runs: simulated + identified {timing['simulate_s']:.1f} s, analysed "
-              f"{timing['analyse_s']:.1f} s, report {timing['report_s']:.1f} s -> {out / 'report.md'}")
+        print(
+            f"{d.n} runs: simulated + identified {timing['simulate_s']:.1f} s, analysed "
+            f"{timing['analyse_s']:.1f} s, report {timing['report_s']:.1f} s -> {out / 'report.md'}"
+        )
         for k, s in js["table5"].items():
-            print(f"  {k:11s} (paper's hyperparameters)  TV12F acc {s['TV12F']['acc']:5.1f} %  "
-                  f"TV12S acc {s['TV12S']['acc']:5.1f} %  TI FP {s['TI']['FP']}/{s['TI']['sum']}")
+            print(
+                f"  {k:11s} (paper's hyperparameters)  TV12F acc {s['TV12F']['acc']:5.1f} %  "
+                f"TV12S acc {s['TV12S']['acc']:5.1f} %  TI FP {s['TI']['FP']}/{s['TI']['sum']}"
+            )
         for k, s in v.items():
-            print(f"  validation {k:26s} all-runs acc {s['all']['acc']:5.1f} %  TI FP "
-                  f"{s['TI']['FP']}/{s['TI']['sum']}  lag F/S {s['TV12F']['lag_median']} / {s['TV12S']['lag_median']}")
+            print(
+                f"  validation {k:26s} all-runs acc {s['all']['acc']:5.1f} %  TI FP "
+                f"{s['TI']['FP']}/{s['TI']['sum']}  lag F/S {s['TV12F']['lag_median']} / {s['TV12S']['lag_median']}"  # noqa: E501 (one table row / message)
+            )
     return 0
 
 
@@ -181,15 +199,21 @@ def cmd_benchmark(a) -> int:
         names = parse_names(a.detect)
     except ValueError as exc:
         return _err(str(exc))
-    bar = tqdm(total=len(variants) * len(seeds), desc="benchmark", unit="experiment",
-               file=sys.stderr, disable=not sys.stderr.isatty())
+    bar = tqdm(
+        total=len(variants) * len(seeds),
+        desc="benchmark",
+        unit="experiment",
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+    )
 
     def progress(done, total):
         bar.update(done - bar.n)
 
     try:
-        r = run_benchmark(variants, seeds, names, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds,
-                          progress=progress)
+        r = run_benchmark(
+            variants, seeds, names, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds, progress=progress
+        )
     except (LeakError, ValueError) as exc:
         bar.close()
         return _err(str(exc))
@@ -262,8 +286,10 @@ def cmd_report(a) -> int:
         t4 = ev["table4"]
         for s in ev["sources"]:
             c = t4[s]["all"]
-            print(f"{'button push' if s == 'push' else s:>14}: TP {c['TP']} FP {c['FP']} FN {c['FN']} "
-                  f"TN {c['TN']}  accuracy {c['acc']:.0f} %")
+            print(
+                f"{'button push' if s == 'push' else s:>14}: TP {c['TP']} FP {c['FP']} FN {c['FN']} "
+                f"TN {c['TN']}  accuracy {c['acc']:.0f} %"
+            )
         print(f"report: {md}", file=sys.stderr)
     return 1 if failed else 0
 
@@ -283,18 +309,34 @@ def cmd_session(a) -> int:
         return _err(str(exc))
     out = Path(a.out or "out/sessions")
     runs = plan.runs()
-    print(f"session: participant {plan.participant}, {len(runs)} runs ({plan.pilot} pilot, "
-          f"{'realtime' if plan.is_realtime else 'lockstep'}), Latin-square row {plan.row}, "
-          f"recorded under {out / plan.participant}", file=sys.stderr)
+    print(
+        f"session: participant {plan.participant}, {len(runs)} runs ({plan.pilot} pilot, "
+        f"{'realtime' if plan.is_realtime else 'lockstep'}), Latin-square row {plan.row}, "
+        f"recorded under {out / plan.participant}",
+        file=sys.stderr,
+    )
     try:
-        state = run_session(plan, out, no_pause=a.no_pause, display_args=a.display_args or (),
-                            log=lambda m: print(m, file=sys.stderr, flush=True))
+        state = run_session(
+            plan,
+            out,
+            no_pause=a.no_pause,
+            display_args=a.display_args or (),
+            log=lambda m: print(m, file=sys.stderr, flush=True),
+        )
     except KeyboardInterrupt:
         return 130
     except RuntimeError as exc:
         return _err(str(exc))
-    print(json.dumps({"participant": plan.participant, "complete": state["complete"],
-                      "runs": len(state["runs"]), "folder": str(out / plan.participant)}))
+    print(
+        json.dumps(
+            {
+                "participant": plan.participant,
+                "complete": state["complete"],
+                "runs": len(state["runs"]),
+                "folder": str(out / plan.participant),
+            }
+        )
+    )
     return 0 if state["complete"] else 1
 
 
@@ -327,14 +369,25 @@ def cmd_stack(a) -> int:
     try:
         _scenario(a.scenario)  # fail early on a bad file
         out = Path(a.out or "out/stack")
-        summ = run_stack(a.scenario, out, seed=a.seed, subject=a.subject, population=a.population,
-                         engine=a.engine,
-                         realtime=a.realtime, speed=a.speed, station=a.station, endpoint=a.listen,
-                         web=a.web,
-                         detect=a.detect, nk=a.nk, lam=a.lam,
-                         config_dir=Path(a.secure) if a.secure else None,
-                         bridge_args=_bridge_args(a),
-                         log=lambda m: print(m, file=sys.stderr))
+        summ = run_stack(
+            a.scenario,
+            out,
+            seed=a.seed,
+            subject=a.subject,
+            population=a.population,
+            engine=a.engine,
+            realtime=a.realtime,
+            speed=a.speed,
+            station=a.station,
+            endpoint=a.listen,
+            web=a.web,
+            detect=a.detect,
+            nk=a.nk,
+            lam=a.lam,
+            config_dir=Path(a.secure) if a.secure else None,
+            bridge_args=_bridge_args(a),
+            log=lambda m: print(m, file=sys.stderr),
+        )
     except (ScenarioError, BusError, RuntimeError, ValueError) as exc:
         return _err(str(exc))
     except KeyboardInterrupt:
@@ -343,15 +396,19 @@ def cmd_stack(a) -> int:
         print(json.dumps(summ, default=str))
         return 0
     sim = summ["sim"]
-    print(f"{summ['scenario']} over the bus ({summ['mode']}, {summ['engine']}): {sim['samples']} samples "
-          f"in {sim['wall_s']:.1f} s, {sim['resent']} displays re-sent")
+    print(
+        f"{summ['scenario']} over the bus ({summ['mode']}, {summ['engine']}): {sim['samples']} samples "
+        f"in {sim['wall_s']:.1f} s, {sim['resent']} displays re-sent"
+    )
     for name, td in summ["detections"].items():
         print(f"  {name:14s} t_d = {td:.2f} s   t_alarm = {summ['alarms'][name]:.2f} s")
     if not summ["detections"]:
         print("  no adaptation detected")
     ms = summ.get("monitor_status") or {}
-    print(f"  monitor: {ms.get('accepted')} samples accepted, missing {ms.get('missing')}, "
-          f"rejected {sum((ms.get('rejected') or {}).values())}")
+    print(
+        f"  monitor: {ms.get('accepted')} samples accepted, missing {ms.get('missing')}, "
+        f"rejected {sum((ms.get('rejected') or {}).values())}"
+    )
     print(f"  wrote {out / 'bus.jsonl'}, {out / 'recording.csv'}, {out / 'summary.json'}")
     return 0
 
@@ -379,25 +436,35 @@ def _bridge_args(a):
 
 
 def _bus_args(p, station=True) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)",
+    )
     p.add_argument("--config", metavar="FILE", help="zenoh config file (JSON5), e.g. a secure profile")
     if station:
         p.add_argument("--station", default="s1", help="station id (default s1)")
 
 
 def _population_arg(p) -> None:
-    p.add_argument("--population", default=DEFAULT_VARIANT, choices=VARIANT_NAMES,
-                   help=f"simulated population variant (default {DEFAULT_VARIANT}: calibrated to the "
-                   "paper's real pilots; clean: the easier first population)")
+    p.add_argument(
+        "--population",
+        default=DEFAULT_VARIANT,
+        choices=VARIANT_NAMES,
+        help=f"simulated population variant (default {DEFAULT_VARIANT}: calibrated to the "
+        "paper's real pilots; clean: the easier first population)",
+    )
 
 
 def _estimator_args(p) -> None:
     """The online estimator's options, the same for every command that runs one."""
-    p.add_argument("--nk", default=str(NK),
-                   help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})")
-    p.add_argument("--lam", type=float, default=LAMBDA,
-                   help=f"RLS forgetting factor (default {LAMBDA}, the paper's)")
+    p.add_argument(
+        "--nk", default=str(NK), help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})"
+    )
+    p.add_argument(
+        "--lam", type=float, default=LAMBDA, help=f"RLS forgetting factor (default {LAMBDA}, the paper's)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -409,16 +476,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="fly one scenario headless with a simulated pilot and the monitor")
     r.add_argument("scenario", help="scenario file, or the name of an installed one (e.g. tv12f-t5)")
-    r.add_argument("--engine", choices=("jsbsim", "native"), default=None,
-                   help="CE engine (default: the scenario's, else jsbsim)")
+    r.add_argument(
+        "--engine",
+        choices=("jsbsim", "native"),
+        default=None,
+        help="CE engine (default: the scenario's, else jsbsim)",
+    )
     r.add_argument("--subject", type=int, default=1, help="simulated subject 1-8, 0 = nominal (default 1)")
     r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
     r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _estimator_args(r)
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
-    r.add_argument("--detect", default=DEFAULT_DETECT,
-                   help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})")
+    r.add_argument(
+        "--detect",
+        default=DEFAULT_DETECT,
+        help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})",
+    )
     _population_arg(r)
     r.set_defaults(func=cmd_run)
 
@@ -427,31 +501,58 @@ def build_parser() -> argparse.ArgumentParser:
     _estimator_args(i)
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
-    i.add_argument("--detect", metavar="NAMES", help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
-                   "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)")
+    i.add_argument(
+        "--detect",
+        metavar="NAMES",
+        help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
+        "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)",
+    )
     i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=cmd_identify)
 
-    x = sub.add_parser("experiment", help="the paper's whole experiment with simulated subjects, and its report")
+    x = sub.add_parser(
+        "experiment", help="the paper's whole experiment with simulated subjects, and its report"
+    )
     x.add_argument("--seed", type=int, default=0, help="seed of the population and the runs (default 0)")
     x.add_argument("--out", metavar="DIR", help="report folder (default out/experiment)")
-    x.add_argument("--engine", choices=("native", "jsbsim"), default="native",
-                   help="CE engine (default native: the 192 runs in seconds; jsbsim gives the same numbers to ~1e-12)")
-    x.add_argument("--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object")
+    x.add_argument(
+        "--engine",
+        choices=("native", "jsbsim"),
+        default="native",
+        help="CE engine (default native: the 192 runs in seconds; jsbsim gives the same numbers to ~1e-12)",
+    )
+    x.add_argument(
+        "--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object"
+    )
     _population_arg(x)
     x.set_defaults(func=cmd_experiment)
 
-    b = sub.add_parser("benchmark", help="score the registered detectors over population variants on unseen seeds")
-    b.add_argument("--variants", default=",".join(VARIANT_NAMES),
-                   help=f"population variants, comma-separated (default: all, {','.join(VARIANT_NAMES)})")
-    b.add_argument("--seeds", default=",".join(map(str, BENCH_SEEDS)),
-                   help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
-                   "tuned a detector or calibrated the population is refused")
+    b = sub.add_parser(
+        "benchmark", help="score the registered detectors over population variants on unseen seeds"
+    )
+    b.add_argument(
+        "--variants",
+        default=",".join(VARIANT_NAMES),
+        help=f"population variants, comma-separated (default: all, {','.join(VARIANT_NAMES)})",
+    )
+    b.add_argument(
+        "--seeds",
+        default=",".join(map(str, BENCH_SEEDS)),
+        help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
+        "tuned a detector or calibrated the population is refused",
+    )
     b.add_argument("--detect", default=",".join(NAMES), help="detectors (default: every registered one)")
-    b.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)")
-    b.add_argument("--out", default="out/benchmark", help="folder for benchmark.md, .json, .png (default out/benchmark)")
-    b.add_argument("--allow-tuned-seeds", action="store_true",
-                   help="score on tuning seeds anyway, with a warning in every output")
+    b.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)"
+    )
+    b.add_argument(
+        "--out", default="out/benchmark", help="folder for benchmark.md, .json, .png (default out/benchmark)"
+    )
+    b.add_argument(
+        "--allow-tuned-seeds",
+        action="store_true",
+        help="score on tuning seeds anyway, with a warning in every output",
+    )
     b.set_defaults(func=cmd_benchmark)
 
     h = sub.add_parser("hub", help="the bus's zenoh router (default listens on tcp/127.0.0.1:7447 only)")
@@ -465,12 +566,21 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(sm)
     sm.add_argument("--engine", choices=("jsbsim", "native"), default=None)
     mode = sm.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", action="store_true", default=True,
-                      help="wait for each stick sample: deterministic (default)")
+    mode.add_argument(
+        "--lockstep",
+        action="store_true",
+        default=True,
+        help="wait for each stick sample: deterministic (default)",
+    )
     mode.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock (100 Hz)")
     sm.add_argument("--speed", type=float, default=1.0, help="realtime: wall-clock speed factor")
-    sm.add_argument("--rt-priority", type=int, default=0, metavar="P",
-                    help="realtime: run the loop with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE)")
+    sm.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="realtime: run the loop with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE)",
+    )
     sm.add_argument("--periods", metavar="FILE", help="realtime: write every tick period [ms] to FILE")
     sm.add_argument("--retry", type=float, default=0.25, help="lockstep: re-send a display after this many s")
     sm.add_argument("--wait-for", default="pilot", help="nodes to wait for before starting (default pilot)")
@@ -483,10 +593,19 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--subject", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
     _population_arg(pl)
-    pl.add_argument("--push-after", type=float, metavar="S",
-                    help="press the button S seconds after the scenario's CE change (time-varying runs)")
-    pl.add_argument("--push-at", type=float, action="append", metavar="T",
-                    help="press the button at run time T [s] (repeatable; e.g. a false alarm)")
+    pl.add_argument(
+        "--push-after",
+        type=float,
+        metavar="S",
+        help="press the button S seconds after the scenario's CE change (time-varying runs)",
+    )
+    pl.add_argument(
+        "--push-at",
+        type=float,
+        action="append",
+        metavar="T",
+        help="press the button at run time T [s] (repeatable; e.g. a false alarm)",
+    )
     pl.set_defaults(func=cmd_node)
 
     dp = sub.add_parser("display", help="node: the compensatory display and the stick, for a human pilot")
@@ -494,14 +613,27 @@ def build_parser() -> argparse.ArgumentParser:
     dp.add_argument("--snapshot", metavar="FILE.png", help="render one frame offscreen and exit")
     dp.add_argument("--e", type=float, default=0.0, help="--snapshot: the error to show [deg]")
     dp.add_argument("--text", help="--snapshot: a message line, as between runs")
-    dp.add_argument("--calibrate", action="store_true",
-                    help="calibrate the stick axis (centre, range, sign) and save it to --calibration")
-    dp.add_argument("--calibration", metavar="FILE", help=f"stick calibration (default {'~/.config/hoid-fsim/stick.json'})")
+    dp.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="calibrate the stick axis (centre, range, sign) and save it to --calibration",
+    )
+    dp.add_argument(
+        "--calibration",
+        metavar="FILE",
+        help=f"stick calibration (default {'~/.config/hoid-fsim/stick.json'})",
+    )
     dp.add_argument("--axis", type=int, default=1, help="joystick axis for pitch (default 1)")
-    dp.add_argument("--button", type=int, default=0, help="joystick button for the detection push (default 0)")
-    dp.add_argument("--joystick", type=int, default=0, help="joystick index (default 0; none attached: mouse / keyboard)")
+    dp.add_argument(
+        "--button", type=int, default=0, help="joystick button for the detection push (default 0)"
+    )
+    dp.add_argument(
+        "--joystick", type=int, default=0, help="joystick index (default 0; none attached: mouse / keyboard)"
+    )
     dp.add_argument("--gain", type=float, default=0.4, help="stick output at full deflection (default 0.4)")
-    dp.add_argument("--dead-band", type=float, default=0.02, help="--calibrate: dead band, fraction of the half range")
+    dp.add_argument(
+        "--dead-band", type=float, default=0.02, help="--calibrate: dead band, fraction of the half range"
+    )
     dp.add_argument("--rate", type=float, default=100.0, help="stick samples per second (default 100)")
     dp.add_argument("--fps", type=float, default=60.0, help="display frames per second (default 60)")
     dp.add_argument("--size", default="800x600", help="window size WIDTHxHEIGHT (default 800x600)")
@@ -512,9 +644,12 @@ def build_parser() -> argparse.ArgumentParser:
     mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
     _bus_args(mo, station=False)
     mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
-    mo.add_argument("--detect", default=BUS_DETECT,
-                    help=f"detectors (default {BUS_DETECT}: the capacity figures were measured with "
-                    "these; PCUSUM adds a second estimator per station)")
+    mo.add_argument(
+        "--detect",
+        default=BUS_DETECT,
+        help=f"detectors (default {BUS_DETECT}: the capacity figures were measured with "
+        "these; PCUSUM adds a second estimator per station)",
+    )
     _estimator_args(mo)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
@@ -537,60 +672,104 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--engine", choices=("jsbsim", "native"), default=None)
     st.add_argument("--realtime", action="store_true", help="wall-clock loop instead of lockstep")
     st.add_argument("--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor")
-    st.add_argument("--web", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
-                    help="also start the monitoring station (default 127.0.0.1:8765)")
+    st.add_argument(
+        "--web",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="also start the monitoring station (default 127.0.0.1:8765)",
+    )
     st.add_argument("--station", default="s1")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
-    st.add_argument("--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})")
+    st.add_argument(
+        "--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})"
+    )
     _estimator_args(st)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
-    st.add_argument("--bridge", nargs="?", const="udpout:127.0.0.1:14550", metavar="MAVLINK",
-                    help="also run the MAVLink bridge (default udpout:127.0.0.1:14550)")
+    st.add_argument(
+        "--bridge",
+        nargs="?",
+        const="udpout:127.0.0.1:14550",
+        metavar="MAVLINK",
+        help="also run the MAVLink bridge (default udpout:127.0.0.1:14550)",
+    )
     st.add_argument("--signing-key", metavar="FILE", help="bridge: MAVLink 2 signing passphrase file")
     st.add_argument("--tlog", metavar="FILE", help="bridge: write a tlog of everything sent")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_stack)
 
-    se = sub.add_parser("session", help="run a participant through a plan of runs (training, Latin-square blocks)")
+    se = sub.add_parser(
+        "session", help="run a participant through a plan of runs (training, Latin-square blocks)"
+    )
     se.add_argument("plan", nargs="?", metavar="PLAN.toml", help="the plan ('paper': the seed paper's)")
     se.add_argument("--out", metavar="DIR", help="sessions folder (default out/sessions)")
     se.add_argument("--no-pause", action="store_true", help="do not pause between runs")
     se.add_argument("--example", action="store_true", help="print an example plan and exit")
-    se.add_argument("--display-args", nargs=argparse.REMAINDER,
-                    help="the rest of the line goes to the display node (e.g. --calibration FILE)")
+    se.add_argument(
+        "--display-args",
+        nargs=argparse.REMAINDER,
+        help="the rest of the line goes to the display node (e.g. --calibration FILE)",
+    )
     se.set_defaults(func=cmd_session)
 
     rp = sub.add_parser("report", help="button pushes and detectors on recorded runs (Tables 3-4, lags)")
-    rp.add_argument("recordings", nargs="+", metavar="RECORDING",
-                    help="recorder files (bus.jsonl) or folders searched for them")
+    rp.add_argument(
+        "recordings",
+        nargs="+",
+        metavar="RECORDING",
+        help="recorder files (bus.jsonl) or folders searched for them",
+    )
     rp.add_argument("--out", metavar="DIR", help="report folder (default out/report)")
-    rp.add_argument("--detect", metavar="NAMES",
-                    help="run these detectors again on the recorded e, u (default: the monitor's alerts)")
+    rp.add_argument(
+        "--detect",
+        metavar="NAMES",
+        help="run these detectors again on the recorded e, u (default: the monitor's alerts)",
+    )
     rp.add_argument("--json", action="store_true", help="print Tables 3-4 and the lags as one JSON object")
     rp.set_defaults(func=cmd_report)
 
     sn = sub.add_parser("station", help="the experimenter's live monitoring station, in the browser")
     _bus_args(sn, station=False)
-    sn.add_argument("--listen", default="127.0.0.1:8765", metavar="HOST:PORT",
-                    help="web address (default 127.0.0.1:8765; another host requires a token)")
+    sn.add_argument(
+        "--listen",
+        default="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="web address (default 127.0.0.1:8765; another host requires a token)",
+    )
     sn.add_argument("--token", help="access token (generated when bound beyond loopback)")
     sn.add_argument("--stations", default="*", help="station pattern (default *: all)")
-    sn.add_argument("--replay", metavar="RECORDING", help="play a recorder file (bus.jsonl or its folder) instead of the bus")
+    sn.add_argument(
+        "--replay",
+        metavar="RECORDING",
+        help="play a recorder file (bus.jsonl or its folder) instead of the bus",
+    )
     sn.add_argument("--speed", type=float, default=1.0, help="--replay: speed factor (1-10 typical)")
     sn.add_argument("--loop", action="store_true", help="--replay: start again at the end")
-    sn.add_argument("--fps", type=float, default=25.0, help="frames pushed to browsers per second (default 25)")
+    sn.add_argument(
+        "--fps", type=float, default=25.0, help="frames pushed to browsers per second (default 25)"
+    )
     sn.add_argument("--history", type=float, default=60.0, help="seconds kept per station (default 60)")
-    sn.add_argument("--decimate", type=int, default=4,
-                    help="send every Nth sample to browsers (default 4: 25 points/s; pushes and alerts are never dropped)")
+    sn.add_argument(
+        "--decimate",
+        type=int,
+        default=4,
+        help="send every Nth sample to browsers (default 4: 25 points/s; pushes and alerts are never dropped)",  # noqa: E501 (one table row / message)
+    )
     sn.set_defaults(func=cmd_station)
 
     br = sub.add_parser("bridge", help="node: alerts and estimates to ground stations over MAVLink 2")
     _bus_args(br)
-    br.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
-                    help="MAVLink link (default udpout:127.0.0.1:14550, QGroundControl / MAVProxy's port)")
-    br.add_argument("--signing-key", metavar="FILE",
-                    help="sign MAVLink 2: FILE holds a passphrase, its SHA-256 is the key "
-                         "(MAVProxy: 'signing key PASSPHRASE')")
+    br.add_argument(
+        "--mavlink",
+        default="udpout:127.0.0.1:14550",
+        help="MAVLink link (default udpout:127.0.0.1:14550, QGroundControl / MAVProxy's port)",
+    )
+    br.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="sign MAVLink 2: FILE holds a passphrase, its SHA-256 is the key "
+        "(MAVProxy: 'signing key PASSPHRASE')",
+    )
     br.add_argument("--tlog", metavar="FILE", help="append every packet sent to this tlog")
     br.add_argument("--rate", type=float, default=4.0, help="NAMED_VALUE_FLOAT sets per second (default 4)")
     br.add_argument("--debug-array", action="store_true", help="also send DEBUG_FLOAT_ARRAY 'hoid_est'")
@@ -598,8 +777,11 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--compid", type=int, default=191, help="component id (default 191, onboard computer)")
     br.set_defaults(func=cmd_bridge)
 
-    sp = sub.add_parser("secure-profile", help="write TLS certificates, passwords, ACL and zenoh "
-                        "configs for a secure bus (one --config file per role)")
+    sp = sub.add_parser(
+        "secure-profile",
+        help="write TLS certificates, passwords, ACL and zenoh "
+        "configs for a secure bus (one --config file per role)",
+    )
     sp.add_argument("folder")
     sp.add_argument("--port", type=int, default=7448, help="the hub's TLS port (default 7448)")
     sp.set_defaults(func=cmd_secure_profile)

@@ -21,7 +21,7 @@ Who provides and who consumes each:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol, TypedDict, Union, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 
@@ -117,4 +117,4 @@ class StatisticView(_View, total=False):
     h: float
 
 
-DetectorView = Union[BandView, StatisticView]
+DetectorView = BandView | StatisticView

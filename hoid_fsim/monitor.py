@@ -14,9 +14,9 @@ from .contracts import Detector, DetectorView, StreamEstimator
 from .detect.names import DEFAULT_NAMES
 from .ident.d2c import Status
 from .ident.estimator import Estimate, make_estimator
-from .params import ESTIMATED, LAMBDA, NK, PARAMS, TRUTH
 from .ident.rls import FIELDS, NF
 from .ident.summary import summarize_traces
+from .params import ESTIMATED, LAMBDA, NK, PARAMS, TRUTH
 
 
 def parse_nk(nk) -> int | str:
@@ -35,8 +35,16 @@ def parse_nk(nk) -> int | str:
 class Monitor:
     """Estimator (+ detectors) for one stream with a growing trace of every estimate."""
 
-    def __init__(self, nk=NK, lam: float = LAMBDA, dt: float = 0.01, detectors=(),
-                 keep: bool = True, t0: float = 0.0, reference: dict | None = None):
+    def __init__(
+        self,
+        nk=NK,
+        lam: float = LAMBDA,
+        dt: float = 0.01,
+        detectors=(),
+        keep: bool = True,
+        t0: float = 0.0,
+        reference: dict | None = None,
+    ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
         ``reference``). ``keep``: store every estimate (for :meth:`traces`); a long-running bus
         monitor does not. ``t0``: the time of the first sample (detection times count from it)."""
@@ -49,7 +57,8 @@ class Monitor:
         self.lam = lam
         self.est: StreamEstimator = make_estimator(self.nk, lam, dt)
         self.detectors: list[Detector] = [
-            make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors]
+            make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors
+        ]
         # a detector that reads an estimator of its own memory (its ``lam``, e.g. the projected
         # CUSUM's slower detection estimator) gets one, run next to the paper's estimator
         self.det_est: dict[float, StreamEstimator] = {}
@@ -116,8 +125,12 @@ class Monitor:
         s = summarize_traces(tr["t"], tr)
         tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
         s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in TRUTH.items()}
-        s["estimator"] = {"model": "ARX(2,2) RLS", "nk": self.nk, "lam": self.lam,
-                          "tau_convention": "tau = (nk - 1) dt"}
+        s["estimator"] = {
+            "model": "ARX(2,2) RLS",
+            "nk": self.nk,
+            "lam": self.lam,
+            "tau_convention": "tau = (nk - 1) dt",
+        }
         M = res.summary.get("M")
         if M is not None:  # what the estimator saw around the event / transition
             s["around_M"] = around(tr, res.columns, M)
@@ -129,8 +142,9 @@ class Monitor:
             res.summary["detection_events"] = {d.name: detection_events(d) for d in self.detectors}
             t = tr["t"]
             res.extra["detector_traces"] = {  # the latched step of each detector (Figs. 11-12 g)
-                d.name: ((t >= d.t_alarm) if d.t_alarm is not None else np.zeros(t.size, bool)
-                         ).astype(int) for d in self.detectors}
+                d.name: ((t >= d.t_alarm) if d.t_alarm is not None else np.zeros(t.size, bool)).astype(int)
+                for d in self.detectors
+            }
 
 
 def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 30.0)) -> dict:
@@ -151,8 +165,14 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     return out
 
 
-def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES, dt: float = 0.01,
-                    keep: bool = True, reference: dict | None = None):
+def monitor_factory(
+    nk=NK,
+    lam: float = LAMBDA,
+    detectors=DEFAULT_NAMES,
+    dt: float = 0.01,
+    keep: bool = True,
+    reference: dict | None = None,
+):
     """The one way to build monitors: ``make(t0=0.0, dt=None) -> Monitor`` with these settings
     (``dt`` defaults to the factory's). ``detectors``: names from :mod:`hoid_fsim.detect.registry`,
     checked now, so that a bad name fails before any run starts; ``keep=False`` for a
@@ -163,8 +183,15 @@ def monitor_factory(nk=NK, lam: float = LAMBDA, detectors=DEFAULT_NAMES, dt: flo
     names = check_names(detectors)
 
     def make(t0: float = 0.0, dt_: float | None = None) -> Monitor:
-        return Monitor(nk=nk, lam=lam, dt=dt if dt_ is None else dt_, detectors=names, keep=keep,
-                       t0=t0, reference=reference)
+        return Monitor(
+            nk=nk,
+            lam=lam,
+            dt=dt if dt_ is None else dt_,
+            detectors=names,
+            keep=keep,
+            t0=t0,
+            reference=reference,
+        )
 
     return make
 

@@ -12,8 +12,13 @@ PARAMS = ("Ke", "Kedot", "wnm", "zeta_nm")
 #: the published estimate: the four parameters and the delay
 ESTIMATED = PARAMS + ("tau",)
 #: estimate -> ground-truth column of a recording (a simulated pilot's truth)
-TRUTH_COLUMNS = (("Ke", "Ke_true"), ("Kedot", "Kedot_true"), ("wnm", "wnm_true"),
-                 ("zeta_nm", "zeta_true"), ("tau", "tau_true"))
+TRUTH_COLUMNS = (
+    ("Ke", "Ke_true"),
+    ("Kedot", "Kedot_true"),
+    ("wnm", "wnm_true"),
+    ("zeta_nm", "zeta_true"),
+    ("tau", "tau_true"),
+)
 TRUTH = dict(TRUTH_COLUMNS)
 
 #: sample time [s] (100 Hz, the paper's)

@@ -57,8 +57,10 @@ def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 
     header = [h.strip() for h in rows[0]]
     missing = [c for c in required if c not in header]
     if missing:
-        raise RecordingError(f"{path}: missing column(s) {', '.join(missing)} in the header "
-                             f"(found: {', '.join(header) or 'nothing'})")
+        raise RecordingError(
+            f"{path}: missing column(s) {', '.join(missing)} in the header "
+            f"(found: {', '.join(header) or 'nothing'})"
+        )
     idx = {c: header.index(c) for c in header}
     data: dict[str, list] = {c: [] for c in header}
     for r, row in enumerate(rows[1:], start=2):
@@ -89,8 +91,8 @@ def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 
     if bad.size:
         k = int(bad[0])
         raise RecordingError(
-            f"{path}: row {k + 3}: non-uniform time: t steps by {d[k]:.6g} s, the sample time is "
-            f"{dt:.6g} s")
+            f"{path}: row {k + 3}: non-uniform time: t steps by {d[k]:.6g} s, the sample time is {dt:.6g} s"
+        )
     return cols, float((t[-1] - t[0]) / (t.size - 1))
 
 
@@ -131,8 +133,7 @@ def _topic(entry) -> str:
 
 
 def messages(entries, topic: str, run: str | None = None) -> list[dict]:
-    out = [e["msg"] for e in entries if "msg" in e and _topic(e) == topic
-           and isinstance(e["msg"], dict)]
+    out = [e["msg"] for e in entries if "msg" in e and _topic(e) == topic and isinstance(e["msg"], dict)]
     return [m for m in out if run is None or m.get("run") == run]
 
 
@@ -195,8 +196,14 @@ def summary_from_log(entries, run: str | None = None) -> dict:
     end = next((m for m in ev if m.get("kind") == "end"), {})
     alerts = messages(entries, "alert", run)
     adapt = [a for a in alerts if a.get("kind") == "adaptation"]
-    loop = sorted((m for m in messages(entries, "loop", run) if isinstance(m.get("seq"), int)
-                   and isinstance(m.get("t"), (int, float))), key=lambda m: m["seq"])
+    loop = sorted(
+        (
+            m
+            for m in messages(entries, "loop", run)
+            if isinstance(m.get("seq"), int) and isinstance(m.get("t"), (int, float))
+        ),
+        key=lambda m: m["seq"],
+    )
     pushes = push_times([m["t"] for m in loop], [float(bool(m.get("button"))) for m in loop])
     return {
         "run": run,
@@ -209,8 +216,9 @@ def summary_from_log(entries, run: str | None = None) -> dict:
         "pushes": pushes,
         "detections": {a["detector"]: a.get("t_d") for a in adapt},
         "alarms": {a["detector"]: a.get("t_alarm") for a in adapt},
-        "alerts": [{k: a.get(k) for k in ("kind", "severity", "text", "t", "detector", "stamp")}
-                   for a in alerts],
+        "alerts": [
+            {k: a.get(k) for k in ("kind", "severity", "text", "t", "detector", "stamp")} for a in alerts
+        ],
     }
 
 

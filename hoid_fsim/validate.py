@@ -47,10 +47,10 @@ def one_of(*names):
 
 def in_range(lo, hi, lo_open=False, hi_open=False):
     """``lo <= v <= hi`` (``<`` on an open end)."""
+
     def check(v):
         ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-        return None if ok else (f"must be in {'(' if lo_open else '['}{lo}, {hi}"
-                                f"{')' if hi_open else ']'}")
+        return None if ok else (f"must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}")
 
     return check
 
@@ -74,8 +74,10 @@ def take(table, spec: dict, where: str, file: str, error: type[ValueError] = Con
         raise error(f"{file}: [{where}] must be a table, got {type(table).__name__}")
     unknown = sorted(set(table) - set(spec))
     if unknown:
-        raise error(f"{file}: unknown key {where + '.' if where else ''}{unknown[0]!s} "
-                    f"(allowed: {', '.join(sorted(spec))})")
+        raise error(
+            f"{file}: unknown key {where + '.' if where else ''}{unknown[0]!s} "
+            f"(allowed: {', '.join(sorted(spec))})"
+        )
     out = {}
     for key, (types, check, default) in spec.items():
         name = f"{where}.{key}" if where else key
@@ -86,10 +88,14 @@ def take(table, spec: dict, where: str, file: str, error: type[ValueError] = Con
             continue
         v = table[key]
         # bool is an int subclass: do not let `true` pass as a number
-        if (isinstance(v, bool) and types is not bool and bool not in _tuple(types)) \
-                or not isinstance(v, types):
-            want = types.__name__ if isinstance(types, type) else (
-                "number" if types is NUM else " or ".join(t.__name__ for t in types))
+        if (isinstance(v, bool) and types is not bool and bool not in _tuple(types)) or not isinstance(
+            v, types
+        ):
+            want = (
+                types.__name__
+                if isinstance(types, type)
+                else ("number" if types is NUM else " or ".join(t.__name__ for t in types))
+            )
             raise error(f"{file}: {name} must be a {want}, got {type(v).__name__} {v!r}")
         if types is NUM:
             v = float(v)

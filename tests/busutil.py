@@ -14,8 +14,13 @@ from hoid_fsim.nodes.stack import NODE_CMD, free_port, wait_port
 
 def node(*args, log=None) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([*NODE_CMD, *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL, env=env, text=True)
+    return subprocess.Popen(
+        [*NODE_CMD, *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=log or subprocess.DEVNULL,
+        env=env,
+        text=True,
+    )
 
 
 class Hub:
@@ -83,8 +88,11 @@ class Listener:
     def messages(self, topic=None, kind=None):
         with self.lock:
             it = list(self.items)
-        return [(t, m) for t, k, m in it if (topic is None or k.endswith("/" + topic))
-                and (kind is None or m.get("kind") == kind)]
+        return [
+            (t, m)
+            for t, k, m in it
+            if (topic is None or k.endswith("/" + topic)) and (kind is None or m.get("kind") == kind)
+        ]
 
     def wait(self, pred, timeout=10.0):
         end = time.monotonic() + timeout
@@ -111,10 +119,12 @@ def status(session, station="s1", timeout=2.0):
 def short_scenario(name: str = "SHORT-TV", tv: bool = True, T_m: float = 6.0, M: float = 3.0) -> str:
     """A short scenario for bus tests (1 s run-in): TV12F-like with the change at window time
     ``M``, or TI1-like (``tv=False``)."""
-    ce = (f"Kc2 = 30.0\nwc2 = 0.2\nG = 100.0\nM = {M}\n" if tv else "")
-    return (f'name = "{name}"\ncondition = "{"TV12F" if tv else "TI1"}"\n'
-            f"[run]\ndt = 0.01\nrun_in = 1.0\nT_m = {T_m}\n[forcing]\nshift = 10.5\n"
-            f"[ce]\nKc1 = 90.0\nwc1 = 6.0\n{ce}")
+    ce = f"Kc2 = 30.0\nwc2 = 0.2\nG = 100.0\nM = {M}\n" if tv else ""
+    return (
+        f'name = "{name}"\ncondition = "{"TV12F" if tv else "TI1"}"\n'
+        f"[run]\ndt = 0.01\nrun_in = 1.0\nT_m = {T_m}\n[forcing]\nshift = 10.5\n"
+        f"[ce]\nKc1 = 90.0\nwc1 = 6.0\n{ce}"
+    )
 
 
 def under_signal_pressure(wait, stop, rescue, n_stop: int = 50, limit: float = 10.0):

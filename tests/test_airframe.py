@@ -7,15 +7,16 @@ import sys
 import numpy as np
 import pytest
 
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.pilot.population import population
 from hoid_fsim.plant.airframe import AirframeEngine, AirframeSpec
 from hoid_fsim.plant.jsbsim_ce import EngineError
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import ScenarioError, load_scenario, parse_scenario
 
 SCENARIOS = ["c172-elevator-loss", "c172-aft-cg", "c172-sas-off"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_damage_scenarios_run_to_the_end_and_stay_stable(name):
     sc = load_scenario(name)
@@ -56,14 +57,17 @@ def test_trim_failure_is_a_clear_error():
         AirframeEngine(1, 0.01, AirframeSpec(speed_kts=5.0), ())
 
 
-@pytest.mark.parametrize("patch, words", [
-    ({"event": [{"t": 45.0, "kind": "wing_off"}]}, ["event[0].kind"]),
-    ({"event": [{"t": 500.0, "kind": "sas_off"}]}, ["event[0].t", "inside the run"]),
-    ({"event": [{"t": 45.0, "kind": "elevator_effectiveness", "value": 1.5}]}, ["event[0].value"]),
-    ({"event": []}, ["at least one [[event]]"]),
-    ({"airframe": {"model": "c172r", "wing": 1.0}}, ["unknown key airframe.wing"]),
-    ({"run": {"engine": "native"}}, ["own engine"]),
-])
+@pytest.mark.parametrize(
+    "patch, words",
+    [
+        ({"event": [{"t": 45.0, "kind": "wing_off"}]}, ["event[0].kind"]),
+        ({"event": [{"t": 500.0, "kind": "sas_off"}]}, ["event[0].t", "inside the run"]),
+        ({"event": [{"t": 45.0, "kind": "elevator_effectiveness", "value": 1.5}]}, ["event[0].value"]),
+        ({"event": []}, ["at least one [[event]]"]),
+        ({"airframe": {"model": "c172r", "wing": 1.0}}, ["unknown key airframe.wing"]),
+        ({"run": {"engine": "native"}}, ["own engine"]),
+    ],
+)
 def test_airframe_scenario_validation(patch, words):
     data = {"name": "x", "airframe": {"model": "c172r"}, "event": [{"t": 45.0, "kind": "sas_off"}]}
     data.update(patch)
@@ -73,9 +77,14 @@ def test_airframe_scenario_validation(patch, words):
         assert w in str(ei.value)
 
 
+@pytest.mark.slow
 def test_run_cli_reports_what_the_monitor_saw_around_the_event(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "c172-elevator-loss", "--json"],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "c172-elevator-loss", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     ar = s["estimates"]["around_M"]
@@ -83,6 +92,10 @@ def test_run_cli_reports_what_the_monitor_saw_around_the_event(tmp_path):
     # the pilot doubles its gain after the elevator loss, and the estimate sees it
     assert ar["after"]["Ke_true"] / ar["before"]["Ke_true"] > 1.7
     assert ar["after"]["Ke"] / ar["before"]["Ke"] > 1.4
-    bad = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "c172-sas-off", "--engine",
-                          "native"], capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "c172-sas-off", "--engine", "native"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and "its own engine" in bad.stderr

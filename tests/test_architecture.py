@@ -79,15 +79,31 @@ def test_the_import_graph_has_no_cycle_and_the_bus_never_imports_the_experiment(
     g = import_graph()
     assert len(g) > 40  # the scan found the package
     assert cycles(g) == []
-    up = [(a, b) for a, bs in g.items() for b in bs
-          if a.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.sim"))
-          and b.startswith("hoid_fsim.experiment")]
+    up = [
+        (a, b)
+        for a, bs in g.items()
+        for b in bs
+        if a.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.sim"))
+        and b.startswith("hoid_fsim.experiment")
+    ]
     assert up == []
     # the numerics know nothing of the bus
-    low = [(a, b) for a, bs in g.items() for b in bs
-           if a.startswith(("hoid_fsim.ident", "hoid_fsim.detect", "hoid_fsim.pilot", "hoid_fsim.sim",
-                            "hoid_fsim.plant", "hoid_fsim.task"))
-           and b.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.station"))]
+    low = [
+        (a, b)
+        for a, bs in g.items()
+        for b in bs
+        if a.startswith(
+            (
+                "hoid_fsim.ident",
+                "hoid_fsim.detect",
+                "hoid_fsim.pilot",
+                "hoid_fsim.sim",
+                "hoid_fsim.plant",
+                "hoid_fsim.task",
+            )
+        )
+        and b.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.station"))
+    ]
     assert low == []
 
 
@@ -95,6 +111,8 @@ def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_the_experiment_and_the_sim_node_fly_the_same_loop(monkeypatch, tmp_path):
     """``simulate`` (``hoid-fsim run``, the experiment) and the bus sim node both go through
     :func:`hoid_fsim.sim.loop.loop`, and give the same samples."""
@@ -163,8 +181,9 @@ def test_the_providers_meet_the_written_contracts():
     assert isinstance(SimulatedPilot, type) and hasattr(SimulatedPilot, "act")
 
 
-@pytest.mark.parametrize("name,kind", [("MA-Kedot", "band"), ("CUSUM", "statistic"),
-                                       ("PCUSUM", "statistic"), ("GLR", "statistic")])
+@pytest.mark.parametrize(
+    "name,kind", [("MA-Kedot", "band"), ("CUSUM", "statistic"), ("PCUSUM", "statistic"), ("GLR", "statistic")]
+)
 def test_each_detector_view_has_the_shape_its_readers_expect(name, kind):
     """The station and the bridge tell a view's shape with ``bus.schema.view_kind``; every
     detector's view after real estimates has the keys of its TypedDict."""
@@ -180,5 +199,9 @@ def test_each_detector_view_has_the_shape_its_readers_expect(name, kind):
         m.update(a, b)
     v = m.views()[name]
     assert view_kind(v) == kind
-    keys = (BandView if kind == "band" else StatisticView).__annotations__.keys() | {"alarm", "t_alarm", "t_d"}
+    keys = (BandView if kind == "band" else StatisticView).__annotations__.keys() | {
+        "alarm",
+        "t_alarm",
+        "t_d",
+    }
     assert set(v) == set(keys)

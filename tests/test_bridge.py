@@ -8,13 +8,15 @@ import tempfile
 import time
 
 import pytest
-
 from busutil import Hub, node, stop, under_signal_pressure
+
 from hoid_fsim.bridge.mavlink import VALUE_NAMES, BridgeCore, chunks, passphrase_key, read_key_file
 from hoid_fsim.bridge.node import BridgeNode, mavlink2
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.nodes.stack import run_stack
+
+pytestmark = pytest.mark.bus  # real zenoh sessions and node processes on 127.0.0.1
 
 
 def udp_port():
@@ -70,13 +72,23 @@ def test_key_file(tmp_path):
 
 def test_core_severity_and_rate():
     core = BridgeCore("s1", rate=2.0)
-    (kind, f), = core.on_alert({"kind": "adaptation", "severity": "warning",
-                                "text": "CUSUM adaptation t_d=47.75s alarm=52.31s"})
+    ((kind, f),) = core.on_alert(
+        {"kind": "adaptation", "severity": "warning", "text": "CUSUM adaptation t_d=47.75s alarm=52.31s"}
+    )
     assert kind == "STATUSTEXT" and f["severity"] == 4 and f["text"].startswith(b"s1: CUSUM")
     assert core.on_alert({"kind": "stream_lost", "severity": "critical", "text": "x"})[0][1]["severity"] == 2
     assert core.due(0.0, 0) == []  # nothing before the first estimate
-    core.on_estimate({"status": "OK", "Ke": 0.1, "Kedot": None, "wnm": 11.0, "zeta_nm": 0.3,
-                      "tau": 0.27, "detectors": {"CUSUM": {"alarm": True, "stat": 50.0, "h": 100.0}}})
+    core.on_estimate(
+        {
+            "status": "OK",
+            "Ke": 0.1,
+            "Kedot": None,
+            "wnm": 11.0,
+            "zeta_nm": 0.3,
+            "tau": 0.27,
+            "detectors": {"CUSUM": {"alarm": True, "stat": 50.0, "h": 100.0}},
+        }
+    )
     v = {f["name"]: f["value"] for _, f in core.due(10.0, 1)}
     assert v[b"HO_ok"] == 1.0 and v[b"HO_alarm"] == 1.0 and v[b"HO_cusum"] == 0.5
     assert v[b"HO_Kedot"] != v[b"HO_Kedot"]  # NaN for unknown
@@ -94,8 +106,19 @@ def _bridge(hub, port, *extra):
     # stderr to a file, not an unread pipe: zenoh's reconnect warnings while a hub is down
     # could fill a pipe's 64 KiB and block the node on a write (then it cannot even exit)
     log = tempfile.TemporaryFile(mode="w+")
-    p = node("bridge", "--connect", hub.endpoint, "--station", "s1", "--mavlink",
-             f"udpout:127.0.0.1:{port}", "--rate", "10", *extra, log=log)
+    p = node(
+        "bridge",
+        "--connect",
+        hub.endpoint,
+        "--station",
+        "s1",
+        "--mavlink",
+        f"udpout:127.0.0.1:{port}",
+        "--rate",
+        "10",
+        *extra,
+        log=log,
+    )
     p.log = log
     return p
 
@@ -114,22 +137,57 @@ def _publish_alerts(session, n=5):
     est = session.declare_publisher("hoid/s1/estimate")
     sent = []
     for i in range(n):
-        est.put(encode(make("hoid.estimate", i, "r", sample=i, t=i * 0.01, status="OK", Ke=0.1,
-                            Kedot=0.05, wnm=11.0, zeta_nm=0.3, tau=0.27)))
+        est.put(
+            encode(
+                make(
+                    "hoid.estimate",
+                    i,
+                    "r",
+                    sample=i,
+                    t=i * 0.01,
+                    status="OK",
+                    Ke=0.1,
+                    Kedot=0.05,
+                    wnm=11.0,
+                    zeta_nm=0.3,
+                    tau=0.27,
+                )
+            )
+        )
         text = f"CUSUM adaptation t_d={40 + i:.2f}s alarm={42 + i:.2f}s"
-        pub.put(encode(make("hoid.alert", i, "r", kind="adaptation", severity="warning", text=text,
-                            detector="CUSUM", t_d=40.0 + i, t_alarm=42.0 + i)))
+        pub.put(
+            encode(
+                make(
+                    "hoid.alert",
+                    i,
+                    "r",
+                    kind="adaptation",
+                    severity="warning",
+                    text=text,
+                    detector="CUSUM",
+                    t_d=40.0 + i,
+                    t_alarm=42.0 + i,
+                )
+            )
+        )
         sent.append(f"s1: {text}")
         time.sleep(0.05)
     return sent
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("receiver_key", ["right", "wrong", "none"])
 def test_signing(hub, tmp_path, receiver_key):
     (tmp_path / "key").write_text("correct-horse-battery-staple\n")
     port = udp_port()
-    rx = receiver(port, {"right": passphrase_key("correct-horse-battery-staple"),
-                         "wrong": passphrase_key("wrong passphrase"), "none": None}[receiver_key])
+    rx = receiver(
+        port,
+        {
+            "right": passphrase_key("correct-horse-battery-staple"),
+            "wrong": passphrase_key("wrong passphrase"),
+            "none": None,
+        }[receiver_key],
+    )
     br = _bridge(hub, port, "--signing-key", tmp_path / "key")
     s = open_session("client", connect=[hub.endpoint])
     try:
@@ -153,6 +211,7 @@ def test_signing(hub, tmp_path, receiver_key):
         assert "STATUSTEXT" in types
 
 
+@pytest.mark.slow
 def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     """A scenario run through the whole stack; the alert names the detector and its time."""
     port = udp_port()
@@ -172,8 +231,13 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     th.start()
     tlog = tmp_path / "sent.tlog"
     try:
-        summ = run_stack("tv12f-t5", tmp_path / "run", engine="native", log=lambda m: None,
-                         bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)])
+        summ = run_stack(
+            "tv12f-t5",
+            tmp_path / "run",
+            engine="native",
+            log=lambda m: None,
+            bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)],
+        )
     finally:
         time.sleep(0.5)
         done.set()
@@ -200,18 +264,36 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     assert texts == logged  # and every one arrived as a datagram
 
 
-@pytest.mark.skipif(shutil.which("mavproxy.py") is None,
-                    reason="MAVProxy is not installed (pip install MAVProxy): the real ground-station test is skipped")
+@pytest.mark.skipif(
+    shutil.which("mavproxy.py") is None,
+    reason="MAVProxy is not installed (pip install MAVProxy): the real ground-station test is skipped",
+)
+@pytest.mark.slow
 def test_mavproxy_shows_the_alert(tmp_path):
     port = udp_port()
-    mp = subprocess.Popen(["mavproxy.py", f"--master=udpin:127.0.0.1:{port}", "--daemon",
-                           "--non-interactive", f"--state-basedir={tmp_path}",
-                           f"--logfile={tmp_path / 'mav.tlog'}"],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    mp = subprocess.Popen(
+        [
+            "mavproxy.py",
+            f"--master=udpin:127.0.0.1:{port}",
+            "--daemon",
+            "--non-interactive",
+            f"--state-basedir={tmp_path}",
+            f"--logfile={tmp_path / 'mav.tlog'}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=tmp_path,
+    )
     try:
         time.sleep(2.0)
-        summ = run_stack("tv12f-t5", tmp_path / "run", engine="native", log=lambda m: None,
-                         bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}"])
+        summ = run_stack(
+            "tv12f-t5",
+            tmp_path / "run",
+            engine="native",
+            log=lambda m: None,
+            bridge_args=["--mavlink", f"udpout:127.0.0.1:{port}"],
+        )
         time.sleep(1.5)
     finally:
         mp.terminate()
@@ -250,6 +332,7 @@ class Collector:
         self.conn.close()
 
 
+@pytest.mark.slow
 def test_bridge_survives_hub_and_monitor_restarts(hub):
     """Heartbeats go on while the hub is down; alerts published after its restart (by a new
     monitor session) still reach the ground station."""
@@ -298,11 +381,21 @@ def test_bridge_stops_while_signals_interrupt_its_wait(hub):
     rx = receiver(port)
     s = open_session("client", connect=[hub.endpoint])
     br = BridgeNode(s, "s1", f"udpout:127.0.0.1:{port}")
-    est = make("hoid.estimate", 0, "r", sample=0, t=0.0, status="OK", Ke=0.1, Kedot=0.05, wnm=11.0,
-               zeta_nm=0.3, tau=0.27)
+    est = make(
+        "hoid.estimate",
+        0,
+        "r",
+        sample=0,
+        t=0.0,
+        status="OK",
+        Ke=0.1,
+        Kedot=0.05,
+        wnm=11.0,
+        zeta_nm=0.3,
+        tau=0.27,
+    )
     try:
-        n, rescued, _ = under_signal_pressure(br.serve, br.stop.set,
-                                              lambda: br._q.put(("estimate", est)))
+        n, rescued, _ = under_signal_pressure(br.serve, br.stop.set, lambda: br._q.put(("estimate", est)))
     finally:
         br.close()
         s.close()

@@ -8,19 +8,21 @@ import time
 
 import numpy as np
 import pytest
-
 from busutil import Hub, Listener, node, short_scenario, status, stop, under_signal_pressure
+
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.detect.names import DEFAULT_NAMES
 from hoid_fsim.experiment.single import run_scenario
-from hoid_fsim.recording import read_recording
 from hoid_fsim.monitor import monitor_factory
-from hoid_fsim.recording import columns_from_log, read_log
 from hoid_fsim.nodes.stack import run_stack
+from hoid_fsim.recording import columns_from_log, read_log, read_recording
 from hoid_fsim.task.scenario import load_scenario
 
+pytestmark = pytest.mark.bus  # real zenoh sessions and node processes on 127.0.0.1
 
+
+@pytest.mark.slow
 def test_stack_reproduces_run_bit_for_bit(tmp_path):
     """``hoid-fsim stack`` (five processes, lockstep) == ``hoid-fsim run``, same seed."""
     summ = run_stack("tv12f-t5", tmp_path / "stack", seed=0, subject=1, log=lambda m: None)
@@ -47,6 +49,7 @@ def _put(pub, msg):
     pub.put(msg if isinstance(msg, bytes) else encode(msg))
 
 
+@pytest.mark.slow
 def test_monitor_survives_bad_input_and_counts_it(hub):
     """Malformed, wrong schema / version, NaN, duplicates, out of order, a gap and a flood."""
     import zenoh
@@ -65,11 +68,16 @@ def test_monitor_survives_bad_input_and_counts_it(hub):
 
         for i in range(200):
             _put(pub, sample(i))
-        bad = [b"\x00\x01garbage", b"{", b"[]", b'"str"',
-               encode({**sample(200), "schema": "hoid.other"}),
-               encode({**sample(200), "version": 7}),
-               encode({**sample(200), "e": "text"}),
-               json.dumps({**sample(200), "seq": -3}).encode()]
+        bad = [
+            b"\x00\x01garbage",
+            b"{",
+            b"[]",
+            b'"str"',
+            encode({**sample(200), "schema": "hoid.other"}),
+            encode({**sample(200), "version": 7}),
+            encode({**sample(200), "e": "text"}),
+            json.dumps({**sample(200), "seq": -3}).encode(),
+        ]
         for b in bad * 10:
             _put(pub, b)
         _put(pub, json.dumps({**sample(200), "e": math.nan}).encode())  # a NaN sample
@@ -82,8 +90,9 @@ def test_monitor_survives_bad_input_and_counts_it(hub):
         for i in range(300, 30000):  # a flood: 29 700 samples as fast as the bus takes them
             _put(pub, sample(i))
         t_flood = time.monotonic() - t0
-        st = Listener.wait(lst, lambda: (lambda x: x if x and x["last_seq"] == 29999 else None)(
-            status(s, "fz")), 60)
+        st = Listener.wait(
+            lst, lambda: (lambda x: x if x and x["last_seq"] == 29999 else None)(status(s, "fz")), 60
+        )
         assert st is not None, status(s, "fz")
         assert st["received"] == 200 + len(bad) * 10 + 2 + 2 + 78 + 29700
         r = st["rejected"]
@@ -116,11 +125,22 @@ def _start_run(hub, tmp_path, scenario="tv12f-t5", recorder=False):
         procs["recorder"] = node("recorder", "--connect", hub.endpoint, "--out", tmp_path / "rec")
     procs["pilot"] = node("pilot", scenario, "--connect", hub.endpoint)
     wait = "pilot,monitor" + (",recorder" if recorder else "")
-    procs["sim"] = node("sim", scenario, "--connect", hub.endpoint, "--engine", "native",
-                        "--wait-for", wait, "--wait-timeout", "60")
+    procs["sim"] = node(
+        "sim",
+        scenario,
+        "--connect",
+        hub.endpoint,
+        "--engine",
+        "native",
+        "--wait-for",
+        wait,
+        "--wait-timeout",
+        "60",
+    )
     return procs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("victim", ["sim", "pilot", "sim-frozen"])
 def test_killing_sim_or_pilot_raises_stream_lost_within_1_5_s(hub, tmp_path, victim):
     """SIGKILL: the node's liveliness token goes at once. SIGSTOP (a hung sim, token still
@@ -146,6 +166,7 @@ def test_killing_sim_or_pilot_raises_stream_lost_within_1_5_s(hub, tmp_path, vic
         stop(*procs.values())
 
 
+@pytest.mark.slow
 def test_monitor_restart_resumes_on_the_next_samples(hub, tmp_path):
     lst = Listener(hub.endpoint, "hoid/s1/**")
     procs = _start_run(hub, tmp_path)
@@ -161,14 +182,14 @@ def test_monitor_restart_resumes_on_the_next_samples(hub, tmp_path):
         assert new[0]["sample"] > last_before and new[0]["seq"] == 0  # a new monitor numbering
         samples = [m["sample"] for m in new]
         assert samples == list(range(samples[0], samples[0] + len(samples)))  # no hole after it
-        ok = lst.wait(lambda: [m for _, m in lst.messages("estimate")[n_before:]
-                               if m["status"] == "OK"], 30)
+        ok = lst.wait(lambda: [m for _, m in lst.messages("estimate")[n_before:] if m["status"] == "OK"], 30)
         assert ok and ok[0]["sample"] > samples[0]  # estimating again, from its own warm-up
     finally:
         lst.close()
         stop(*procs.values())
 
 
+@pytest.mark.slow
 def test_recorder_sigkill_loses_at_most_half_a_second(hub, tmp_path):
     lst = Listener(hub.endpoint, "hoid/s1/loop")
     procs = _start_run(hub, tmp_path, recorder=True)
@@ -185,14 +206,17 @@ def test_recorder_sigkill_loses_at_most_half_a_second(hub, tmp_path):
         assert due and set(due) <= have
         lost = len(set(m["seq"] for _, m in lst.messages("loop") if m["stamp"] < t_kill) - have)
         cols = columns_from_log(entries)
-        print(f"recorder SIGKILL: {lost} samples of the last instant not in the file; "
-              f"{np.count_nonzero(np.isfinite(cols['e']))} samples readable")
+        print(
+            f"recorder SIGKILL: {lost} samples of the last instant not in the file; "
+            f"{np.count_nonzero(np.isfinite(cols['e']))} samples readable"
+        )
         assert np.count_nonzero(np.isfinite(cols["e"])) >= len(due)
     finally:
         lst.close()
         stop(*procs.values())
 
 
+@pytest.mark.slow
 def test_every_node_survives_a_hub_restart(hub, tmp_path):
     lst = Listener(hub.endpoint, "hoid/s1/**")
     procs = _start_run(hub, tmp_path, recorder=True)
@@ -215,8 +239,10 @@ def test_every_node_survives_a_hub_restart(hub, tmp_path):
         assert st["last_seq"] == stats["samples"] - 1
         assert procs["pilot"].poll() is None and procs["monitor"].poll() is None
         assert procs["recorder"].poll() is None
-        print(f"hub restart: sim re-sent {stats['resent']} displays; monitor missed "
-              f"{st['missing']} samples in {st['gaps']} gap(s); run completed")
+        print(
+            f"hub restart: sim re-sent {stats['resent']} displays; monitor missed "
+            f"{st['missing']} samples in {st['gaps']} gap(s); run completed"
+        )
     finally:
         lst.close()
         stop(*procs.values())
@@ -225,8 +251,8 @@ def test_every_node_survives_a_hub_restart(hub, tmp_path):
     assert seqs[-1] == stats["samples"] - 1  # the recorder kept recording after the restart
 
 
-
-
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_realtime_stack_keeps_the_wall_clock(tmp_path):
     """--realtime: the sim ticks at 100 Hz on the wall clock, the stick is the latest answer."""
     sc = tmp_path / "short.toml"
@@ -238,8 +264,10 @@ def test_realtime_stack_keeps_the_wall_clock(tmp_path):
     n = load_scenario(str(sc)).n_samples
     assert sim["reason"] == "complete" and sim["samples"] == n
     p = sim["period_ms"]
-    print(f"realtime: {n} samples, tick period p50 {p['p50']:.3f} ms, p99 {p['p99']:.3f} ms, "
-          f"max {p['max']:.2f} ms, {p['late']} late; sim wall {sim['wall_s']:.2f} s")
+    print(
+        f"realtime: {n} samples, tick period p50 {p['p50']:.3f} ms, p99 {p['p99']:.3f} ms, "
+        f"max {p['max']:.2f} ms, {p['late']} late; sim wall {sim['wall_s']:.2f} s"
+    )
     assert abs(p["p50"] - 10.0) < 0.5
     assert p["late"] < 0.05 * n
     assert sim["wall_s"] >= 0.99 * n * 0.01  # it did not run faster than the clock
@@ -249,6 +277,7 @@ def test_realtime_stack_keeps_the_wall_clock(tmp_path):
     assert wall < 60
 
 
+@pytest.mark.slow
 def test_stack_stops_every_node_on_ctrl_c(tmp_path):
     from hoid_fsim.nodes.stack import free_port, wait_port
 
@@ -281,8 +310,10 @@ def test_lockstep_sim_stops_while_signals_interrupt_its_wait(hub, tmp_path):
     sim = SimNode(s, "s1", load_scenario(str(sc)), engine="native", retry=0.01)
     try:
         n, rescued, msg = under_signal_pressure(
-            lambda: sim._await_stick(0, lambda: None), sim.stop.set,
-            lambda: sim._q.put({"ref": 0, "run": sim.run_id}))
+            lambda: sim._await_stick(0, lambda: None),
+            sim.stop.set,
+            lambda: sim._q.put({"ref": 0, "run": sim.run_id}),
+        )
     finally:
         sim.close()
         s.close()

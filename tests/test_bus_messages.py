@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode, encode, make
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.monitor import Monitor
 from hoid_fsim.nodes.monitor import StationMonitor
 from hoid_fsim.pilot.population import population
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
 
 
@@ -24,8 +24,8 @@ def loop_msg(seq, e, u, run="r1", t=None, **kw):
 
 def new_station(**kw):
     def factory(t0):
-        return Monitor(nk=28, dt=0.01, detectors=["CUSUM", "MA-Kedot"],
-                       keep=True, t0=t0)
+        return Monitor(nk=28, dt=0.01, detectors=["CUSUM", "MA-Kedot"], keep=True, t0=t0)
+
     return StationMonitor("s1", factory, **kw)
 
 
@@ -37,32 +37,63 @@ def stream():
 
 
 def test_roundtrip_and_strict_json():
-    m = make("hoid.estimate", 3, "r", sample=3, t=0.03, status="WARMUP", Ke=float("nan"),
-             Kedot=np.float64(0.1), wnm=None, zeta_nm=math.inf, tau=0.27)
+    m = make(
+        "hoid.estimate",
+        3,
+        "r",
+        sample=3,
+        t=0.03,
+        status="WARMUP",
+        Ke=float("nan"),
+        Kedot=np.float64(0.1),
+        wnm=None,
+        zeta_nm=math.inf,
+        tau=0.27,
+    )
     b = encode(m)
     assert b"NaN" not in b and b"Infinity" not in b  # strict JSON for any client
     d = decode(b, "hoid.estimate")
     assert d["Ke"] is None and d["zeta_nm"] is None and d["Kedot"] == 0.1 and d["seq"] == 3
 
 
-@pytest.mark.parametrize("payload, reason", [
-    (b"\xff\xfe", "malformed"),
-    (b"{not json", "malformed"),
-    (b"[1, 2]", "malformed"),
-    (b'{"schema": "hoid.alert", "version": 1, "seq": 0, "stamp": 1, "kind": "x", "severity": "info", "text": ""}', "schema"),
-    (b'{"schema": "nope", "version": 1}', "schema"),
-    (b'{"schema": "hoid.loop", "version": 2, "seq": 0, "stamp": 1, "t": 0, "e": 0, "u": 0}', "version"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": -1, "stamp": 1, "t": 0, "e": 0, "u": 0}', "field"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": "1", "u": 0}', "field"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "u": 0}', "field"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": NaN, "u": 0}', "nonfinite"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": null, "u": 0}', "nonfinite"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1, "u": -Infinity}', "nonfinite"),
-    (b"[" * 100000, "malformed"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1' + b"0" * 400 + b', "u": 0}', "nonfinite"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1e999, "t": 0, "e": 1, "u": 0}', "field"),
-    (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": true, "u": 0}', "field"),
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        (b"\xff\xfe", "malformed"),
+        (b"{not json", "malformed"),
+        (b"[1, 2]", "malformed"),
+        (
+            b'{"schema": "hoid.alert", "version": 1, "seq": 0, "stamp": 1, "kind": "x", "severity": "info", "text": ""}',  # noqa: E501 (one table row / message)
+            "schema",
+        ),
+        (b'{"schema": "nope", "version": 1}', "schema"),
+        (b'{"schema": "hoid.loop", "version": 2, "seq": 0, "stamp": 1, "t": 0, "e": 0, "u": 0}', "version"),
+        (b'{"schema": "hoid.loop", "version": 1, "seq": -1, "stamp": 1, "t": 0, "e": 0, "u": 0}', "field"),
+        (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": "1", "u": 0}', "field"),
+        (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "u": 0}', "field"),
+        (
+            b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": NaN, "u": 0}',
+            "nonfinite",
+        ),
+        (
+            b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": null, "u": 0}',
+            "nonfinite",
+        ),
+        (
+            b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1, "u": -Infinity}',
+            "nonfinite",
+        ),
+        (b"[" * 100000, "malformed"),
+        (
+            b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": 1'
+            + b"0" * 400
+            + b', "u": 0}',
+            "nonfinite",
+        ),
+        (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1e999, "t": 0, "e": 1, "u": 0}', "field"),
+        (b'{"schema": "hoid.loop", "version": 1, "seq": 0, "stamp": 1, "t": 0, "e": true, "u": 0}', "field"),
+    ],
+)
 def test_decode_reasons(payload, reason):
     with pytest.raises(MessageError) as ei:
         decode(payload, "hoid.loop")
@@ -95,28 +126,64 @@ def test_clean_stream_matches_the_in_process_monitor(stream):
 GARBAGE = st.one_of(
     st.binary(max_size=64),
     st.text(max_size=64).map(str.encode),
-    st.dictionaries(st.text(max_size=8), st.one_of(st.integers(), st.floats(), st.text(max_size=5),
-                                                  st.none()), max_size=6).map(lambda d: json.dumps(d).encode()),
-    st.builds(lambda v: json.dumps({"schema": "hoid.loop", "version": v, "seq": 5, "stamp": 1.0,
-                                    "t": 0.0, "e": 0.0, "u": 0.0}).encode(),
-              st.integers().filter(lambda v: v != 1)),
+    st.dictionaries(
+        st.text(max_size=8), st.one_of(st.integers(), st.floats(), st.text(max_size=5), st.none()), max_size=6
+    ).map(lambda d: json.dumps(d).encode()),
+    st.builds(
+        lambda v: json.dumps(
+            {"schema": "hoid.loop", "version": v, "seq": 5, "stamp": 1.0, "t": 0.0, "e": 0.0, "u": 0.0}
+        ).encode(),
+        st.integers().filter(lambda v: v != 1),
+    ),
     # a valid envelope with one field of a wrong type (a list is wrong for every field)
-    st.builds(lambda f, v: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
-                                       "t": 0.0, "e": 0.0, "u": 0.0, f: v}).encode(),
-              st.sampled_from(["e", "u", "t", "seq", "stamp", "run", "button", "truth", "ft"]),
-              st.lists(st.integers(), max_size=2)),
-    st.builds(lambda f: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
-                                    "t": 0.0, "e": 0.0, "u": 0.0, f: "x"}).encode(),
-              st.sampled_from(["e", "u", "t", "seq", "stamp", "button"])),
+    st.builds(
+        lambda f, v: json.dumps(
+            {"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0, "t": 0.0, "e": 0.0, "u": 0.0, f: v}
+        ).encode(),
+        st.sampled_from(["e", "u", "t", "seq", "stamp", "run", "button", "truth", "ft"]),
+        st.lists(st.integers(), max_size=2),
+    ),
+    st.builds(
+        lambda f: json.dumps(
+            {
+                "schema": "hoid.loop",
+                "version": 1,
+                "seq": 5,
+                "stamp": 1.0,
+                "t": 0.0,
+                "e": 0.0,
+                "u": 0.0,
+                f: "x",
+            }
+        ).encode(),
+        st.sampled_from(["e", "u", "t", "seq", "stamp", "button"]),
+    ),
     # numbers no float can hold (a naive reader would crash converting them)
-    st.builds(lambda f, k: json.dumps({"schema": "hoid.loop", "version": 1, "seq": 5, "stamp": 1.0,
-                                       "t": 0.0, "e": 0.0, "u": 0.0, f: 10 ** k}).encode(),
-              st.sampled_from(["e", "u", "t", "stamp"]), st.integers(309, 2000)),
+    st.builds(
+        lambda f, k: json.dumps(
+            {
+                "schema": "hoid.loop",
+                "version": 1,
+                "seq": 5,
+                "stamp": 1.0,
+                "t": 0.0,
+                "e": 0.0,
+                "u": 0.0,
+                f: 10**k,
+            }
+        ).encode(),
+        st.sampled_from(["e", "u", "t", "stamp"]),
+        st.integers(309, 2000),
+    ),
 )
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                 HealthCheck.too_slow])
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@pytest.mark.slow
 @given(garbage=st.lists(st.tuples(st.integers(0, 3000), GARBAGE), min_size=50, max_size=200))
 def test_garbage_never_reaches_the_estimator(stream, garbage):
     """Thousands of generated bad messages interleaved with a clean stream: the estimates are

@@ -4,11 +4,13 @@ import json
 import time
 
 import pytest
-
 from busutil import Hub
-from hoid_fsim.bus.secure import generate, make_ca, make_leaf, _write_cert, _write_key
+
+from hoid_fsim.bus.secure import _write_cert, _write_key, generate, make_ca, make_leaf
 from hoid_fsim.bus.session import BusError, open_session
 from hoid_fsim.nodes.stack import free_port, run_stack
+
+pytestmark = pytest.mark.bus  # real zenoh sessions and node processes on 127.0.0.1
 
 
 @pytest.fixture(scope="module")
@@ -57,23 +59,35 @@ def test_valid_role_connects(profile, tmp_path):
     assert _opens(_client_cfg(files, "pilot", tmp_path))  # the variants' 2 s timeout is enough
 
 
+@pytest.mark.slow
 def test_rejects_peer_without_certificate_or_with_a_foreign_one(profile, tmp_path):
     d, port, files = profile
-    no_cert = _client_cfg(files, "pilot", tmp_path, **{"transport/link/tls/connect_certificate": None,
-                                                         "transport/link/tls/connect_private_key": None})
+    no_cert = _client_cfg(
+        files,
+        "pilot",
+        tmp_path,
+        **{"transport/link/tls/connect_certificate": None, "transport/link/tls/connect_private_key": None},
+    )
     assert not _opens(no_cert)
     ca_key, ca_cert = make_ca("rogue CA")  # a well-formed certificate, from the wrong authority
     k, c = make_leaf(ca_key, ca_cert, "pilot")
     _write_key(tmp_path / "rogue.key", k)
     _write_cert(tmp_path / "rogue.pem", c)
-    rogue = _client_cfg(files, "pilot", tmp_path, **{
-        "transport/link/tls/connect_certificate": str(tmp_path / "rogue.pem"),
-        "transport/link/tls/connect_private_key": str(tmp_path / "rogue.key")})
+    rogue = _client_cfg(
+        files,
+        "pilot",
+        tmp_path,
+        **{
+            "transport/link/tls/connect_certificate": str(tmp_path / "rogue.pem"),
+            "transport/link/tls/connect_private_key": str(tmp_path / "rogue.key"),
+        },
+    )
     assert not _opens(rogue)
     plain = _client_cfg(files, "pilot", tmp_path, **{"connect/endpoints": [f"tcp/127.0.0.1:{port}"]})
     assert not _opens(plain)  # no TLS at all
 
 
+@pytest.mark.slow
 def test_rejects_wrong_or_missing_password(profile, tmp_path):
     d, port, files = profile
     assert not _opens(_client_cfg(files, "pilot", tmp_path, **{"transport/auth/usrpwd/password": "guess"}))
@@ -104,6 +118,7 @@ def test_acl_pilot_may_publish_its_stick_but_not_an_estimate(profile):
     assert sorted(got) == [("hoid/s1/estimate", b"real estimate"), ("hoid/s1/stick", b"stick")]
 
 
+@pytest.mark.slow
 def test_stack_runs_on_the_secure_profile(profile, tmp_path):
     d, port, files = profile
     # the module's hub is already on the port: the stack brings its own, so use a fresh profile

@@ -5,11 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.pilot.population import population
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import ce_scenario_names, load_scenario
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ce_scenario_names())
 def test_closed_loop_stable_in_all_conditions(name):
     sc = load_scenario(name)
@@ -22,6 +23,7 @@ def test_closed_loop_stable_in_all_conditions(name):
     assert np.all(np.sqrt(np.mean(r["e"][:, -2000:] ** 2, axis=1)) < 2 * rms_e)
 
 
+@pytest.mark.slow
 def test_remnant_fraction_is_achieved():
     sc = load_scenario("tv12s-t10")
     subs = population(0)[:3]
@@ -36,8 +38,9 @@ def test_remnant_fraction_is_achieved():
     assert np.all(ph[clipped] <= want[clipped] + 1e-9)
     # so the same pilot is as noisy before M as in a TI1 run (one gain for the whole window put
     # three times the fraction there)
-    ti = simulate([RunSpec(load_scenario("ti1"), s, seed=2, remnant=f)
-                   for s, f in zip(subs, (0.05, 0.15, 0.3))])
+    ti = simulate(
+        [RunSpec(load_scenario("ti1"), s, seed=2, remnant=f) for s, f in zip(subs, (0.05, 0.15, 0.3))]
+    )
     assert np.allclose(ti.remnant_achieved, [0.05, 0.15, 0.30], rtol=1e-8)
     assert np.all(np.isnan(ti.extra["remnant_achieved_phases"]))
     # the remnant is coloured: first order with a 0.2 s time constant (5 rad/s)
@@ -59,10 +62,12 @@ def test_pilot_adapts_after_the_transition_with_lag_and_bounded_rate():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "hoid_fsim.cli", *args],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
+@pytest.mark.slow
 def test_run_cli_is_deterministic(tmp_path):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     for d, seed in ((a, "7"), (b, "7"), (c, "8")):
@@ -75,8 +80,20 @@ def test_run_cli_is_deterministic(tmp_path):
     assert (a / "recording.csv").read_bytes() == (b / "recording.csv").read_bytes()
     assert (a / "recording.csv").read_bytes() != (c / "recording.csv").read_bytes()
     header = (a / "recording.csv").read_text().splitlines()[0].split(",")
-    for col in ("t", "e", "u", "ft", "y", "Kc", "wc", "Ke_true", "Kedot_true", "wnm_true",
-                "zeta_true", "tau_true"):
+    for col in (
+        "t",
+        "e",
+        "u",
+        "ft",
+        "y",
+        "Kc",
+        "wc",
+        "Ke_true",
+        "Kedot_true",
+        "wnm_true",
+        "zeta_true",
+        "tau_true",
+    ):
         assert col in header
     assert (a / "run.png").stat().st_size > 10_000
 

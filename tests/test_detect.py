@@ -5,10 +5,10 @@ import sys
 import numpy as np
 import pytest
 
+from hoid_fsim.detect import projcusum as pc
 from hoid_fsim.detect.band import BandDetector, band_run
 from hoid_fsim.detect.cusum import CusumConfig, CusumDetector, calibrate_h, cusum_run
 from hoid_fsim.detect.metrics import classify, counts, mse
-from hoid_fsim.detect import projcusum as pc
 
 DT = 0.01
 
@@ -92,6 +92,7 @@ def ou_traces(n, T, seed, level=0.066, rel=0.1, tau=3.0):
     return level * np.exp(rel * z)
 
 
+@pytest.mark.slow
 def test_cusum_threshold_gives_the_false_alarm_rate_on_new_no_change_data():
     train = ou_traces(200, 8192, seed=1)
     h = calibrate_h({"Kedot": train}, CFG, 0.05)
@@ -148,10 +149,12 @@ def ou4(n, T, seed, rel=(0.3, 0.04, 0.06, 0.07), tau=3.0):
     return {p: ou_traces(n, T, seed=seed + j, rel=r, tau=tau) for j, (p, r) in enumerate(zip(P4, rel))}
 
 
-PCFG = pc.ProjCusumConfig(scales=(0.3, 0.04, 0.06, 0.07), weights=(-0.3, 0.9, -0.2, -0.2), k=2.0,
-                          Tb=40.0, skip=3.0)
+PCFG = pc.ProjCusumConfig(
+    scales=(0.3, 0.04, 0.06, 0.07), weights=(-0.3, 0.9, -0.2, -0.2), k=2.0, Tb=40.0, skip=3.0
+)
 
 
+@pytest.mark.slow
 def test_pcusum_threshold_gives_the_false_alarm_rate_on_new_no_change_data():
     h = pc.calibrate_h(ou4(200, 8192, 10), PCFG, 0.05)
     r = pc.projcusum_run(ou4(400, 8192, 20), PCFG.with_(h=h))
@@ -219,9 +222,14 @@ def test_pcusum_refuses_a_bad_direction():
         pc.ProjCusumConfig(weights=(0.0, 0.0, 0.0, 0.0)).direction()
 
 
+@pytest.mark.slow
 def test_experiment_cli_writes_the_report(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "experiment", "--out", str(tmp_path),
-                        "--json"], capture_output=True, text=True, timeout=900)
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "experiment", "--out", str(tmp_path), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert p.returncode == 0, p.stderr
     js = json.loads(p.stdout)
     assert js["runs"] == 192
@@ -241,31 +249,77 @@ def test_experiment_cli_writes_the_report(tmp_path):
     cj = js["cusum_config"]
     assert (cj["k"], cj["Tb"]) == (CUSUM_DEFAULT.k, CUSUM_DEFAULT.Tb)
     assert cj["h"] == pytest.approx(CUSUM_DEFAULT.h, rel=1e-3)
-    for f in ("report.md", "summary.json", "fig06_ti_boxplots.png", "fig07_tv12f_traces.png",
-              "fig08_tv12s_traces.png", "fig11_tica_example.png", "fig12_ma_example.png",
-              "fig13_lags.png", "sensitivity.png"):
+    for f in (
+        "report.md",
+        "summary.json",
+        "fig06_ti_boxplots.png",
+        "fig07_tv12f_traces.png",
+        "fig08_tv12s_traces.png",
+        "fig11_tica_example.png",
+        "fig12_ma_example.png",
+        "fig13_lags.png",
+        "sensitivity.png",
+    ):
         assert (tmp_path / f).stat().st_size > 1000, f
 
 
+@pytest.mark.slow
 def test_run_and_identify_report_the_same_detections(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine",
-                          "native", "--out", str(tmp_path), "--json"],
-                         capture_output=True, text=True, timeout=300)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "run",
+            "tv12f-t5",
+            "--engine",
+            "native",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stderr
     s = json.loads(run.stdout)
     assert set(s["detections"]) == {"PCUSUM", "CUSUM", "MA-Kedot"}
     assert s["detections"]["PCUSUM"] is not None  # a TV12F run: the change is detected
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
-                        str(tmp_path / "recording.csv"), "--detect", "PCUSUM,CUSUM,MA-Kedot",
-                        "--json"], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "identify",
+            str(tmp_path / "recording.csv"),
+            "--detect",
+            "PCUSUM,CUSUM,MA-Kedot",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     for name in ("PCUSUM", "CUSUM", "MA-Kedot"):
         assert r["detections"][name] == pytest.approx(s["detections"][name], abs=1e-9)
         assert r["alarms"][name] == pytest.approx(s["alarms"][name], abs=1e-9)
-    bad = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "identify",
-                          str(tmp_path / "recording.csv"), "--detect", "TICA-Kedot"],
-                         capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "identify",
+            str(tmp_path / "recording.csv"),
+            "--detect",
+            "TICA-Kedot",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and "--reference" in bad.stderr
 
 

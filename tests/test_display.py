@@ -11,15 +11,14 @@ os.environ["SDL_VIDEODRIVER"] = "dummy"
 os.environ["SDL_AUDIODRIVER"] = "dummy"
 os.environ["PYGAME_HIDE_SUPPORT_PROMPT"] = "1"
 
-import numpy as np  # noqa: E402
-import pygame  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pygame
+import pytest
+from busutil import Hub, Listener, node, short_scenario, stop
 
-from busutil import Hub, Listener, node, short_scenario, stop  # noqa: E402
-from hoid_fsim.bus.session import open_session  # noqa: E402
-from hoid_fsim.human.render import SYMBOL, Geometry, snapshot  # noqa: E402
-from hoid_fsim.human.stick import Calibration, CalibrationError, Calibrator  # noqa: E402
-
+from hoid_fsim.bus.session import open_session
+from hoid_fsim.human.render import SYMBOL, Geometry, snapshot
+from hoid_fsim.human.stick import Calibration, CalibrationError, Calibrator
 
 
 # ---------------------------------------------------------------------- stick
@@ -123,6 +122,9 @@ def _post(kind, **kw):
     pygame.event.post(pygame.event.Event(kind, **kw))
 
 
+@pytest.mark.bus
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_display_publishes_the_injected_stick_at_100_hz(hub):
     """Joystick axis and button, keyboard and mouse events go in through SDL's queue; the stick
     samples on the bus carry the calibrated u and every press, at 100 Hz."""
@@ -163,8 +165,10 @@ def test_display_publishes_the_injected_stick_at_100_hz(hub):
     u = np.array([m["u"] for m in msgs])
     b = np.array([m["button"] for m in msgs])
     period = np.diff(st) * 1e3
-    print(f"stick: {len(msgs)} samples in 3 s, period p50 {np.median(period):.2f} ms, "
-          f"p99 {np.percentile(period, 99):.2f} ms; frames {d.frames}")
+    print(
+        f"stick: {len(msgs)} samples in 3 s, period p50 {np.median(period):.2f} ms, "
+        f"p99 {np.percentile(period, 99):.2f} ms; frames {d.frames}"
+    )
     in_serve = np.count_nonzero((st >= t0) & (st < t0 + 3.0))
     assert 270 <= in_serve <= 310, in_serve
     assert abs(np.median(period) - 10.0) < 1.0
@@ -196,8 +200,17 @@ def test_display_calibration_with_injected_joystick_events(hub, tmp_path):
     d = DisplayNode(s, "d2", cal0, Geometry(320, 240, 20.0), calibrate=c)
     ax = lambda v: (pygame.JOYAXISMOTION, dict(joy=0, instance_id=0, axis=1, value=v))  # noqa: E731
     press = (pygame.JOYBUTTONDOWN, dict(joy=0, instance_id=0, button=0))
-    script = [ax(0.05), press, ax(0.3), press,  # range not reached: refused, same step again
-              ax(-0.7), ax(0.8), press, ax(0.75), press]
+    script = [
+        ax(0.05),
+        press,
+        ax(0.3),
+        press,  # range not reached: refused, same step again
+        ax(-0.7),
+        ax(0.8),
+        press,
+        ax(0.75),
+        press,
+    ]
     script = [(0.1 + 0.1 * k, ev) for k, ev in enumerate(script)]
     errors = []
 
@@ -220,6 +233,9 @@ def test_display_calibration_with_injected_joystick_events(hub, tmp_path):
     assert d.stick.cal == r
 
 
+@pytest.mark.bus
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
     """A realtime sim, a recorder and the display node: the recording holds the injected stick
     and the push at its time; the display shows the run's RMS(e) afterwards."""
@@ -229,10 +245,24 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
 
     sc = tmp_path / "short.toml"
     sc.write_text(short_scenario())
-    rec = node("recorder", "--connect", hub.endpoint, "--station", "h1", "--out", tmp_path / "rec",
-               "--exit-on-end")
-    sim = node("sim", sc, "--connect", hub.endpoint, "--station", "h1", "--engine", "native",
-               "--realtime", "--wait-for", "display,recorder", "--wait-timeout", "60")
+    rec = node(
+        "recorder", "--connect", hub.endpoint, "--station", "h1", "--out", tmp_path / "rec", "--exit-on-end"
+    )
+    sim = node(
+        "sim",
+        sc,
+        "--connect",
+        hub.endpoint,
+        "--station",
+        "h1",
+        "--engine",
+        "native",
+        "--realtime",
+        "--wait-for",
+        "display,recorder",
+        "--wait-timeout",
+        "60",
+    )
     s = open_session("client", connect=[hub.endpoint])
     cal = Calibration(gain=0.4)
     d = DisplayNode(s, "h1", cal, Geometry(320, 240, 20.0))
@@ -279,5 +309,7 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
     assert run.M == pytest.approx(3.0) and run.pushes[0] > run.M
     assert rms_shown == pytest.approx(run.rms_e, rel=1e-9)
     assert lines[0] == "Run complete" and f"{run.rms_e:.2f}" in lines[1]
-    print(f"human run: push at run time {t_push_run:.2f} s (injected ~{started['push']:.2f} s), "
-          f"RMS(e) {run.rms_e:.2f} deg, tick period p99 {st['period_ms']['p99']:.2f} ms")
+    print(
+        f"human run: push at run time {t_push_run:.2f} s (injected ~{started['push']:.2f} s), "
+        f"RMS(e) {run.rms_e:.2f} deg, tick period p99 {st['period_ms']['p99']:.2f} ms"
+    )

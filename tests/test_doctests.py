@@ -35,6 +35,6 @@ def test_every_module_imports():
     for name in MODULES:
         try:
             importlib.import_module(name)
-        except Exception as exc:  # noqa: BLE001 (the test reports every failure at once)
+        except Exception as exc:
             failed[name] = f"{type(exc).__name__}: {exc}"
     assert failed == {}

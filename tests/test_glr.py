@@ -31,6 +31,7 @@ def traces(Y):
 CFG = GLR_DEFAULT
 
 
+@pytest.mark.slow
 def test_an_hour_of_autocorrelated_noise_gives_at_most_one_alarm():
     Y = rls_like(4, 3600.0, 0.01, CFG.lam, 0.08, seed=3)  # 4 streams x 1 h
     r = glr_run(traces(Y), CFG)
@@ -59,7 +60,7 @@ def test_a_change_in_any_direction_is_detected_with_its_onset(delta):
 def test_it_rearms_and_reports_each_change_once():
     Y = rls_like(2, 300.0, 0.01, CFG.lam, 0.05, seed=2)
     for t0, d in ((60.0, 0.8), (160.0, -0.8), (250.0, 0.8)):  # up, back, up again
-        Y[1, :, int(t0 / 0.01):] += d
+        Y[1, :, int(t0 / 0.01) :] += d
     r = glr_run(traces(Y), CFG)
     for ev in r.events:
         assert [round(e.t_d / 10) for e in ev] == [6, 16, 25], [e.t_d for e in ev]
@@ -72,15 +73,18 @@ def test_per_sample_and_batch_give_the_same_events_and_statistic():
     tr = traces(Y)
     r = glr_run(tr, CFG)
     det = GlrDetector(CFG, 0.01, t0=2.0)
-    stats = [det.update(i * 0.01, SimpleNamespace(**{p: tr[p][0, i] for p in PARAMS}))
-             for i in range(Y.shape[2])]
+    stats = [
+        det.update(i * 0.01, SimpleNamespace(**{p: tr[p][0, i] for p in PARAMS})) for i in range(Y.shape[2])
+    ]
     ends = r.block_end
     assert np.array_equal(np.array(stats)[ends], r.stat[0])
-    assert [(e.t_d, e.t_alarm, e.before, e.after) for e in det.events] == \
-        [(e.t_d + 2.0, e.t_alarm + 2.0, e.before, e.after) for e in r.events[0]]
+    assert [(e.t_d, e.t_alarm, e.before, e.after) for e in det.events] == [
+        (e.t_d + 2.0, e.t_alarm + 2.0, e.before, e.after) for e in r.events[0]
+    ]
     assert det.t_d == r.events[0][0].t_d + 2.0 and det.t_alarm == r.events[0][0].t_alarm + 2.0
 
 
+@pytest.mark.slow
 def test_the_noise_model_and_windows_follow_dt():
     """At 60 Hz (the estimator's pole per sample as at 100 Hz) the same seconds-based
     configuration gives few false alarms and the onset in seconds."""
@@ -88,7 +92,7 @@ def test_the_noise_model_and_windows_follow_dt():
     Y = rls_like(4, 1800.0, dt, CFG.lam, 0.08, seed=7)
     assert sum(len(e) for e in glr_run(traces(Y), CFG, dt).events) <= 2
     Z = rls_like(2, 120.0, dt, CFG.lam, 0.05, seed=8)
-    Z[:2, :, int(60.0 / dt):] += 0.7
+    Z[:2, :, int(60.0 / dt) :] += 0.7
     for ev in glr_run(traces(Z), CFG, dt).events:
         assert len(ev) == 1 and 55.0 <= ev[0].t_d <= 61.0
 
@@ -111,11 +115,28 @@ def test_bad_configurations_are_refused():
         GlrConfig(L_min=10.0, L_max=5.0).blocks(0.01)
 
 
+@pytest.mark.slow
 def test_the_monitor_runs_it_in_a_closed_loop_run():
     assert make_detector("GLR").lam == GLR_DEFAULT.lam
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine", "native",
-                        "--population", "clean", "--detect", "GLR,CUSUM", "--json"],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "run",
+            "tv12f-t5",
+            "--engine",
+            "native",
+            "--population",
+            "clean",
+            "--detect",
+            "GLR,CUSUM",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     assert set(s["detections"]) == {"GLR", "CUSUM"}

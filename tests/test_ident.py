@@ -7,10 +7,10 @@ import pytest
 import scipy.linalg
 from scipy import signal
 
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.d2c import Status, c2d_arx, d2c
 from hoid_fsim.ident.estimator import BatchEstimator, DelayBank, OnlineEstimator
 from hoid_fsim.pilot.population import nominal_subject
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
 
 DT = 0.01
@@ -98,8 +98,12 @@ def test_estimator_recovers_the_pilot_exactly_without_remnant(cond):
     r = simulate([RunSpec(sc, sub, seed=1, remnant=0.0, drift=False)])
     tr = BatchEstimator(1, nk=28).run(r["e"], r["u"])
     last = slice(-1000, None)  # the last 10 s
-    for k, truth in (("Ke", "Ke_true"), ("Kedot", "Kedot_true"), ("wnm", "wnm_true"),
-                     ("zeta_nm", "zeta_true")):
+    for k, truth in (
+        ("Ke", "Ke_true"),
+        ("Kedot", "Kedot_true"),
+        ("wnm", "wnm_true"),
+        ("zeta_nm", "zeta_true"),
+    ):
         rel = np.abs(tr[k][0, last] / r[truth][0, last] - 1)
         assert np.all(tr["status"][0, last] == Status.OK)
         assert rel.max() < 1e-6, (k, rel.max())
@@ -209,8 +213,7 @@ def test_bad_sample_is_rejected_without_changing_state(bad):
 def test_delay_bank_finds_the_delay_without_remnant():
     sc = load_scenario("ti1")
     taus = [0.24, 0.29, 0.34]
-    r = simulate([RunSpec(sc, nominal_subject(0, tau=tau), seed=4, remnant=0.0, drift=False)
-                  for tau in taus])
+    r = simulate([RunSpec(sc, nominal_subject(0, tau=tau), seed=4, remnant=0.0, drift=False) for tau in taus])
     tr = DelayBank(3, nks=range(21, 40)).run(r["e"], r["u"])
     # the delay convention: pilot delay d samples <-> nk = d + 1 <-> tau = (nk - 1) dt
     assert np.allclose(tr["tau"][:, -1], taus)
@@ -218,18 +221,21 @@ def test_delay_bank_finds_the_delay_without_remnant():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "hoid_fsim.cli", *args],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
+@pytest.mark.slow
 def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path):
     p = run_cli("run", "tv12f-t5", "--engine", "native", "--out", str(tmp_path / "run"), "--json")
     assert p.returncode == 0, p.stderr
     s_run = json.loads(p.stdout)
     bad = tmp_path / "bad.csv"
     bad.write_text("t,e,u\n0,1,2\n0.01,nan,3\n0.02,1,1\n")
-    p = run_cli("identify", str(tmp_path / "run" / "recording.csv"), str(bad), "--json",
-                "--out", str(tmp_path / "id"))
+    p = run_cli(
+        "identify", str(tmp_path / "run" / "recording.csv"), str(bad), "--json", "--out", str(tmp_path / "id")
+    )
     assert p.returncode == 1  # one bad file
     lines = [json.loads(x) for x in p.stdout.splitlines()]
     assert "row 3" in lines[1]["error"] and "bad.csv" in lines[1]["error"]

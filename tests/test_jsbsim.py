@@ -7,12 +7,13 @@ import sys
 import numpy as np
 import pytest
 
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.pilot.population import population
 from hoid_fsim.plant.jsbsim_ce import EngineError, JSBSimCE, new_fdm
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import ce_scenario_names, load_scenario
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ce_scenario_names())
 def test_jsbsim_and_native_agree_sample_by_sample(name):
     sc = load_scenario(name)
@@ -45,11 +46,16 @@ def test_missing_and_broken_aircraft_give_clear_errors(tmp_path):
         new_fdm("broken", 0.01, tmp_path)
 
 
+@pytest.mark.slow
 def test_jsbsim_run_is_silent_and_leaves_no_files(tmp_path):
     p = subprocess.run(
-        [sys.executable, "-m", "hoid_fsim.cli", "run", "ti1", "--engine", "jsbsim", "--json",
-         "--no-monitor"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
-        env={**os.environ, "MPLBACKEND": "Agg"})
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "ti1", "--engine", "jsbsim", "--json", "--no-monitor"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().startswith("{") and p.stdout.count("\n") == 1  # only the JSON line
     assert list(tmp_path.iterdir()) == []

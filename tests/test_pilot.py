@@ -8,8 +8,9 @@ from hoid_fsim.pilot.population import margins, nominal_subject, ou, population
 
 def const_truth(N, Ke=0.09, Kedot=0.036, wnm=11.25, zeta=0.35, tau=0.28, dt=0.01):
     full = lambda v: np.full((1, N), float(v))  # noqa: E731
-    return PilotTruth(full(Ke), full(Kedot), full(wnm), full(zeta), np.array([tau]), dt,
-                      np.zeros((1, N)), np.zeros(1))
+    return PilotTruth(
+        full(Ke), full(Kedot), full(wnm), full(zeta), np.array([tau]), dt, np.zeros((1, N)), np.zeros(1)
+    )
 
 
 @pytest.mark.parametrize("w", [0.23, 1.687, 4.065, 10.661, 17.564])

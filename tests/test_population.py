@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from hoid_fsim.experiment.benchmark import LeakError, check_seeds
-from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.ident.estimator import BatchEstimator
 from hoid_fsim.pilot.model import PilotTruth, SimulatedPilot
 from hoid_fsim.pilot.names import CALIBRATION_SEEDS, VARIANT_NAMES
 from hoid_fsim.pilot.population import VARIANTS, population
+from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
 
 
@@ -24,6 +24,7 @@ def test_every_variant_is_registered_and_clean_is_the_first_population():
     assert all(s.variant == "paper" and s.lapse_rate > 0 for s in population(3, variant="paper"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", VARIANT_NAMES)
 def test_variants_are_deterministic_per_seed(variant):
     assert population(5, variant=variant) == population(5, variant=variant)
@@ -49,11 +50,15 @@ def test_no_remnant_and_no_wander_still_identifies_exactly(variant):
         assert np.allclose(est[p][0, last], truth, rtol=1e-6), p
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", VARIANT_NAMES)
 def test_every_run_of_the_suite_stays_bounded(variant):
     """One of each condition for all eight subjects of a benchmark seed: no loop is lost."""
-    specs = [RunSpec(load_scenario(n), s, seed=301, rep=0) for s in population(301, variant=variant)
-             for n in ("ti1", "ti2", "tv12s-t5", "tv12f-t5")]
+    specs = [
+        RunSpec(load_scenario(n), s, seed=301, rep=0)
+        for s in population(301, variant=variant)
+        for n in ("ti1", "ti2", "tv12s-t5", "tv12f-t5")
+    ]
     r = simulate(specs)
     assert np.isfinite(r["e"]).all()
     assert np.abs(r["e"]).max() < 30.0, np.abs(r["e"]).max()
@@ -73,8 +78,16 @@ def test_the_delay_may_change_within_a_run():
     tau = np.full((2, N), 0.10)
     tau[:, 150:] = 0.20  # 10 -> 20 samples at sample 150, for both pilots
     one = np.ones((2, N))
-    truth = PilotTruth(one * 1.0, one * 0.0, one * 50.0, one * 0.7, tau=tau, dt=0.01,
-                       remnant_unit=np.zeros((2, N)), Kn=np.zeros(2))
+    truth = PilotTruth(
+        one * 1.0,
+        one * 0.0,
+        one * 50.0,
+        one * 0.7,
+        tau=tau,
+        dt=0.01,
+        remnant_unit=np.zeros((2, N)),
+        Kn=np.zeros(2),
+    )
     p = SimulatedPilot(truth, remnant=False)
     e = np.zeros((2, N))
     e[0, 100] = 1.0  # pilot 0 sees an impulse before the delay grows, pilot 1 after
@@ -102,13 +115,28 @@ def test_benchmark_refuses_tuning_and_calibration_seeds():
     assert 0 in check_seeds([0], ["CUSUM"], allow=True)
 
 
+@pytest.mark.slow
 def test_benchmark_cli_writes_its_files_and_flags_tuned_seeds(tmp_path):
-    cmd = [sys.executable, "-m", "hoid_fsim.cli", "benchmark", "--variants", "clean", "--detect",
-           "CUSUM,MA-Kedot", "--jobs", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hoid_fsim.cli",
+        "benchmark",
+        "--variants",
+        "clean",
+        "--detect",
+        "CUSUM,MA-Kedot",
+        "--jobs",
+        "1",
+    ]
     p = subprocess.run(cmd + ["--seeds", "0"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and "refusing to score on tuning seeds" in p.stderr, p.stderr
-    p = subprocess.run(cmd + ["--seeds", "0", "--allow-tuned-seeds", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        cmd + ["--seeds", "0", "--allow-tuned-seeds", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     assert "WARNING: scored on seeds that tuned" in p.stdout
     js = json.loads((tmp_path / "benchmark.json").read_text())

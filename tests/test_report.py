@@ -7,12 +7,12 @@ import sys
 
 import numpy as np
 import pytest
-
 from busutil import short_scenario
+
 from hoid_fsim.human.report import evaluate, load_run
-from hoid_fsim.recording import push_times
 from hoid_fsim.human.session import PlanError, balanced_latin_square, load_plan
 from hoid_fsim.nodes.stack import run_stack
+from hoid_fsim.recording import push_times
 
 DT, RUN_IN, N = 0.01, 5.0, 8692  # a TV12F-T5-like grid; the window starts at 5 s
 M_ABS = RUN_IN + 40.96
@@ -27,21 +27,44 @@ def write_recording(folder, *, tv: bool, pushes=(), hold=0.3, alerts=(), scenari
     lines = [{"hoid_recording": 1, "station": "s1", "started": 0.0}]
 
     def add(topic, seq, **msg):
-        lines.append({"rx": 0.0, "key": f"hoid/s1/{topic}",
-                      "msg": {"schema": f"hoid.{topic}", "version": 1, "seq": seq, "stamp": 0.0,
-                              "run": run, **msg}})
+        lines.append(
+            {
+                "rx": 0.0,
+                "key": f"hoid/s1/{topic}",
+                "msg": {"schema": f"hoid.{topic}", "version": 1, "seq": seq, "stamp": 0.0, "run": run, **msg},
+            }
+        )
 
-    add("event", 0, kind="start", t=0.0, scenario=scenario or f"{cond}-T5", dt=DT, n_samples=N,
-        run_in=RUN_IN, i_window=int(RUN_IN / DT), n_window=8192, condition=cond,
-        M=M_ABS if tv else None)
+    add(
+        "event",
+        0,
+        kind="start",
+        t=0.0,
+        scenario=scenario or f"{cond}-T5",
+        dt=DT,
+        n_samples=N,
+        run_in=RUN_IN,
+        i_window=int(RUN_IN / DT),
+        n_window=8192,
+        condition=cond,
+        M=M_ABS if tv else None,
+    )
     rng = np.random.default_rng(len(folder.name))
     for i in range(N):
         t = i * DT
         b = any(p <= t + 1e-9 < p + hold for p in pushes)
         add("loop", i, t=t, e=float(rng.standard_normal() * 0.7), u=0.0, button=b)
     for k, (det, t_d) in enumerate(alerts):
-        add("alert", k, kind="adaptation", severity="warning", text="x", detector=det, t_d=t_d,
-            t_alarm=t_d + 3.0)
+        add(
+            "alert",
+            k,
+            kind="adaptation",
+            severity="warning",
+            text="x",
+            detector=det,
+            t_d=t_d,
+            t_alarm=t_d + 3.0,
+        )
     add("event", 1, kind="end", t=N * DT, reason="complete", samples=N)
     with open(folder / "bus.jsonl", "w") as f:
         for obj in lines:
@@ -55,6 +78,7 @@ def test_push_times_are_rising_edges():
     assert push_times(t, b) == pytest.approx([0.1, 0.5])  # NaN neither ends nor starts a press
 
 
+@pytest.mark.slow
 def test_report_reproduces_the_paper_push_logic(tmp_path):
     """Every case of Sec. III.E, with the expected label derived from the constructed times."""
     cases = {  # name: (tv, pushes [run time], alerts, expected push label, expected CUSUM label)
@@ -71,7 +95,7 @@ def test_report_reproduces_the_paper_push_logic(tmp_path):
         write_recording(tmp_path / "rec" / name, tv=tv, pushes=pushes, alerts=alerts)
     runs = [load_run(tmp_path / "rec" / n / "bus.jsonl") for n in cases]
     ev = evaluate(runs)
-    for (name, (tv, pushes, alerts, want_push, want_cusum)), row in zip(cases.items(), ev["runs"]):
+    for (name, (_tv, _pushes, _alerts, want_push, want_cusum)), row in zip(cases.items(), ev["runs"]):
         assert row["labels"]["push"] == want_push, name
         assert row["labels"]["CUSUM"] == want_cusum, name
         if pushes:  # window time, first push
@@ -90,8 +114,12 @@ def test_report_reproduces_the_paper_push_logic(tmp_path):
     assert ev["lags"]["CUSUM"]["TV12F"]["lags"] == pytest.approx(sorted([2.0, 12.0]))
     # the command line: report files, JSON on stdout
     out = tmp_path / "report"
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "rec"),
-                        "--out", str(out), "--json"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "rec"), "--out", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     js = json.loads(p.stdout)
     assert js["table4"]["push"]["all"] == t4["all"]
@@ -103,25 +131,42 @@ def test_report_refuses_bad_input_clearly(tmp_path):
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "bus.jsonl").write_text('{"not": "a recording"}\n')
     write_recording(tmp_path / "ok", tv=True, pushes=[M_ABS + 1.0])
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "junk"),
-                        str(tmp_path / "ok"), "--out", str(tmp_path / "r")], capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "report",
+            str(tmp_path / "junk"),
+            str(tmp_path / "ok"),
+            "--out",
+            str(tmp_path / "r"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 1 and "skipped" in p.stderr and "junk" in p.stderr
     assert (tmp_path / "r" / "report.md").is_file()  # the readable run is still reported
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "nothing")],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "nothing")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2 and "no recording" in p.stderr
 
 
-
-
+@pytest.mark.bus
+@pytest.mark.slow
 def test_pushes_over_the_bus_land_on_their_sample(tmp_path):
     """The simulated pilot presses at a known time through the whole stack (lockstep); the
     report finds the push on exactly that sample."""
     sc = tmp_path / "short.toml"
     sc.write_text(short_scenario())
-    run_stack(str(sc), tmp_path / "a", engine="native", pilot_args=["--push-after", "1.37"],
-              log=lambda m: None)
+    run_stack(
+        str(sc), tmp_path / "a", engine="native", pilot_args=["--push-after", "1.37"], log=lambda m: None
+    )
     r = load_run(tmp_path / "a" / "bus.jsonl")
     summ = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summ["pushes"] == pytest.approx([1.0 + 3.0 + 1.37])  # run time: run-in 1 s + M + lag
@@ -146,7 +191,9 @@ def test_plan_errors_are_clear(tmp_path):
         "participant = 'P1'\nconditions = 'ti1'\n": "conditions must be a list",
         "conditions = ['ti1']\n": "missing required key participant",
         "participant = 'P 1'\nconditions = ['ti1']\n": "participant = 'P 1' must be",
-        "participant = 'P1'\nconditions = ['ti1']\ndetect = 'PCUSUM,NOPE'\n": "detect .* unknown detector 'NOPE'",
+        "participant = 'P1'\nconditions = ['ti1']\ndetect = 'PCUSUM,NOPE'\n": (
+            "detect .* unknown detector 'NOPE'"
+        ),
         "participant = 'P1'\nconditions = ['ti1']\nblocks = -1\n": "blocks = -1 must be >= 0",
         "participant = 'P1'\nconditions = ['ti1']\npause = 'later'\n": "pause",
         "participant = 'P1'\nconditions = ['ti1'\n": "not valid TOML",
@@ -163,12 +210,16 @@ def test_plan_errors_are_clear(tmp_path):
     assert all(sorted(b) == sorted(p.conditions) for b in blocks) and blocks[0] != blocks[1]
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
     (tmp_path / "short.toml").write_text(short_scenario())
     (tmp_path / "ti.toml").write_text(short_scenario("SHORT-TI", tv=False))
     plan = tmp_path / "plan.toml"
-    plan.write_text('participant = "P02"\npilot = "simulated"\nengine = "native"\npause = 0\n'
-                    'training = ["ti.toml"]\nblocks = 1\nconditions = ["short.toml", "ti.toml"]\n')
+    plan.write_text(
+        'participant = "P02"\npilot = "simulated"\nengine = "native"\npause = 0\n'
+        'training = ["ti.toml"]\nblocks = 1\nconditions = ["short.toml", "ti.toml"]\n'
+    )
     cmd = [sys.executable, "-m", "hoid_fsim.cli", "session", str(plan), "--out", str(tmp_path / "out")]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
@@ -190,15 +241,42 @@ def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
     assert p.returncode == 0 and "3 of 3 runs already complete" in p.stderr
     assert (root / state["order"][0]["folder"] / "bus.jsonl").stat().st_mtime == mtime
     # and the report reads the whole session folder
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(root), "--out",
-                        str(tmp_path / "rep"), "--json"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "report",
+            str(root),
+            "--out",
+            str(tmp_path / "rep"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     js = json.loads(p.stdout)
     assert js["table4"]["push"]["all"]["sum"] == 3
     # PCUSUM reads its own slower estimator: the report runs it again on the recorded e, u
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(root), "--out",
-                        str(tmp_path / "rep2"), "--json", "--detect", "PCUSUM,CUSUM"],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "report",
+            str(root),
+            "--out",
+            str(tmp_path / "rep2"),
+            "--json",
+            "--detect",
+            "PCUSUM,CUSUM",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     t4 = json.loads(p.stdout)["table4"]
     assert t4["PCUSUM"]["all"]["sum"] == 3 and t4["CUSUM"]["all"]["sum"] == 3

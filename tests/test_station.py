@@ -12,8 +12,8 @@ import urllib.request
 
 import numpy as np
 import pytest
-
 from busutil import Hub, node, stop
+
 from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.nodes.stack import free_port, wait_port
 from hoid_fsim.station.server import is_loopback
@@ -26,23 +26,25 @@ def _loop(run, i, e, button=False, t0=0.0):
 
 def test_views_rms_pushes_runs_and_rejects():
     v = Views(history_s=5.0, decimate=2)
-    start = make("hoid.event", 0, "r1", None, kind="start", t=0.0, dt=0.01, i_window=100,
-                 scenario="X", M=3.0)
+    start = make("hoid.event", 0, "r1", None, kind="start", t=0.0, dt=0.01, i_window=100, scenario="X", M=3.0)
     assert v.on_message("s1", "event", encode(start), 0.0)
     rng = np.random.default_rng(3)
     e = rng.standard_normal(1000)
     press = set(range(300, 330)) | set(range(600, 601))  # a held press and a one-sample tap
     for i in range(1000):
         assert v.on_message("s1", "loop", _loop("r1", i, float(e[i]), i in press), i * 0.01)
-    bad = [b"{", encode(make("hoid.loop", 1, "r1", None, t=0.0, e=1.0, u=0.0))[:-2],
-           json.dumps({"schema": "hoid.loop", "version": 2}).encode(),
-           encode(make("hoid.estimate", 1, "r1", None, t=0.0, e=1.0, u=0.0))]
+    bad = [
+        b"{",
+        encode(make("hoid.loop", 1, "r1", None, t=0.0, e=1.0, u=0.0))[:-2],
+        json.dumps({"schema": "hoid.loop", "version": 2}).encode(),
+        encode(make("hoid.estimate", 1, "r1", None, t=0.0, e=1.0, u=0.0)),
+    ]
     for b in bad:
         assert not v.on_message("s1", "loop", b, 1.0)
     sc = v.summary(10.0)["stations"]["s1"]
     assert sc["rms_window"] == pytest.approx(math.sqrt(np.mean(e[100:] ** 2)), rel=1e-12)
     recent = e[np.arange(1000) * 0.01 >= 9.99 - 10.0]
-    assert sc["rms_recent"] == pytest.approx(math.sqrt(np.mean(recent ** 2)), rel=1e-9)
+    assert sc["rms_recent"] == pytest.approx(math.sqrt(np.mean(recent**2)), rel=1e-9)
     assert sc["samples"] == 1000 and sc["age_s"] == pytest.approx(10.0 - 9.99)
     assert sum(v.rejected.values()) == len(bad)
     f = v.frame(10.0)["stations"]["s1"]
@@ -50,23 +52,48 @@ def test_views_rms_pushes_runs_and_rejects():
     assert len(f["loop"]) == 500  # every 2nd sample
     assert v.frame(10.0)["stations"]["s1"]["loop"] == []  # taken once
     snap = v.snapshot(10.0)["stations"]["s1"]
-    assert snap["reset"] and len(snap["loop"]) == 251 and snap["loop"][-1][0] == pytest.approx(9.99)  # samples 2, 4, ... kept
+    assert (
+        snap["reset"] and len(snap["loop"]) == 251 and snap["loop"][-1][0] == pytest.approx(9.99)
+    )  # samples 2, 4, ... kept
     # the monitor's status (polled from its queryable): data quality per station
-    status = encode(dict(schema="hoid.status", version=1, seq=0, stamp=1.0, run="r1", accepted=990,
-                         missing=4, gaps=1, lost=False, runs=1,
-                         rejected={"malformed": 2, "nonfinite": 1, "duplicate": 0},
-                         estimator={"healthy": True}))
+    status = encode(
+        dict(
+            schema="hoid.status",
+            version=1,
+            seq=0,
+            stamp=1.0,
+            run="r1",
+            accepted=990,
+            missing=4,
+            gaps=1,
+            lost=False,
+            runs=1,
+            rejected={"malformed": 2, "nonfinite": 1, "duplicate": 0},
+            estimator={"healthy": True},
+        )
+    )
     assert v.on_status("s1", status) and not v.on_status("s1", b"{}")
     mon = v.summary(10.0)["stations"]["s1"]["monitor"]
-    assert mon == {"accepted": 990, "missing": 4, "gaps": 1, "lost": False, "runs": 1,
-                   "rejected": 3, "healthy": True}
+    assert mon == {
+        "accepted": 990,
+        "missing": 4,
+        "gaps": 1,
+        "lost": False,
+        "runs": 1,
+        "rejected": 3,
+        "healthy": True,
+    }
     # a new run resets the view
     assert v.on_message("s1", "loop", _loop("r2", 0, 0.5), 11.0)
     sc = v.summary(11.0)["stations"]["s1"]
     assert sc["run"] == "r2" and sc["samples"] == 1 and sc["scenario"] is None
     # an alert of another run is not this run's
-    v.on_message("s1", "alert", encode(make("hoid.alert", 0, "r1", None, kind="adaptation",
-                                            severity="warning", text="old")), 11.0)
+    v.on_message(
+        "s1",
+        "alert",
+        encode(make("hoid.alert", 0, "r1", None, kind="adaptation", severity="warning", text="old")),
+        11.0,
+    )
     assert v.frame(11.0)["stations"]["s1"]["alerts"] == []
 
 
@@ -84,17 +111,32 @@ def _get(url, headers=None):
         return exc.code, exc.read(), exc.headers
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_station_token_and_replay(tmp_path):
     """A token-protected station replaying a recording: 401 without the token; the page, the
     static assets (by cookie) and the state with it; the replay reaches the end of the run."""
     from test_report import write_recording
 
-    rec = write_recording(tmp_path / "r", tv=True, pushes=[46.0],
-                          alerts=[("CUSUM", 47.5)])
+    rec = write_recording(tmp_path / "r", tv=True, pushes=[46.0], alerts=[("CUSUM", 47.5)])
     port = free_port()
-    p = subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(rec),
-                          "--speed", "10", "--listen", f"127.0.0.1:{port}", "--token", "s3cret"],
-                         stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "station",
+            "--replay",
+            str(rec),
+            "--speed",
+            "10",
+            "--listen",
+            f"127.0.0.1:{port}",
+            "--token",
+            "s3cret",
+        ],
+        stderr=subprocess.DEVNULL,
+    )
     try:
         assert wait_port("127.0.0.1", port, 20)
         base = f"http://127.0.0.1:{port}"
@@ -119,8 +161,12 @@ def test_station_token_and_replay(tmp_path):
     finally:
         p.send_signal(signal.SIGINT)
         p.wait(15)
-    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay",
-                        str(tmp_path / "nope.jsonl")], capture_output=True, text=True, timeout=30)
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(tmp_path / "nope.jsonl")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert p.returncode == 2 and "no recorder file" in p.stderr
 
 
@@ -150,6 +196,9 @@ def _pid(pattern):
     return int(out[0])
 
 
+@pytest.mark.bus
+@pytest.mark.browser
+@pytest.mark.slow
 def test_station_in_chromium_during_a_stack_run(tmp_path):
     """The page during ``hoid-fsim stack tv12f-t5 --realtime --web``: estimates, RMS(e) and an
     alert appear and update; a hung sim shows as stale; after the service restarts the page
@@ -161,9 +210,29 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     stack = subprocess.Popen(
-        [sys.executable, "-m", "hoid_fsim.cli", "stack", "tv12f-t5", "--realtime", "--speed", "2",
-         "--engine", "native", "--listen", ep, "--web", f"127.0.0.1:{port}", "--out",
-         str(tmp_path / "stack"), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "stack",
+            "tv12f-t5",
+            "--realtime",
+            "--speed",
+            "2",
+            "--engine",
+            "native",
+            "--listen",
+            ep,
+            "--web",
+            f"127.0.0.1:{port}",
+            "--out",
+            str(tmp_path / "stack"),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     web2 = None
     d = None
     try:
@@ -173,6 +242,7 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         _until(lambda: _text(d, "#conn") == "connected", 20, "the page to connect")
         panel = '.station[data-station="s1"]'
         _until(lambda: _text(d, panel + " .rms-window") not in (None, "–"), 60, "RMS(e)")
+
         def kedot():  # the shown estimate, None while there is none ("–": status not OK)
             t = _text(d, panel + " .est-Kedot")
             return t if t not in (None, "–") else None
@@ -219,6 +289,8 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         stop(web2, stack)
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_station_survives_a_hub_restart(tmp_path):
     """The station's zenoh session reconnects by itself: samples published after the hub came
     back reach the page's state again."""
@@ -266,19 +338,33 @@ def test_station_survives_a_hub_restart(tmp_path):
         hub.stop()
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_station_ignores_what_browsers_send(tmp_path):
     """Read-only: text, binary and oversized messages from a WebSocket client change nothing and
     crash nothing; other clients keep getting frames."""
     import asyncio
 
     import aiohttp
-
     from test_report import write_recording
 
     rec = write_recording(tmp_path / "r", tv=True)
     port = free_port()
-    p = subprocess.Popen([sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(rec),
-                          "--speed", "5", "--listen", f"127.0.0.1:{port}"], stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "station",
+            "--replay",
+            str(rec),
+            "--speed",
+            "5",
+            "--listen",
+            f"127.0.0.1:{port}",
+        ],
+        stderr=subprocess.DEVNULL,
+    )
 
     async def talk():
         async with aiohttp.ClientSession() as s:
@@ -299,8 +385,12 @@ def test_station_ignores_what_browsers_send(tmp_path):
             end = time.monotonic() + 5
             while time.monotonic() < end and not closed:  # frames queued before the close first
                 m = await bad.receive(timeout=5)
-                closed = m.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
-                                    aiohttp.WSMsgType.CLOSING, aiohttp.WSMsgType.ERROR)
+                closed = m.type in (
+                    aiohttp.WSMsgType.CLOSE,
+                    aiohttp.WSMsgType.CLOSED,
+                    aiohttp.WSMsgType.CLOSING,
+                    aiohttp.WSMsgType.ERROR,
+                )
             return first["type"], frames, closed
 
     try:

@@ -19,8 +19,10 @@ def test_forcing_frequencies_match_table1():
 def test_forcing_signal_is_the_shifted_sum_of_sines():
     f = Forcing(shift=10.5)
     t = np.linspace(-15, 81.92, 997)
-    ref = sum(A * np.sin(n * 2 * np.pi / 81.92 * (t + 10.5) + p)
-              for n, A, p in zip(TABLE1_NF, TABLE1_AF, TABLE1_PHI))
+    ref = sum(
+        A * np.sin(n * 2 * np.pi / 81.92 * (t + 10.5) + p)
+        for n, A, p in zip(TABLE1_NF, TABLE1_AF, TABLE1_PHI)
+    )
     assert np.allclose(f(t), ref, atol=1e-12)
     # backward shift: f_shifted(t) = f_unshifted(t + 10.5)
     assert np.allclose(f(t), Forcing(shift=0.0)(t + 10.5), atol=1e-12)
@@ -37,7 +39,7 @@ def test_forcing_identical_in_window_for_every_run_in():
     ref = None
     for name in ("tv12f-t5", "tv12f-t10", "tv12f-t15", "ti1"):
         sc = load_scenario(name)
-        tw = sc.t[sc.i_window: sc.i_window + sc.n_window]
+        tw = sc.t[sc.i_window : sc.i_window + sc.n_window]
         sig = sc.forcing_at(tw)
         ref = sig if ref is None else ref
         assert np.array_equal(sig, ref)
@@ -58,10 +60,14 @@ def test_sigmoid():
 
 def test_eight_conditions_match_table2():
     expect = {  # name: (run-in, time-varying, G, Kc1, wc1)
-        "ti1": (5, False, None, 90, 6), "ti2": (5, False, None, 30, 0.2),
-        "tv12s-t5": (5, True, 0.5, 90, 6), "tv12s-t10": (10, True, 0.5, 90, 6),
-        "tv12s-t15": (15, True, 0.5, 90, 6), "tv12f-t5": (5, True, 100, 90, 6),
-        "tv12f-t10": (10, True, 100, 90, 6), "tv12f-t15": (15, True, 100, 90, 6),
+        "ti1": (5, False, None, 90, 6),
+        "ti2": (5, False, None, 30, 0.2),
+        "tv12s-t5": (5, True, 0.5, 90, 6),
+        "tv12s-t10": (10, True, 0.5, 90, 6),
+        "tv12s-t15": (15, True, 0.5, 90, 6),
+        "tv12f-t5": (5, True, 100, 90, 6),
+        "tv12f-t10": (10, True, 100, 90, 6),
+        "tv12f-t15": (15, True, 100, 90, 6),
     }
     assert set(ce_scenario_names()) == set(expect)
     for name, (ri, tv, G, Kc1, wc1) in expect.items():
@@ -115,4 +121,3 @@ def test_scenario_file_errors(tmp_path):
     p.write_bytes(b"\xff\xfe\x00bad")
     with pytest.raises(ScenarioError, match="broken.toml: cannot read"):
         load_scenario(p)
-

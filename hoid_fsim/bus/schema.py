@@ -27,19 +27,46 @@ REASONS = ("malformed", "schema", "version", "field", "nonfinite")
 # field -> (kind, required). kind: "num" finite float, "num?" float or None (non-finite allowed),
 # "int" non-negative int, "bool", "str", "obj" (dict), "any"
 SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
-    "hoid.stick": {"u": ("num", True), "button": ("bool", False), "ref": ("int", False),
-                   "truth": ("obj", False), "source": ("str", False), "presses": ("int", False)},
+    "hoid.stick": {
+        "u": ("num", True),
+        "button": ("bool", False),
+        "ref": ("int", False),
+        "truth": ("obj", False),
+        "source": ("str", False),
+        "presses": ("int", False),
+    },
     "hoid.display": {"i": ("int", True), "t": ("num", True), "e": ("num", True)},
-    "hoid.loop": {"t": ("num", True), "e": ("num", True), "u": ("num", True), "ft": ("num?", False),
-                  "y": ("num?", False), "Kc": ("num?", False), "wc": ("num?", False),
-                  "button": ("bool", False), "truth": ("obj", False)},
-    "hoid.estimate": {"sample": ("int", True), "t": ("num", True), "status": ("str", True),
-                      "Ke": ("num?", True), "Kedot": ("num?", True), "wnm": ("num?", True),
-                      "zeta_nm": ("num?", True), "tau": ("num?", True),
-                      "detectors": ("obj", False)},
-    "hoid.alert": {"kind": ("str", True), "severity": ("str", True), "text": ("str", True),
-                   "t": ("num?", False), "detector": ("any", False), "t_d": ("num?", False),
-                   "t_alarm": ("num?", False)},
+    "hoid.loop": {
+        "t": ("num", True),
+        "e": ("num", True),
+        "u": ("num", True),
+        "ft": ("num?", False),
+        "y": ("num?", False),
+        "Kc": ("num?", False),
+        "wc": ("num?", False),
+        "button": ("bool", False),
+        "truth": ("obj", False),
+    },
+    "hoid.estimate": {
+        "sample": ("int", True),
+        "t": ("num", True),
+        "status": ("str", True),
+        "Ke": ("num?", True),
+        "Kedot": ("num?", True),
+        "wnm": ("num?", True),
+        "zeta_nm": ("num?", True),
+        "tau": ("num?", True),
+        "detectors": ("obj", False),
+    },
+    "hoid.alert": {
+        "kind": ("str", True),
+        "severity": ("str", True),
+        "text": ("str", True),
+        "t": ("num?", False),
+        "detector": ("any", False),
+        "t_d": ("num?", False),
+        "t_alarm": ("num?", False),
+    },
     "hoid.event": {"kind": ("str", True), "t": ("num?", False)},
     "hoid.status": {},
 }
@@ -82,8 +109,13 @@ def _clean(v):
 def make(schema: str, seq: int, run: str = "", stamp: float | None = None, **fields) -> dict:
     if schema not in SCHEMAS:
         raise ValueError(f"unknown schema {schema!r}")
-    msg = {"schema": schema, "version": VERSION, "seq": int(seq),
-           "stamp": time.time() if stamp is None else float(stamp), "run": run}
+    msg = {
+        "schema": schema,
+        "version": VERSION,
+        "seq": int(seq),
+        "stamp": time.time() if stamp is None else float(stamp),
+        "run": run,
+    }
     msg.update(fields)
     return msg
 

@@ -46,8 +46,17 @@ WRITES = {
     "monitor": ["hoid/*/estimate", "hoid/*/alert"],
 }
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"]
-ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
-                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
 
 
 def _key():
@@ -60,16 +69,22 @@ def _name(cn: str):
     from cryptography import x509
     from cryptography.x509.oid import NameOID
 
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "hoid-fsim"),
-                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+    return x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "hoid-fsim"),
+            x509.NameAttribute(NameOID.COMMON_NAME, cn),
+        ]
+    )
 
 
 def _write_key(path: Path, key) -> None:
     from cryptography.hazmat.primitives import serialization
 
-    path.write_bytes(key.private_bytes(serialization.Encoding.PEM,
-                                       serialization.PrivateFormat.PKCS8,
-                                       serialization.NoEncryption()))
+    path.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+        )
+    )
     os.chmod(path, 0o600)
 
 
@@ -84,16 +99,32 @@ def make_ca(cn: str = "hoid-fsim local CA", days: int = 365):
     from cryptography.hazmat.primitives import hashes
 
     key = _key()
-    now = _dt.datetime.now(_dt.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(_name(cn))
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - _dt.timedelta(minutes=5)).not_valid_after(now + _dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                         content_commitment=False, key_encipherment=False,
-                                         data_encipherment=False, key_agreement=False,
-                                         encipher_only=False, decipher_only=False), critical=True)
-            .sign(key, hashes.SHA256()))
+    now = _dt.datetime.now(_dt.UTC)
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(_name(cn))
+        .issuer_name(_name(cn))
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - _dt.timedelta(minutes=5))
+        .not_valid_after(now + _dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .sign(key, hashes.SHA256())
+    )
     return key, cert
 
 
@@ -103,47 +134,89 @@ def make_leaf(ca_key, ca_cert, cn: str, server: bool = False, days: int = 365):
     from cryptography.x509.oid import ExtendedKeyUsageOID
 
     key = _key()
-    now = _dt.datetime.now(_dt.timezone.utc)
+    now = _dt.datetime.now(_dt.UTC)
     sans = [x509.DNSName(cn)]
     if server:
         sans += [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-    cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca_cert.subject)
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - _dt.timedelta(minutes=5)).not_valid_after(now + _dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.SubjectAlternativeName(sans), critical=False)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                  ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(_name(cn))
+        .issuer_name(ca_cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - _dt.timedelta(minutes=5))
+        .not_valid_after(now + _dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+            critical=False,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     return key, cert
 
 
 def acl() -> dict:
     rules = [
-        {"id": "read", "permission": "allow", "flows": ["ingress"], "messages": READ_MESSAGES,
-         "key_exprs": ["hoid/**"]},
-        {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
-         "key_exprs": ["hoid/**"]},
+        {
+            "id": "read",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": READ_MESSAGES,
+            "key_exprs": ["hoid/**"],
+        },
+        {
+            "id": "deliver",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ALL_MESSAGES,
+            "key_exprs": ["hoid/**"],
+        },
     ]
     policies = [{"id": "everyone-reads", "rules": ["read", "deliver"], "subjects": list(ROLES)}]
     for role in ROLES:
         own = [f"{role}-token"]
         if role in WRITES:
             own.append(f"{role}-writes")
-            rules.append({"id": own[-1], "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put", "delete"], "key_exprs": WRITES[role]})
-        rules.append({"id": own[0], "permission": "allow", "flows": ["ingress"],
-                      "messages": ["liveliness_token"],
-                      "key_exprs": [f"hoid/*/node/{role}"]})
+            rules.append(
+                {
+                    "id": own[-1],
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["put", "delete"],
+                    "key_exprs": WRITES[role],
+                }
+            )
+        rules.append(
+            {
+                "id": own[0],
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["liveliness_token"],
+                "key_exprs": [f"hoid/*/node/{role}"],
+            }
+        )
         if role == "monitor":
-            rules.append({"id": "monitor-status", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["declare_queryable", "reply"],
-                          "key_exprs": ["hoid/*/monitor/status"]})
+            rules.append(
+                {
+                    "id": "monitor-status",
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["declare_queryable", "reply"],
+                    "key_exprs": ["hoid/*/monitor/status"],
+                }
+            )
             own.append("monitor-status")
         policies.append({"id": f"{role}-policy", "rules": own, "subjects": [role]})
     subjects = [{"id": r, "cert_common_names": [r], "usernames": [r]} for r in ROLES]
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 def generate(folder: str | Path, port: int = 7448, roles=ROLES) -> dict[str, Path]:
@@ -168,10 +241,14 @@ def generate(folder: str | Path, port: int = 7448, roles=ROLES) -> dict[str, Pat
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {
-            "link": {"tls": {"root_ca_certificate": str(d / "ca.pem"),
-                             "listen_certificate": str(d / "hub.pem"),
-                             "listen_private_key": str(d / "hub.key"),
-                             "enable_mtls": True}},
+            "link": {
+                "tls": {
+                    "root_ca_certificate": str(d / "ca.pem"),
+                    "listen_certificate": str(d / "hub.pem"),
+                    "listen_private_key": str(d / "hub.key"),
+                    "enable_mtls": True,
+                }
+            },
             "auth": {"usrpwd": {"dictionary_file": str(users)}},
         },
         "access_control": acl(),
@@ -188,10 +265,14 @@ def generate(folder: str | Path, port: int = 7448, roles=ROLES) -> dict[str, Pat
             "listen": {"endpoints": []},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {
-                "link": {"tls": {"root_ca_certificate": str(d / "ca.pem"),
-                                 "connect_certificate": str(d / f"{r}.pem"),
-                                 "connect_private_key": str(d / f"{r}.key"),
-                                 "enable_mtls": True}},
+                "link": {
+                    "tls": {
+                        "root_ca_certificate": str(d / "ca.pem"),
+                        "connect_certificate": str(d / f"{r}.pem"),
+                        "connect_private_key": str(d / f"{r}.key"),
+                        "enable_mtls": True,
+                    }
+                },
                 "auth": {"usrpwd": {"user": r, "password": passwords[r]}},
             },
         }

@@ -19,8 +19,12 @@ class BusError(RuntimeError):
     """The bus cannot be opened (bad config file, unreachable hub, ...)."""
 
 
-def make_config(mode: str = "client", connect: list[str] | None = None,
-                listen: list[str] | None = None, config_file: str | Path | None = None):
+def make_config(
+    mode: str = "client",
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    config_file: str | Path | None = None,
+):
     import zenoh
 
     if config_file is not None:

@@ -37,7 +37,14 @@ def _band_stream(k, x, ref, i0, T, mode, ns, delta, n_dT, dt, ring, ist, fst, ce
     ist[k] = (i, run_start, t_d index, alarm index, ring head, ring valid count);
     fst[k] = (ring sum,).
     """
-    i, run_start, i_d, i_alarm, head, nvalid = ist[k, 0], ist[k, 1], ist[k, 2], ist[k, 3], ist[k, 4], ist[k, 5]
+    i, run_start, i_d, i_alarm, head, nvalid = (
+        ist[k, 0],
+        ist[k, 1],
+        ist[k, 2],
+        ist[k, 3],
+        ist[k, 4],
+        ist[k, 5],
+    )
     rsum = fst[k, 0]
     ringk = ring[k]
     for j in range(T):
@@ -73,7 +80,14 @@ def _band_stream(k, x, ref, i0, T, mode, ns, delta, n_dT, dt, ring, ist, fst, ce
             lev = 0
         level[o0 + j] = lev
         i += 1
-    ist[k, 0], ist[k, 1], ist[k, 2], ist[k, 3], ist[k, 4], ist[k, 5] = i, run_start, i_d, i_alarm, head, nvalid
+    ist[k, 0], ist[k, 1], ist[k, 2], ist[k, 3], ist[k, 4], ist[k, 5] = (
+        i,
+        run_start,
+        i_d,
+        i_alarm,
+        head,
+        nvalid,
+    )
     fst[k, 0] = rsum
 
 
@@ -173,9 +187,18 @@ class BandDetector:
 
     lam = None  # reads the monitor's own estimator
 
-    def __init__(self, param: str, delta: float, dT: float = 3.0, dt: float = 0.01,
-                 ref: np.ndarray | None = None, ns: int | None = None, name: str | None = None,
-                 t0: float = 0.0, keep: bool = True):
+    def __init__(
+        self,
+        param: str,
+        delta: float,
+        dT: float = 3.0,
+        dt: float = 0.01,
+        ref: np.ndarray | None = None,
+        ns: int | None = None,
+        name: str | None = None,
+        t0: float = 0.0,
+        keep: bool = True,
+    ):
         if (ref is None) == (ns is None):
             raise ValueError("give either ref (TICA) or ns (MA)")
         self.param, self.delta, self.dT, self.dt, self.t0 = param, float(delta), float(dT), dt, t0
@@ -199,16 +222,38 @@ class BandDetector:
         self._x[0] = x
         if self.ref is not None:  # TICA: the reference trace at this sample
             self._r[0] = self.ref[i] if i < self.ref.size else np.nan
-        _band_stream(0, self._x, self._r, 0, 1, self.mode, self.ns, self.delta, self.n_dT, self.dt,
-                     self.ring, self.ist, self.fst, self._c, self._l, 0)
+        _band_stream(
+            0,
+            self._x,
+            self._r,
+            0,
+            1,
+            self.mode,
+            self.ns,
+            self.delta,
+            self.n_dT,
+            self.dt,
+            self.ring,
+            self.ist,
+            self.fst,
+            self._c,
+            self._l,
+            0,
+        )
         lev = int(self._l[0])
         if self.keep:
             self.levels.append(lev)
             self.centers.append(float(self._c[0]))
         i_d, i_a = int(self.ist[0, 2]), int(self.ist[0, 3])
-        return BandState(float(self._c[0]), self.delta, lev >= 1, lev == 2, i_a >= 0,
-                         self.t0 + i_d * self.dt if i_d >= 0 else None,
-                         self.t0 + i_a * self.dt if i_a >= 0 else None)
+        return BandState(
+            float(self._c[0]),
+            self.delta,
+            lev >= 1,
+            lev == 2,
+            i_a >= 0,
+            self.t0 + i_d * self.dt if i_d >= 0 else None,
+            self.t0 + i_a * self.dt if i_a >= 0 else None,
+        )
 
     @property
     def t_d(self) -> float | None:
@@ -228,6 +273,9 @@ class BandDetector:
         """:class:`~hoid_fsim.contracts.BandView`: the band and the three levels of Figs. 11-12."""
         out = {"alarm": self.t_alarm is not None, "t_alarm": self.t_alarm, "t_d": self.t_d}
         if state is not None:
-            out.update(center=state.center, delta=state.delta,
-                       level=2 if state.filtered else (1 if state.unfiltered else 0))
+            out.update(
+                center=state.center,
+                delta=state.delta,
+                level=2 if state.filtered else (1 if state.unfiltered else 0),
+            )
         return out

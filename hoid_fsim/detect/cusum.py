@@ -14,9 +14,10 @@ An alarm is raised when the largest of them exceeds ``h``; ``t_alarm`` is that s
 estimate ``t_d`` is the *midpoint* of the observed change: scanning back from the alarm to the
 last zero of the winning CUSUM, where the trace last crossed the level halfway between the
 (frozen) baseline and its mean over the last 0.5 s. (Measured: a forward first-crossing rule and
-one ignoring short dips were both worse on the training subjects.) (The classical last-zero estimate marks where a gradual change *starts*, which for the
-slow sigmoid lies before M; the midpoint is the natural onset of a sigmoid.) ``sign_p`` may restrict a parameter to one direction. ``h`` is set
-for a chosen false-alarm rate on no-change data (:func:`calibrate_h`).
+one ignoring short dips were both worse on the training subjects.) (The classical last-zero
+estimate marks where a gradual change *starts*, which for the slow sigmoid lies before M; the
+midpoint is the natural onset of a sigmoid.) ``sign_p`` may restrict a parameter to one
+direction. ``h`` is set for a chosen false-alarm rate on no-change data (:func:`calibrate_h`).
 
 A sample without an estimate (NaN) is skipped for that parameter. With ``log = True`` the
 detector runs on ``log(x)`` with a fixed ``scale``: relative changes, no variance to estimate
@@ -35,8 +36,9 @@ from .metrics import no_change_peaks, threshold_for
 
 
 @njit(cache=True)
-def _cusum_stream(k, X, i0, T, P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst,
-                  ring, stat, o0):
+def _cusum_stream(
+    k, X, i0, T, P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst, ring, stat, o0
+):
     """Stream ``k``: X (P, n*T) flat per parameter; stat out (n*T,).
 
     ist[k] = (i, i_alarm, i_onset, count...) ; fst[k] = per parameter (m, v, g+, g-, lz+, lz-, s, s2).
@@ -136,8 +138,9 @@ def _cusum_batch(X, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst
     Xf = X.reshape(P, n * T)
     sf = stat.reshape(n * T)
     for k in prange(n):
-        _cusum_stream(k, Xf, k * T, T, P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst,
-                      ring, sf, k * T)
+        _cusum_stream(
+            k, Xf, k * T, T, P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst, ring, sf, k * T
+        )
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,7 @@ class CusumConfig:
     scale: float = 0.0  # > 0: a fixed scale of z (e.g. on log traces); 0: the baseline's own std
     log: bool = False  # run on log(x) (relative changes; for positive parameters)
 
-    def with_(self, **kw) -> "CusumConfig":
+    def with_(self, **kw) -> CusumConfig:
         d = {**self.__dict__, **kw}
         return CusumConfig(**d)
 
@@ -201,18 +204,33 @@ def _transform(cfg, x):
 def cusum_run(traces: dict, cfg: CusumConfig, dt: float = 0.01) -> CusumResult:
     """Run the detector over estimate traces (dict of (n, T) arrays by parameter name)."""
     P, signs, alpha, n_skip, n_init = _prep(cfg, dt)
-    X = np.ascontiguousarray(np.stack([_transform(cfg, np.atleast_2d(traces[p]))
-                                       for p in cfg.params]), dtype=float)
+    X = np.ascontiguousarray(
+        np.stack([_transform(cfg, np.atleast_2d(traces[p])) for p in cfg.params]), dtype=float
+    )
     _, n, T = X.shape
     ist, fst, ring = _new_state(n, P)
     stat = np.empty((n, T))
-    _cusum_batch(X, float(cfg.k), float(cfg.h), alpha, n_skip, n_init, float(cfg.freeze),
-                 float(cfg.scale), signs, ist, fst, ring, stat)
+    _cusum_batch(
+        X,
+        float(cfg.k),
+        float(cfg.h),
+        alpha,
+        n_skip,
+        n_init,
+        float(cfg.freeze),
+        float(cfg.scale),
+        signs,
+        ist,
+        fst,
+        ring,
+        stat,
+    )
     return CusumResult(stat, ist[:, 2].copy(), ist[:, 1].copy(), dt)
 
 
-def calibrate_h(traces: dict, cfg: CusumConfig, fa_rate: float, dt: float = 0.01,
-                t_end: np.ndarray | None = None) -> float:
+def calibrate_h(
+    traces: dict, cfg: CusumConfig, fa_rate: float, dt: float = 0.01, t_end: np.ndarray | None = None
+) -> float:
     """The threshold for a false-alarm rate ``fa_rate`` per run on no-change data.
 
     Runs the detector with an infinite threshold and takes the (1 - fa_rate) quantile of each
@@ -227,8 +245,9 @@ class CusumDetector:
 
     lam = None  # reads the monitor's own estimator
 
-    def __init__(self, cfg: CusumConfig, dt: float = 0.01, name: str = "CUSUM", t0: float = 0.0,
-                 keep: bool = True):
+    def __init__(
+        self, cfg: CusumConfig, dt: float = 0.01, name: str = "CUSUM", t0: float = 0.0, keep: bool = True
+    ):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.P, self.signs, self.alpha, self.n_skip, self.n_init = _prep(cfg, dt)
         self.ist, self.fst, self.ring = _new_state(1, self.P)
@@ -243,9 +262,26 @@ class CusumDetector:
             v = float(getattr(est, p))
             # the scalar form of _transform (same ufunc, same numbers; a tenth of the cost)
             self.X[j, 0] = (np.log(v) if v > 0 else np.nan) if log else v
-        _cusum_stream(0, self.X, 0, 1, self.P, float(self.cfg.k), float(self.cfg.h), self.alpha,
-                      self.n_skip, self.n_init, float(self.cfg.freeze), float(self.cfg.scale),
-                      self.signs, self.ist, self.fst, self.ring, self.s, 0)
+        _cusum_stream(
+            0,
+            self.X,
+            0,
+            1,
+            self.P,
+            float(self.cfg.k),
+            float(self.cfg.h),
+            self.alpha,
+            self.n_skip,
+            self.n_init,
+            float(self.cfg.freeze),
+            float(self.cfg.scale),
+            self.signs,
+            self.ist,
+            self.fst,
+            self.ring,
+            self.s,
+            0,
+        )
         if self.keep:
             self.stats.append(float(self.s[0]))
         return float(self.s[0])

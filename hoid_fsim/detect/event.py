@@ -20,8 +20,13 @@ class DetectionEvent:
     def asdict(self) -> dict:
         if self.stat is None and not self.before and not self.after:
             return {"t_d": self.t_d, "t_alarm": self.t_alarm}
-        return {"t_d": self.t_d, "t_alarm": self.t_alarm, "before": self.before,
-                "after": self.after, "stat": self.stat}
+        return {
+            "t_d": self.t_d,
+            "t_alarm": self.t_alarm,
+            "before": self.before,
+            "after": self.after,
+            "stat": self.stat,
+        }
 
 
 def latched(t_d: float | None, t_alarm: float | None) -> list[DetectionEvent]:

@@ -42,9 +42,9 @@ in part, and its noise scales are the training pilots'. This detector needs neit
    worth an alert (``min_change``, in log units: 0.22 is 25 %). Real pilots wander by tens of
    percent within a run (the paper's Sec. V; the ``paper`` population); an adaptation to new
    dynamics changes a gain by a factor of 2-3 (Kedot x 2.3 from H_c1 to H_c2, the airframe
-   events x 2-3), so the dead zone removes the wander, not the adaptations. The statistic is ``g = max_L g_L``; an alarm when ``g > h``. ``h`` is set
-   for a false-alarm rate per hour of no-change flight on training pilots
-   (:func:`threshold_per_hour`).
+   events x 2-3), so the dead zone removes the wander, not the adaptations. The statistic is
+   ``g = max_L g_L``; an alarm when ``g > h``. ``h`` is set for a false-alarm rate per hour of
+   no-change flight on training pilots (:func:`threshold_per_hour`).
 
 5. **Events and re-arming.** An alarm is an event: ``t_alarm`` (the end of the block), the onset
    ``t_d`` (the start of the best test window of any length from one block: the change-point
@@ -75,10 +75,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .event import DetectionEvent, statistic_view
 from ..params import PARAMS
+from .event import DetectionEvent, statistic_view
 from .metrics import threshold_for
-
 
 
 @dataclass(frozen=True)
@@ -100,7 +99,7 @@ class GlrConfig:
     h: float = 40.0  # threshold on the statistic
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
 
-    def with_(self, **kw) -> "GlrConfig":
+    def with_(self, **kw) -> GlrConfig:
         return GlrConfig(**{**self.__dict__, **kw})
 
     def blocks(self, dt: float) -> dict:
@@ -109,9 +108,16 @@ class GlrConfig:
         nb = lambda s: max(1, int(round(s / self.block)))  # noqa: E731
         if B < 1 or nb(self.L_max) < nb(self.L_min) or nb(self.ref) < nb(self.ref_min):
             raise ValueError("block must be >= dt, L_min <= L_max and ref_min <= ref")
-        return {"B": B, "R": nb(self.ref), "R_min": nb(self.ref_min), "L_min": nb(self.L_min),
-                "L_max": nb(self.L_max), "n_skip": int(round(self.skip / dt)),
-                "rho": float(self.lam ** B), "alpha": min(1.0, self.block / self.Tn)}
+        return {
+            "B": B,
+            "R": nb(self.ref),
+            "R_min": nb(self.ref_min),
+            "L_min": nb(self.L_min),
+            "L_max": nb(self.L_max),
+            "n_skip": int(round(self.skip / dt)),
+            "rho": float(self.lam**B),
+            "alpha": min(1.0, self.block / self.Tn),
+        }
 
 
 def variance_factor(L: int, R: int, rho: float) -> float:
@@ -119,7 +125,7 @@ def variance_factor(L: int, R: int, rho: float) -> float:
     with coefficient ``rho`` (exact, by summing the autocorrelation over both windows)."""
     idx = np.arange(L + R)
     lag = np.abs(idx[:, None] - idx[None, :])
-    c = rho ** lag
+    c = rho**lag
     a = np.r_[-np.full(R, 1.0 / R), np.full(L, 1.0 / L)]
     return float(a @ c @ a)
 
@@ -145,8 +151,12 @@ class GlrState:
         self.stat = np.zeros(n)
         self.events: list[list[DetectionEvent]] = [[] for _ in range(n)]
         # v(L, R) for every window pair a test can use
-        self.vf = np.array([[variance_factor(L, R, self.rho) if min(L, R) >= 1 else np.inf
-                             for R in range(self.R + 1)] for L in range(self.L_max + 1)])
+        self.vf = np.array(
+            [
+                [variance_factor(L, R, self.rho) if min(L, R) >= 1 else np.inf for R in range(self.R + 1)]
+                for L in range(self.L_max + 1)
+            ]
+        )
         self.cov_scale = 1.0 / (2.0 * (1.0 - self.rho))
 
     def block_means(self, Yb: np.ndarray) -> np.ndarray:
@@ -240,9 +250,15 @@ class GlrState:
             warnings.simplefilter("ignore", RuntimeWarning)  # NaN: no value in the window
             mb, ma = np.exp(np.nanmean(ref, axis=0)), np.exp(np.nanmean(test, axis=0))
         params = self.cfg.params
-        self.events[j].append(DetectionEvent(i_onset * self.dt, i_end * self.dt,
-                                    {p: float(v) for p, v in zip(params, mb)},
-                                    {p: float(v) for p, v in zip(params, ma)}, g))
+        self.events[j].append(
+            DetectionEvent(
+                i_onset * self.dt,
+                i_end * self.dt,
+                {p: float(v) for p, v in zip(params, mb)},
+                {p: float(v) for p, v in zip(params, ma)},
+                g,
+            )
+        )
         self.armed_at[j] = self.k  # re-arm: a new reference from the next block on
 
 
@@ -280,12 +296,12 @@ def glr_run(traces: dict, cfg: GlrConfig, dt: float = 0.01, Y=None) -> GlrResult
     P, n, T = Y.shape
     st = GlrState(n, cfg, dt)
     Y = Y.copy()
-    Y[:, :, :st.n_skip] = np.nan
+    Y[:, :, : st.n_skip] = np.nan
     nb = T // st.B
     stat = np.zeros((n, nb))
     ends = np.arange(1, nb + 1) * st.B - 1
     for b in range(nb):
-        st.block(Y[:, :, b * st.B:(b + 1) * st.B], int(ends[b]))
+        st.block(Y[:, :, b * st.B : (b + 1) * st.B], int(ends[b]))
         stat[:, b] = st.stat
     return GlrResult(st.events, stat, ends, dt)
 
@@ -309,8 +325,9 @@ class GlrDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator;
     returns the statistic of the last finished block."""
 
-    def __init__(self, cfg: GlrConfig, dt: float = 0.01, name: str = "GLR", t0: float = 0.0,
-                 keep: bool = True):
+    def __init__(
+        self, cfg: GlrConfig, dt: float = 0.01, name: str = "GLR", t0: float = 0.0, keep: bool = True
+    ):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.lam = cfg.lam
         self.st = GlrState(1, cfg, dt)
@@ -337,8 +354,10 @@ class GlrDetector:
 
     @property
     def events(self) -> list[DetectionEvent]:
-        return [DetectionEvent(e.t_d + self.t0, e.t_alarm + self.t0, e.before, e.after, e.stat)
-                for e in self.st.events[0]]
+        return [
+            DetectionEvent(e.t_d + self.t0, e.t_alarm + self.t0, e.before, e.after, e.stat)
+            for e in self.st.events[0]
+        ]
 
     @property
     def t_d(self) -> float | None:

@@ -25,8 +25,7 @@ def classify(t_d, time_varying, M: float = M_PAPER, t_max: float = T_MAX) -> np.
     tv = np.broadcast_to(np.asarray(time_varying, dtype=bool), t_d.shape)
     det = np.isfinite(t_d)
     inside = det & (t_d > M) & (t_d < t_max)
-    out = np.where(tv, np.where(inside, "TP", np.where(det, "FP", "FN")),
-                   np.where(det, "FP", "TN"))
+    out = np.where(tv, np.where(inside, "TP", np.where(det, "FP", "FN")), np.where(det, "FP", "TN"))
     return out
 
 

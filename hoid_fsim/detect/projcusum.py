@@ -55,9 +55,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from ..params import PARAMS
 from .cusum import CusumResult
 from .event import DetectionEvent, latched, statistic_view
-from ..params import PARAMS
 from .metrics import no_change_peaks, threshold_for
 
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
@@ -68,8 +68,7 @@ _GP, _GM, _GP2, _GM2 = range(4)
 
 
 @njit(cache=True)
-def _stream(k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, stat,
-            o0):
+def _stream(k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, stat, o0):
     """Stream ``k`` over ``T`` samples of ``Y`` (P, ...) from column ``i0``; stat out at ``o0``."""
     P = Y.shape[0]
     W = ring.shape[1]
@@ -152,8 +151,26 @@ def _onset(ring, k, i, i_zero, base, phi, sg):
 @njit(cache=True)
 def _step(Y, w, par, ipar, ist, fst, ring, stat):
     """One sample of stream 0 with the scalars packed (fewer arguments: a cheaper call)."""
-    _stream(0, Y, 0, 1, w, par[0], par[1], par[2], ipar[0], ipar[1], par[3], par[4], par[5], ist,
-            fst, ring, stat, 0)
+    _stream(
+        0,
+        Y,
+        0,
+        1,
+        w,
+        par[0],
+        par[1],
+        par[2],
+        ipar[0],
+        ipar[1],
+        par[3],
+        par[4],
+        par[5],
+        ist,
+        fst,
+        ring,
+        stat,
+        0,
+    )
 
 
 @njit(cache=True, parallel=True)
@@ -162,8 +179,7 @@ def _batch(Y, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring,
     Yf = Y.reshape(P, n * T)
     sf = stat.reshape(n * T)
     for k in prange(n):
-        _stream(k, Yf, k * T, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring,
-                sf, k * T)
+        _stream(k, Yf, k * T, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, sf, k * T)
 
 
 @dataclass(frozen=True)
@@ -181,7 +197,7 @@ class ProjCusumConfig:
     phi: float = 0.5  # the onset is where the trace crossed this fraction of the change
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
 
-    def with_(self, **kw) -> "ProjCusumConfig":
+    def with_(self, **kw) -> ProjCusumConfig:
         return ProjCusumConfig(**{**self.__dict__, **kw})
 
     def direction(self) -> np.ndarray:
@@ -203,8 +219,12 @@ def features(traces: dict, cfg: ProjCusumConfig) -> np.ndarray:
 
 
 def _prep(cfg: ProjCusumConfig, dt: float):
-    return (cfg.direction(), float(1.0 - np.exp(-dt / cfg.Tb)), int(round(cfg.skip / dt)),
-            max(2, int(round(cfg.init / dt))))
+    return (
+        cfg.direction(),
+        float(1.0 - np.exp(-dt / cfg.Tb)),
+        int(round(cfg.skip / dt)),
+        max(2, int(round(cfg.init / dt))),
+    )
 
 
 def _new_state(n: int, P: int):
@@ -226,13 +246,33 @@ def projcusum_run(traces: dict, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) 
     P, n, T = Y.shape
     ist, fst, ring = _new_state(n, P)
     stat = np.empty((n, T))
-    _batch(Y, w, float(cfg.k), float(cfg.h), alpha, n_skip, n_init, float(cfg.freeze),
-           float(cfg.phi), float(cfg.k_onset), ist, fst, ring, stat)
+    _batch(
+        Y,
+        w,
+        float(cfg.k),
+        float(cfg.h),
+        alpha,
+        n_skip,
+        n_init,
+        float(cfg.freeze),
+        float(cfg.phi),
+        float(cfg.k_onset),
+        ist,
+        fst,
+        ring,
+        stat,
+    )
     return ProjCusumResult(stat, ist[:, _IO].copy(), ist[:, _IA].copy(), dt)
 
 
-def calibrate_h(traces: dict, cfg: ProjCusumConfig, fa_rate: float, dt: float = 0.01,
-                t_end: np.ndarray | None = None, Y=None) -> float:
+def calibrate_h(
+    traces: dict,
+    cfg: ProjCusumConfig,
+    fa_rate: float,
+    dt: float = 0.01,
+    t_end: np.ndarray | None = None,
+    Y=None,
+) -> float:
     """The threshold for a false-alarm rate ``fa_rate`` per run on no-change data: the
     ``1 - fa_rate`` quantile of each run's largest statistic (up to ``t_end`` [s] per run)."""
     r = projcusum_run(traces, cfg.with_(h=np.inf), dt, Y=Y)
@@ -255,8 +295,9 @@ def learn_scales(traces: dict, params=PARAMS, start: float = 10.0, dt: float = 0
     return tuple(out)
 
 
-def learn_direction(traces: dict, cfg: ProjCusumConfig, before: tuple, after: tuple,
-                    dt: float = 0.01) -> tuple:
+def learn_direction(
+    traces: dict, cfg: ProjCusumConfig, before: tuple, after: tuple, dt: float = 0.01
+) -> tuple:
     """``w``: the median over runs of the normalised change ``median(y, after) - median(y, before)``
     (windows in s) on runs with a known change (training subjects only), as a unit vector."""
     Y = features(traces, cfg)
@@ -274,8 +315,9 @@ def learn_direction(traces: dict, cfg: ProjCusumConfig, before: tuple, after: tu
 class ProjCusumDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator."""
 
-    def __init__(self, cfg: ProjCusumConfig, dt: float = 0.01, name: str = "PCUSUM", t0: float = 0.0,
-                 keep: bool = True):
+    def __init__(
+        self, cfg: ProjCusumConfig, dt: float = 0.01, name: str = "PCUSUM", t0: float = 0.0, keep: bool = True
+    ):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.lam = cfg.lam
         self.w, self.alpha, self.n_skip, self.n_init = _prep(cfg, dt)

@@ -20,22 +20,29 @@ from typing import Any
 
 import numpy as np
 
+from ..params import BAND_DT, MA_NS, NK, PARAMS
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
 from .glr import GlrConfig, GlrDetector
-from ..params import BAND_DT, MA_NS, NK, PARAMS
 from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
-CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=590.076, scale=1.0, freeze=0.05,
-                            log=True)
+CUSUM_DEFAULT = CusumConfig(params=("Kedot",), k=0.15, Tb=10.0, h=590.076, scale=1.0, freeze=0.05, log=True)
 #: ``hoid-fsim experiment --seed 0`` (paper population): tuned on training subjects 1-4 (see its
 #: report.md)
 PCUSUM_DEFAULT = ProjCusumConfig(
     scales=(0.299607, 0.0878525, 0.0858609, 0.104466),
     weights=(-0.699112, 0.713182, 0.0039048, -0.0509837),
-    k=4.0, h=373.293, Tb=80.0, skip=6.0, init=7.0, freeze=0.05, k_onset=np.inf, phi=0.5,
-    lam=0.999)
+    k=4.0,
+    h=373.293,
+    Tb=80.0,
+    skip=6.0,
+    init=7.0,
+    freeze=0.05,
+    k_onset=np.inf,
+    phi=0.5,
+    lam=0.999,
+)
 
 
 #: ``python benchmarks/tune_glr.py``: the threshold for one false alarm per hour of no-change flight
@@ -43,8 +50,12 @@ PCUSUM_DEFAULT = ProjCusumConfig(
 GLR_DEFAULT = GlrConfig(h=26.99)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
-BANDS = {"MA-Kedot": ("MA", "Kedot", 0.012), "MA-Ke": ("MA", "Ke", 0.025),
-         "TICA-Kedot": ("TICA", "Kedot", 0.02), "TICA-Ke": ("TICA", "Ke", 0.05)}
+BANDS = {
+    "MA-Kedot": ("MA", "Kedot", 0.012),
+    "MA-Ke": ("MA", "Ke", 0.025),
+    "TICA-Kedot": ("TICA", "Kedot", 0.02),
+    "TICA-Ke": ("TICA", "Ke", 0.05),
+}
 
 
 @dataclass(frozen=True)
@@ -59,16 +70,26 @@ class Tuning:
     subjects: tuple[int, ...] = ()
 
 
-_SEED0 = Tuning("hoid-fsim experiment --seed 0 --population paper: leave-one-subject-out "
-                "cross-validation on training subjects 1-4", "paper", (0,), (1, 2, 3, 4))
-_GLR = Tuning("benchmarks/tune_glr.py: the threshold for 1 false alarm per hour of no-change "
-               "flight, seeds 11-15 --population paper, all subjects", "paper", tuple(range(11, 16)))
+_SEED0 = Tuning(
+    "hoid-fsim experiment --seed 0 --population paper: leave-one-subject-out "
+    "cross-validation on training subjects 1-4",
+    "paper",
+    (0,),
+    (1, 2, 3, 4),
+)
+_GLR = Tuning(
+    "benchmarks/tune_glr.py: the threshold for 1 false alarm per hour of no-change "
+    "flight, seeds 11-15 --population paper, all subjects",
+    "paper",
+    tuple(range(11, 16)),
+)
 _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
 TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, **{name: _PAPER for name in BANDS}}
 
 
-def make_detector(name: str, dt: float = 0.01, reference: dict | None = None, t0: float = 0.0,
-                  keep: bool = True):
+def make_detector(
+    name: str, dt: float = 0.01, reference: dict | None = None, t0: float = 0.0, keep: bool = True
+):
     """A fresh per-sample detector by name (a :class:`~hoid_fsim.contracts.Detector`); TICA
     needs ``reference[param]`` (a trace). ``t0``: the time of the stream's first sample;
     ``keep``: store the per-sample history (a long-running monitor does not)."""
@@ -85,8 +106,7 @@ def make_detector(name: str, dt: float = 0.01, reference: dict | None = None, t0
             return BandDetector(p, delta, BAND_DT, dt, ns=MA_NS, name=name, **kw)
         if not reference or p not in reference:
             raise ValueError(f"{name} needs reference runs (--reference FILE...)")
-        return BandDetector(p, delta, BAND_DT, dt, ref=np.asarray(reference[p], float), name=name,
-                            **kw)
+        return BandDetector(p, delta, BAND_DT, dt, ref=np.asarray(reference[p], float), name=name, **kw)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
 
 
@@ -113,16 +133,23 @@ def reference_from_traces(traces: list[dict]) -> dict:
         return {p: np.nanmean(np.stack([t[p][:n] for t in traces]), axis=0) for p in ("Ke", "Kedot")}
 
 
-def detect_on_traces(tr: dict, names: list[str], dt: float, reference: dict | None = None,
-                     signals: tuple | None = None, nk=NK, lam: float | None = None):
+def detect_on_traces(
+    tr: dict,
+    names: list[str],
+    dt: float,
+    reference: dict | None = None,
+    signals: tuple | None = None,
+    nk=NK,
+    lam: float | None = None,
+):
     """Feed recorded estimate traces sample by sample through the named online detectors.
     Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None.
 
     ``tr`` comes from an estimator with forgetting ``lam`` (default: the paper's). A detector
     that reads another estimator (``d.lam``) gets its traces from ``signals = (e, u)``, run
     through that estimator with the same ``nk``."""
-    from ..params import LAMBDA
     from ..ident.replay import identify_arrays
+    from ..params import LAMBDA
 
     lam = LAMBDA if lam is None else lam
     dets = [make_detector(n, dt, reference) for n in names]

@@ -8,11 +8,11 @@ import itertools
 
 import numpy as np
 
+from ..detect import projcusum as pc
 from ..detect.band import band_run
 from ..detect.cusum import CusumConfig, cusum_run
-from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, threshold_for
-from ..detect import projcusum as pc
 from ..detect.glr import GlrConfig, glr_run, no_change_alarms, threshold_per_hour
+from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, threshold_for
 from ..ident.estimator import BatchEstimator
 from ..params import NK
 from .protocol import ExperimentData
@@ -29,9 +29,14 @@ CUSUM_GRID = {"k": (0.05, 0.1, 0.15, 0.2, 0.3), "Tb": (10.0, 20.0, 40.0)}
 CUSUM_BASE = CusumConfig(params=("Kedot",), Tb=20.0, scale=1.0, freeze=0.05, log=True)
 #: The projected CUSUM's grid: detection estimator memory, warm-up, slack, baseline time constant,
 #: onset rule (k_onset, phi).
-PCUSUM_GRID = {"fa": (0.05, 0.02, 0.01), "lam": (0.998, 0.999), "skip": (6.0, 10.0),
-               "k": (4.0, 6.0, 8.0, 10.0, 12.0), "Tb": (20.0, 40.0, 80.0),
-               "onset": ((np.inf, 0.5), (4.0, 0.8))}
+PCUSUM_GRID = {
+    "fa": (0.05, 0.02, 0.01),
+    "lam": (0.998, 0.999),
+    "skip": (6.0, 10.0),
+    "k": (4.0, 6.0, 8.0, 10.0, 12.0),
+    "Tb": (20.0, 40.0, 80.0),
+    "onset": ((np.inf, 0.5), (4.0, 0.8)),
+}
 #: windows [s from the window start] for learning the direction of adaptation on training runs
 PCUSUM_BEFORE, PCUSUM_AFTER = (10.0, 30.0), (50.0, 65.0)
 
@@ -51,8 +56,9 @@ def tica_reference(d: ExperimentData, param: str) -> np.ndarray:
     return ref
 
 
-def detect_band(d: ExperimentData, method: str, param: str, delta: float, dT: float = DT_PAPER,
-                ns: int = NS_PAPER):
+def detect_band(
+    d: ExperimentData, method: str, param: str, delta: float, dT: float = DT_PAPER, ns: int = NS_PAPER
+):
     x = d.est[param]
     if method == "TICA":
         return band_run(x, delta, dT, d.dt, ref=tica_reference(d, param))
@@ -66,8 +72,13 @@ def score(d: ExperimentData, t_d, t_alarm=None, mask=None) -> dict:
     cond = d.col("condition")
     mask = np.ones(d.n, bool) if mask is None else mask
     out = {}
-    for name, m in (("TV12F", cond == "TV12F"), ("TV12S", cond == "TV12S"), ("TI", ~tv),
-                    ("TV", tv), ("all", np.ones(d.n, bool))):
+    for name, m in (
+        ("TV12F", cond == "TV12F"),
+        ("TV12S", cond == "TV12S"),
+        ("TI", ~tv),
+        ("TV", tv),
+        ("all", np.ones(d.n, bool)),
+    ):
         m = m & mask
         c = counts(lab[m])
         L = lags(t_d[m], lab[m], d.M)
@@ -88,9 +99,13 @@ def paper_detectors(d: ExperimentData, deltas_tica=PAPER_TICA, deltas_ma=PAPER_M
     for method, deltas in (("TICA", deltas_tica), ("MA", deltas_ma)):
         for p in ("Ke", "Kedot"):
             r = detect_band(d, method, p, deltas[p])
-            res[f"{method}-{p}"] = {"delta": deltas[p], "result": r,
-                                    "score": score(d, r.t_d(), r.t_alarm()),
-                                    "t_d": r.t_d(), "t_alarm": r.t_alarm()}
+            res[f"{method}-{p}"] = {
+                "delta": deltas[p],
+                "result": r,
+                "score": score(d, r.t_d(), r.t_alarm()),
+                "t_d": r.t_d(),
+                "t_alarm": r.t_alarm(),
+            }
     return res
 
 
@@ -98,8 +113,11 @@ def sensitivity(d: ExperimentData, param: str = "Kedot") -> dict:
     """One hyperparameter at a time around the paper's initial values (Sec. II.C.2): MSE and
     accuracy over the time-varying runs."""
     d0 = PAPER_INITIAL[param]
-    grids = {"delta": np.round(d0 * np.array([0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5]), 4),
-             "dT": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0), "ns": (500, 1000, 1500, 2000, 3000)}
+    grids = {
+        "delta": np.round(d0 * np.array([0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5]), 4),
+        "dT": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0),
+        "ns": (500, 1000, 1500, 2000, 3000),
+    }
     out = {}
     for method in ("TICA", "MA"):
         for hp, values in grids.items():
@@ -165,8 +183,9 @@ def cross_validate(d: ExperimentData, train, peaks, fa: float, run) -> tuple[flo
     return 100.0 * ok / int(train.sum()), (float(np.median(lags_)) if lags_ else np.inf)
 
 
-def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfig = CUSUM_BASE,
-               grid=CUSUM_GRID) -> dict:
+def tune_cusum(
+    d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfig = CUSUM_BASE, grid=CUSUM_GRID
+) -> dict:
     """Grid over (k, Tb), each scored by leave-one-subject-out cross-validation within the
     training subjects (:func:`cross_validate`, threshold for a false-alarm rate ``fa``); the
     best held-out accuracy wins and takes its threshold from all training subjects."""
@@ -175,17 +194,29 @@ def tune_cusum(d: ExperimentData, train, fa: float = FA_TARGET, base: CusumConfi
     for k in grid["k"]:
         for Tb in grid["Tb"]:
             cfg = base.with_(k=k, Tb=Tb)
-            peaks = _peaks(d, train, cusum_run({p: x[train] for p, x in X.items()},
-                                               cfg.with_(h=np.inf), d.dt).stat)
-            acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: cusum_run(
-                {p: x[rows] for p, x in X.items()}, cfg.with_(h=h), d.dt).t_d())
+            peaks = _peaks(
+                d, train, cusum_run({p: x[train] for p, x in X.items()}, cfg.with_(h=np.inf), d.dt).stat
+            )
+            acc, lag = cross_validate(
+                d,
+                train,
+                peaks,
+                fa,
+                lambda h, rows: cusum_run({p: x[rows] for p, x in X.items()}, cfg.with_(h=h), d.dt).t_d(),
+            )
             if best is None or (acc, -lag) > best[0]:
                 h = threshold_for(peaks[train], fa)
                 best = ((acc, -lag), cfg.with_(h=h))
     key, cfg = best
     r = cusum_run(X, cfg, d.dt)
-    return {"config": cfg, "cv_acc": key[0], "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
-            "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
+    return {
+        "config": cfg,
+        "cv_acc": key[0],
+        "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
+        "t_d": r.t_d(),
+        "t_alarm": r.t_alarm(),
+        "result": r,
+    }
 
 
 def detection_estimates(d: ExperimentData, lam: float) -> dict:
@@ -210,25 +241,35 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
         est = detection_estimates(d, lam)
         sub = lambda m: {p: est[p][m] for p in pc.PARAMS}  # noqa: E731
         base = pc.ProjCusumConfig(lam=lam, scales=pc.learn_scales(sub(train & ~d.tv), dt=d.dt))
-        base = base.with_(weights=pc.learn_direction(sub(train & d.tv), base, PCUSUM_BEFORE,
-                                                     PCUSUM_AFTER, d.dt))
+        base = base.with_(
+            weights=pc.learn_direction(sub(train & d.tv), base, PCUSUM_BEFORE, PCUSUM_AFTER, d.dt)
+        )
         Y = pc.features(est, base)
-        for skip, k, Tb, (kon, phi) in itertools.product(grid["skip"], grid["k"], grid["Tb"],
-                                                          grid["onset"]):
+        for skip, k, Tb, (kon, phi) in itertools.product(grid["skip"], grid["k"], grid["Tb"], grid["onset"]):
             cfg = base.with_(skip=skip, k=k, Tb=Tb, k_onset=kon, phi=phi)
-            peaks = _peaks(d, train, pc.projcusum_run(None, cfg.with_(h=np.inf), d.dt,
-                                                      Y=Y[:, train]).stat)
+            peaks = _peaks(d, train, pc.projcusum_run(None, cfg.with_(h=np.inf), d.dt, Y=Y[:, train]).stat)
             for fa in grid["fa"]:
-                acc, lag = cross_validate(d, train, peaks, fa, lambda h, rows: pc.projcusum_run(
-                    None, cfg.with_(h=h), d.dt, Y=Y[:, rows]).t_d())
+                acc, lag = cross_validate(
+                    d,
+                    train,
+                    peaks,
+                    fa,
+                    lambda h, rows: pc.projcusum_run(None, cfg.with_(h=h), d.dt, Y=Y[:, rows]).t_d(),
+                )
                 if best is None or (acc, -lag, fa) > best[0]:
                     h = threshold_for(peaks[train], fa)
                     best = ((acc, -lag, fa), cfg.with_(h=h))
     key, cfg = best
     r = pc.projcusum_run(None, cfg, d.dt, Y=pc.features(detection_estimates(d, cfg.lam), cfg))
-    return {"config": cfg, "cv_acc": key[0], "fa": key[2],
-            "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
-            "t_d": r.t_d(), "t_alarm": r.t_alarm(), "result": r}
+    return {
+        "config": cfg,
+        "cv_acc": key[0],
+        "fa": key[2],
+        "train_acc": score(d, r.t_d(), mask=train)["all"]["acc"],
+        "t_d": r.t_d(),
+        "t_alarm": r.t_alarm(),
+        "result": r,
+    }
 
 
 def glr_threshold(ds: list[ExperimentData], cfg: GlrConfig, per_hour: float = 1.0) -> float:
@@ -270,8 +311,13 @@ def paired_lags(d: ExperimentData, a: dict, b: dict, mask) -> dict:
     la, lb = score(d, a["t_d"])["labels"], score(d, b["t_d"])["labels"]
     m = mask & (la == "TP") & (lb == "TP")
     med = lambda x: float(np.median(x[m] - d.M)) if m.any() else None  # noqa: E731
-    return {"n": int(m.sum()), "lag_a": med(a["t_d"]), "lag_b": med(b["t_d"]),
-            "alarm_a": med(a["t_alarm"]), "alarm_b": med(b["t_alarm"])}
+    return {
+        "n": int(m.sum()),
+        "lag_a": med(a["t_d"]),
+        "lag_b": med(b["t_d"]),
+        "alarm_a": med(a["t_alarm"]),
+        "alarm_b": med(b["t_alarm"]),
+    }
 
 
 def onset_error(d: ExperimentData, t_d, mask) -> dict:
@@ -281,8 +327,11 @@ def onset_error(d: ExperimentData, t_d, mask) -> dict:
     t_true = d.M + np.array([lag[m["subject"]] for m in d.meta])
     m = mask & d.tv & np.isfinite(t_d)
     err = t_d[m] - t_true[m]
-    return {"n": int(m.sum()), "median": float(np.median(err)) if m.any() else None,
-            "median_abs": float(np.median(np.abs(err))) if m.any() else None}
+    return {
+        "n": int(m.sum()),
+        "median": float(np.median(err)) if m.any() else None,
+        "median_abs": float(np.median(np.abs(err))) if m.any() else None,
+    }
 
 
 def analyse(d: ExperimentData) -> dict:

@@ -26,6 +26,7 @@ from ..detect.names import NAMES
 from ..pilot.names import BENCHMARK_SEEDS as SEEDS
 from ..pilot.names import CALIBRATION_SEEDS
 from ..pilot.names import VARIANT_NAMES as SUITE  # the suite: every population variant
+
 #: the reference for paired lags
 PAIR_WITH = "MA-Kedot"
 
@@ -55,9 +56,11 @@ def check_seeds(seeds, names, allow: bool = False) -> dict[int, list[str]]:
     leaks = leaked_seeds(seeds, names)
     if leaks and not allow:
         lines = "; ".join(f"seed {s} tuned {', '.join(w)}" for s, w in leaks.items())
-        raise LeakError(f"refusing to score on tuning seeds: {lines}. Pick other seeds "
-                        f"(default {','.join(map(str, SEEDS))}), or pass --allow-tuned-seeds to "
-                        "score them with a warning in every output")
+        raise LeakError(
+            f"refusing to score on tuning seeds: {lines}. Pick other seeds "
+            f"(default {','.join(map(str, SEEDS))}), or pass --allow-tuned-seeds to "
+            "score them with a warning in every output"
+        )
     return leaks
 
 
@@ -83,7 +86,7 @@ class Tally:
     def n(self) -> int:
         return self.TP + self.FP + self.FN + self.TN
 
-    def add(self, o: "Tally") -> "Tally":
+    def add(self, o: Tally) -> Tally:
         for k in ("TP", "FP", "FN", "TN", "ti_fp", "ti_n", "fp_before", "fp_after"):
             setattr(self, k, getattr(self, k) + getattr(o, k))
         for c, (ok, n) in o.by_cond.items():
@@ -100,17 +103,23 @@ class Tally:
         med = lambda x: float(np.median(x)) if len(x) else None  # noqa: E731
         pr = np.array(self.paired, float).reshape(-1, 4)
         return {
-            "runs": n, "acc": 100 * p, "acc_se": 100 * float(np.sqrt(p * (1 - p) / n)) if n else None,
+            "runs": n,
+            "acc": 100 * p,
+            "acc_se": 100 * float(np.sqrt(p * (1 - p) / n)) if n else None,
             **{k: getattr(self, k) for k in ("TP", "FP", "FN", "TN", "fp_before", "fp_after")},
-            "ti_false_alarms": self.ti_fp, "ti_runs": self.ti_n,
+            "ti_false_alarms": self.ti_fp,
+            "ti_runs": self.ti_n,
             "ti_false_alarm_pct": 100 * self.ti_fp / self.ti_n if self.ti_n else None,
             "acc_by_condition": {c: 100 * ok / m for c, (ok, m) in sorted(self.by_cond.items())},
-            "lag_median": med(self.lag), "alarm_latency_median": med(self.alarm),
+            "lag_median": med(self.lag),
+            "alarm_latency_median": med(self.alarm),
             "onset_error_median": med(self.onset_err),
             "onset_error_median_abs": med(np.abs(self.onset_err)),
             "paired_n": int(pr.shape[0]),
-            "paired_lag": med(pr[:, 0]), "paired_lag_ref": med(pr[:, 1]),
-            "paired_alarm": med(pr[:, 2]), "paired_alarm_ref": med(pr[:, 3]),
+            "paired_lag": med(pr[:, 0]),
+            "paired_lag_ref": med(pr[:, 1]),
+            "paired_alarm": med(pr[:, 2]),
+            "paired_alarm_ref": med(pr[:, 3]),
         }
 
 
@@ -141,8 +150,10 @@ def tally(d, t_d: np.ndarray, t_alarm: np.ndarray, ref: tuple | None) -> Tally:
     T.onset_err = list(t_d[det] - centre[det])
     if ref is not None:
         both = tp & (classify(ref[0], tv, d.M) == "TP")
-        T.paired = [tuple(x) for x in np.c_[t_d[both] - d.M, ref[0][both] - d.M,
-                                             t_alarm[both] - d.M, ref[1][both] - d.M]]
+        T.paired = [
+            tuple(x)
+            for x in np.c_[t_d[both] - d.M, ref[0][both] - d.M, t_alarm[both] - d.M, ref[1][both] - d.M]
+        ]
     return T
 
 
@@ -159,9 +170,13 @@ def run_job(job: tuple[str, int, tuple[str, ...]]) -> dict:
         res = {n: registered(d, n) for n in dict.fromkeys((*names, PAIR_WITH))}
         ref = res[PAIR_WITH]
         tallies = {n: tally(d, *res[n], ref if n != PAIR_WITH else None) for n in names}
-    return {"variant": variant, "seed": seed, "tallies": tallies,
-            "max_abs_e": float(d.extra["max_abs_e"].max()),
-            "rms_e_median": float(np.median(d.rms_e))}
+    return {
+        "variant": variant,
+        "seed": seed,
+        "tallies": tallies,
+        "max_abs_e": float(d.extra["max_abs_e"].max()),
+        "rms_e_median": float(np.median(d.rms_e)),
+    }
 
 
 @dataclass
@@ -187,21 +202,28 @@ class BenchmarkResult:
         for n in self.names:
             row = {v: self.tally(n, v).summary() for v in self.variants}
             accs = [row[v]["acc"] for v in self.variants]
-            row["overall"] = {**self.tally(n).summary(), "acc_mean_of_variants": float(np.mean(accs)),
-                              "acc_worst_variant": float(np.min(accs)),
-                              "worst_variant": self.variants[int(np.argmin(accs))]}
+            row["overall"] = {
+                **self.tally(n).summary(),
+                "acc_mean_of_variants": float(np.mean(accs)),
+                "acc_worst_variant": float(np.min(accs)),
+                "worst_variant": self.variants[int(np.argmin(accs))],
+            }
             out[n] = row
         return out
 
     def loop_health(self) -> dict:
-        return {v: {"max_abs_e": max(j["max_abs_e"] for j in self.jobs if j["variant"] == v),
-                    "rms_e_median": float(np.median([j["rms_e_median"] for j in self.jobs
-                                                     if j["variant"] == v]))}
-                for v in self.variants}
+        return {
+            v: {
+                "max_abs_e": max(j["max_abs_e"] for j in self.jobs if j["variant"] == v),
+                "rms_e_median": float(np.median([j["rms_e_median"] for j in self.jobs if j["variant"] == v])),
+            }
+            for v in self.variants
+        }
 
 
-def run_benchmark(variants=SUITE, seeds=SEEDS, names=NAMES, jobs: int = 1, allow_tuned=False,
-                  progress=None) -> BenchmarkResult:
+def run_benchmark(
+    variants=SUITE, seeds=SEEDS, names=NAMES, jobs: int = 1, allow_tuned=False, progress=None
+) -> BenchmarkResult:
     """Score ``names`` on every (variant, seed); ``progress(done, total)`` after each job."""
     import time
     from concurrent.futures import ProcessPoolExecutor
@@ -228,5 +250,6 @@ def run_benchmark(variants=SUITE, seeds=SEEDS, names=NAMES, jobs: int = 1, allow
                 out.append(r)
                 if progress:
                     progress(len(out), len(work))
-    return BenchmarkResult(tuple(variants), tuple(int(s) for s in seeds), tuple(names), out, leaks,
-                           time.perf_counter() - t0)
+    return BenchmarkResult(
+        tuple(variants), tuple(int(s) for s in seeds), tuple(names), out, leaks, time.perf_counter() - t0
+    )

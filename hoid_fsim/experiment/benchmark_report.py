@@ -20,8 +20,10 @@ def leak_banner(r: BenchmarkResult) -> str:
     if not r.leaks:
         return ""
     lines = [f"seed {s}: {', '.join(w)}" for s, w in r.leaks.items()]
-    return ("WARNING: scored on seeds that tuned or calibrated something; these figures are "
-            "optimistic and must not be reported as results on unseen pilots:\n  " + "\n  ".join(lines))
+    return (
+        "WARNING: scored on seeds that tuned or calibrated something; these figures are "
+        "optimistic and must not be reported as results on unseen pilots:\n  " + "\n  ".join(lines)
+    )
 
 
 def rows(r: BenchmarkResult, table: dict) -> list[list[str]]:
@@ -30,26 +32,67 @@ def rows(r: BenchmarkResult, table: dict) -> list[list[str]]:
     for n in r.names:
         for v in (*r.variants, "overall"):
             s = table[n][v]
-            paired = (f"{_f(s['paired_lag'], '{:.2f}')} vs {_f(s['paired_lag_ref'], '{:.2f}')} "
-                      f"(n={s['paired_n']})") if n != PAIR_WITH else "-"
-            alarm = (f"{_f(s['paired_alarm'], '{:.2f}')} vs {_f(s['paired_alarm_ref'], '{:.2f}')}"
-                     if n != PAIR_WITH else "-")
-            out.append([n, v, f"{s['acc']:.1f} +- {s['acc_se']:.1f}",
-                        f"{s['ti_false_alarms']}/{s['ti_runs']}", f"{s['fp_before']} / {s['fp_after']}",
-                        str(s["FN"]), _f(s["lag_median"], "{:.2f}"), _f(s["alarm_latency_median"], "{:.2f}"),
-                        paired, alarm, _f(s["onset_error_median"], "{:+.2f}") + " / "
-                        + _f(s["onset_error_median_abs"], "{:.2f}")])
+            paired = (
+                (
+                    f"{_f(s['paired_lag'], '{:.2f}')} vs {_f(s['paired_lag_ref'], '{:.2f}')} "
+                    f"(n={s['paired_n']})"
+                )
+                if n != PAIR_WITH
+                else "-"
+            )
+            alarm = (
+                f"{_f(s['paired_alarm'], '{:.2f}')} vs {_f(s['paired_alarm_ref'], '{:.2f}')}"
+                if n != PAIR_WITH
+                else "-"
+            )
+            out.append(
+                [
+                    n,
+                    v,
+                    f"{s['acc']:.1f} +- {s['acc_se']:.1f}",
+                    f"{s['ti_false_alarms']}/{s['ti_runs']}",
+                    f"{s['fp_before']} / {s['fp_after']}",
+                    str(s["FN"]),
+                    _f(s["lag_median"], "{:.2f}"),
+                    _f(s["alarm_latency_median"], "{:.2f}"),
+                    paired,
+                    alarm,
+                    _f(s["onset_error_median"], "{:+.2f}")
+                    + " / "
+                    + _f(s["onset_error_median_abs"], "{:.2f}"),
+                ]
+            )
     return out
 
 
-HEADER = ["detector", "variant", "accuracy % +- se", "TI false alarms", "FP before M / after 60 s",
-          "FN", "onset lag [s]", "alarm latency [s]", f"onset lag vs {PAIR_WITH} (paired)",
-          f"alarm vs {PAIR_WITH} (paired)", "onset error vs truth med / med|.|"]
+HEADER = [
+    "detector",
+    "variant",
+    "accuracy % +- se",
+    "TI false alarms",
+    "FP before M / after 60 s",
+    "FN",
+    "onset lag [s]",
+    "alarm latency [s]",
+    f"onset lag vs {PAIR_WITH} (paired)",
+    f"alarm vs {PAIR_WITH} (paired)",
+    "onset error vs truth med / med|.|",
+]
 
 
 def terminal_table(r: BenchmarkResult, table: dict) -> str:
-    short = ["detector", "variant", "acc % +- se", "TI FA", "FP <M / >60", "FN", "lag", "alarm",
-             f"lag vs {PAIR_WITH}", "onset err"]
+    short = [
+        "detector",
+        "variant",
+        "acc % +- se",
+        "TI FA",
+        "FP <M / >60",
+        "FN",
+        "lag",
+        "alarm",
+        f"lag vs {PAIR_WITH}",
+        "onset err",
+    ]
     body = [[x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[10]] for x in rows(r, table)]
     w = [max(len(str(c)) for c in col) for col in zip(short, *body)]
     fmt = lambda cells: "  ".join(str(c).ljust(k) for c, k in zip(cells, w))  # noqa: E731
@@ -68,29 +111,46 @@ def markdown(r: BenchmarkResult, table: dict) -> str:
     md = ["# hoid-fsim benchmark", ""]
     if r.leaks:
         md += ["> **" + leak_banner(r).replace("\n  ", "<br>") + "**", ""]
-    md += [f"{len(r.names)} detectors, {len(r.variants)} population variants x seeds "
-           f"{', '.join(map(str, r.seeds))} = {len(r.jobs)} simulated experiments, {n_runs} runs "
-           f"(8 subjects x 24 runs each), {r.wall_s:.0f} s.", "",
-           "Scored by the paper's rules (Sec. III.E): a time-varying run is a TP when the onset "
-           "t_d falls in M < t_d < 60 s (window time), an FP before or after, an FN with no "
-           "detection; any detection on a time-invariant run is an FP. Accuracy is Eq. (16) over "
-           "all runs, with one binomial standard error. Lags are medians over true positives, "
-           f"the paired ones over the runs where both the detector and {PAIR_WITH} are TP. Onset "
-           "error: t_d minus the centre of the simulated pilot's own adaptation (ground truth).", "",
-           "## Variants", ""]
+    md += [
+        f"{len(r.names)} detectors, {len(r.variants)} population variants x seeds "
+        f"{', '.join(map(str, r.seeds))} = {len(r.jobs)} simulated experiments, {n_runs} runs "
+        f"(8 subjects x 24 runs each), {r.wall_s:.0f} s.",
+        "",
+        "Scored by the paper's rules (Sec. III.E): a time-varying run is a TP when the onset "
+        "t_d falls in M < t_d < 60 s (window time), an FP before or after, an FN with no "
+        "detection; any detection on a time-invariant run is an FP. Accuracy is Eq. (16) over "
+        "all runs, with one binomial standard error. Lags are medians over true positives, "
+        f"the paired ones over the runs where both the detector and {PAIR_WITH} are TP. Onset "
+        "error: t_d minus the centre of the simulated pilot's own adaptation (ground truth).",
+        "",
+        "## Variants",
+        "",
+    ]
     md += [f"- `{v}`: {VARIANTS[v].doc}" for v in r.variants]
-    md += ["", "## Summary (accuracy %, all runs)", "",
-           "| detector | " + " | ".join(r.variants) + " | overall | mean of variants | worst |",
-           "|---|" + "---|" * (len(r.variants) + 3)]
+    md += [
+        "",
+        "## Summary (accuracy %, all runs)",
+        "",
+        "| detector | " + " | ".join(r.variants) + " | overall | mean of variants | worst |",
+        "|---|" + "---|" * (len(r.variants) + 3),
+    ]
     for n in r.names:
         t = table[n]
-        md.append(f"| {n} | " + " | ".join(f"{t[v]['acc']:.1f} +- {t[v]['acc_se']:.1f}" for v in r.variants)
-                  + f" | {t['overall']['acc']:.1f} | {t['overall']['acc_mean_of_variants']:.1f} | "
-                  f"{t['overall']['acc_worst_variant']:.1f} ({t['overall']['worst_variant']}) |")
+        md.append(
+            f"| {n} | "
+            + " | ".join(f"{t[v]['acc']:.1f} +- {t[v]['acc_se']:.1f}" for v in r.variants)
+            + f" | {t['overall']['acc']:.1f} | {t['overall']['acc_mean_of_variants']:.1f} | "
+            f"{t['overall']['acc_worst_variant']:.1f} ({t['overall']['worst_variant']}) |"
+        )
     md += ["", "## Every figure", "", "| " + " | ".join(HEADER) + " |", "|---" * len(HEADER) + "|"]
     md += ["| " + " | ".join(x) + " |" for x in rows(r, table)]
-    md += ["", "## Loop health", "", "| variant | max abs(e) over all runs [deg] | median RMS(e) [deg] |",
-           "|---|---|---|"]
+    md += [
+        "",
+        "## Loop health",
+        "",
+        "| variant | max abs(e) over all runs [deg] | median RMS(e) [deg] |",
+        "|---|---|---|",
+    ]
     for v, h in r.loop_health().items():
         md.append(f"| {v} | {h['max_abs_e']:.2f} | {h['rms_e_median']:.2f} |")
     md += ["", "## Tuning provenance", ""]
@@ -100,15 +160,23 @@ def markdown(r: BenchmarkResult, table: dict) -> str:
     for n in r.names:
         t = TUNED_ON[n]
         md.append(f"- {n}: {t.by}" + (f" (seeds {', '.join(map(str, t.seeds))})" if t.seeds else ""))
-    md.append(f"- the `paper` population variant: calibrated with the paper's TICA / MA only, on "
-              f"seeds {CALIBRATION_SEEDS[0]}-{CALIBRATION_SEEDS[-1]}")
+    md.append(
+        f"- the `paper` population variant: calibrated with the paper's TICA / MA only, on "
+        f"seeds {CALIBRATION_SEEDS[0]}-{CALIBRATION_SEEDS[-1]}"
+    )
     return "\n".join(md) + "\n"
 
 
 def to_json(r: BenchmarkResult, table: dict) -> dict:
-    return {"variants": list(r.variants), "seeds": list(r.seeds), "detectors": list(r.names),
-            "wall_s": round(r.wall_s, 1), "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()},
-            "table": table, "loop_health": r.loop_health()}
+    return {
+        "variants": list(r.variants),
+        "seeds": list(r.seeds),
+        "detectors": list(r.names),
+        "wall_s": round(r.wall_s, 1),
+        "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()},
+        "table": table,
+        "loop_health": r.loop_health(),
+    }
 
 
 def plot(r: BenchmarkResult, table: dict, path: Path) -> None:

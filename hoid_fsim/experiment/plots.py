@@ -7,8 +7,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 
 def _mark(ax, M, window):
@@ -67,7 +67,9 @@ def plot_run(res, path: Path) -> None:
         ax = axs[4]
         ax.plot(t, c["wnm_true"], color="C0", lw=1.0, label="wnm true")
         ax.plot(est["t"], est["wnm"], color="C0", lw=0.6, alpha=0.6, label="wnm est")
-        ax.set_ylim(0, max(40, np.nanpercentile(est["wnm"], 95) * 1.1) if np.isfinite(est["wnm"]).any() else 40)
+        ax.set_ylim(
+            0, max(40, np.nanpercentile(est["wnm"], 95) * 1.1) if np.isfinite(est["wnm"]).any() else 40
+        )
         ax.set_ylabel("wnm [rad/s]")
         ax3 = ax.twinx()
         ax3.plot(t, c["zeta_true"], color="C1", lw=1.0)

@@ -14,13 +14,20 @@ import numpy as np
 from ..ident.estimator import BatchEstimator
 from ..params import NK, PARAMS, TRUTH_COLUMNS
 from ..pilot.population import DEFAULT_VARIANT, Subject, population
-from ..task.scenario import load_scenario
 from ..sim.loop import RunSpec, simulate
+from ..task.scenario import load_scenario
 
 #: (scenario, repetitions) per subject, Table 2 with the paper's three measurement blocks.
-PLAN = [("ti1", 3), ("ti2", 3),
-        ("tv12s-t5", 3), ("tv12s-t10", 3), ("tv12s-t15", 3),
-        ("tv12f-t5", 3), ("tv12f-t10", 3), ("tv12f-t15", 3)]
+PLAN = [
+    ("ti1", 3),
+    ("ti2", 3),
+    ("tv12s-t5", 3),
+    ("tv12s-t10", 3),
+    ("tv12s-t15", 3),
+    ("tv12f-t5", 3),
+    ("tv12f-t10", 3),
+    ("tv12f-t15", 3),
+]
 
 TRUTH = {k: dict(TRUTH_COLUMNS)[k] for k in PARAMS}
 
@@ -61,8 +68,14 @@ def plan_specs(seed: int, subjects: list[Subject], plan=PLAN) -> list[RunSpec]:
     return specs
 
 
-def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", plan=PLAN,
-                   progress=None, variant: str = DEFAULT_VARIANT) -> ExperimentData:
+def run_experiment(
+    seed: int = 0,
+    n_subjects: int = 8,
+    engine: str = "native",
+    plan=PLAN,
+    progress=None,
+    variant: str = DEFAULT_VARIANT,
+) -> ExperimentData:
     """Simulate the protocol with a population ``variant`` and identify every run online.
     ``progress(done, total, label)``."""
     subjects = population(seed, n_subjects, variant)
@@ -96,9 +109,26 @@ def run_experiment(seed: int = 0, n_subjects: int = 8, engine: str = "native", p
     meta = []
     for s in specs:
         cond = s.scenario.condition
-        meta.append(dict(subject=s.subject.id, scenario=s.scenario.name, condition=cond,
-                         rep=s.rep, run_in=s.scenario.run_in, tv=s.scenario.ce.time_varying))
+        meta.append(
+            dict(
+                subject=s.subject.id,
+                scenario=s.scenario.name,
+                condition=cond,
+                rep=s.rep,
+                run_in=s.scenario.run_in,
+                tv=s.scenario.ce.time_varying,
+            )
+        )
     M = next(s.scenario.ce.M for s in specs if s.scenario.ce.time_varying)
-    return ExperimentData(subjects, meta, np.arange(T) * sc0.dt, est, truth,
-                          {"e": e, "u": u}, rms, M, sc0.dt,
-                          extra={"seed": seed, "variant": variant, "max_abs_e": max_abs_e})
+    return ExperimentData(
+        subjects,
+        meta,
+        np.arange(T) * sc0.dt,
+        est,
+        truth,
+        {"e": e, "u": u},
+        rms,
+        M,
+        sc0.dt,
+        extra={"seed": seed, "variant": variant, "max_abs_e": max_abs_e},
+    )

@@ -9,21 +9,25 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import warnings
 
-import warnings  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ..detect.metrics import lags  # noqa: E402
-from ..params import LAMBDA, NK, PARAMS  # noqa: E402
-from .analysis import onset_error, paired_lags  # noqa: E402
-from .protocol import ExperimentData  # noqa: E402
+from ..detect.metrics import lags
+from ..params import LAMBDA, NK, PARAMS
+from .analysis import onset_error, paired_lags
+from .protocol import ExperimentData
 
 PAPER_TABLE5 = {  # the paper's real pilots, time-varying conditions
-    ("TV12F", "TICA-Ke"): (16, 41, 15, 22), ("TV12F", "TICA-Kedot"): (41, 24, 7, 57),
-    ("TV12F", "MA-Ke"): (9, 50, 13, 12), ("TV12F", "MA-Kedot"): (31, 30, 11, 43),
-    ("TV12S", "TICA-Ke"): (11, 36, 24, 15), ("TV12S", "TICA-Kedot"): (41, 22, 8, 58),
-    ("TV12S", "MA-Ke"): (9, 48, 14, 13), ("TV12S", "MA-Kedot"): (30, 29, 12, 42),
+    ("TV12F", "TICA-Ke"): (16, 41, 15, 22),
+    ("TV12F", "TICA-Kedot"): (41, 24, 7, 57),
+    ("TV12F", "MA-Ke"): (9, 50, 13, 12),
+    ("TV12F", "MA-Kedot"): (31, 30, 11, 43),
+    ("TV12S", "TICA-Ke"): (11, 36, 24, 15),
+    ("TV12S", "TICA-Kedot"): (41, 22, 8, 58),
+    ("TV12S", "MA-Ke"): (9, 48, 14, 13),
+    ("TV12S", "MA-Kedot"): (30, 29, 12, 42),
 }
 
 
@@ -47,12 +51,22 @@ def fig6(d: ExperimentData, path: Path) -> None:
         ax.boxplot(data, tick_labels=["TI1", "TI2"], widths=0.5)
         for j in range(2):
             ax.plot(np.full(len(data[j]), j + 1) + 0.15, data[j], "k*", ms=5)
-            ax.plot(np.full(len(truth[j]), j + 1) - 0.15, truth[j], "o", color="C2", ms=4,
-                    mfc="none", label="truth" if j == 0 else None)
+            ax.plot(
+                np.full(len(truth[j]), j + 1) - 0.15,
+                truth[j],
+                "o",
+                color="C2",
+                ms=4,
+                mfc="none",
+                label="truth" if j == 0 else None,
+            )
         ax.set_title(p)
     axs[0].legend(fontsize=8)
-    fig.suptitle("Fig. 6 analogue: per-subject estimates (stars; median of the last 40 s, mean of 3 runs)"
-                 " and truth (circles)", fontsize=10)
+    fig.suptitle(
+        "Fig. 6 analogue: per-subject estimates (stars; median of the last 40 s, mean of 3 runs)"
+        " and truth (circles)",
+        fontsize=10,
+    )
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -65,8 +79,13 @@ def fig_traces(d: ExperimentData, condition: str, path: Path, title: str) -> Non
         m = (subj == s) & (cond == condition)
         for ax, (k, src, lab) in zip(axs, rows):
             with np.errstate(invalid="ignore"):
-                ax.plot(d.t, np.nanmean(src[k][m], axis=0), lw=0.7, color=f"C{s - 1}",
-                        label=f"s{s}" if k == "e" else None)
+                ax.plot(
+                    d.t,
+                    np.nanmean(src[k][m], axis=0),
+                    lw=0.7,
+                    color=f"C{s - 1}",
+                    label=f"s{s}" if k == "e" else None,
+                )
                 if k in d.truth:
                     ax.plot(d.t, np.mean(d.truth[k][m], axis=0), lw=0.9, ls="--", color=f"C{s - 1}")
             ax.set_ylabel(lab)
@@ -85,8 +104,9 @@ def fig_traces(d: ExperimentData, condition: str, path: Path, title: str) -> Non
     plt.close(fig)
 
 
-def fig_detection(d: ExperimentData, run: int, res, param: str, delta: float, method: str,
-                  path: Path) -> None:
+def fig_detection(
+    d: ExperimentData, run: int, res, param: str, delta: float, method: str, path: Path
+) -> None:
     x = d.est[param][run]
     fig, axs = plt.subplots(4, 1, figsize=(10, 7), sharex=True, constrained_layout=True)
     axs[0].plot(d.t, x, color="C3", lw=0.7, label=f"{param} estimate")
@@ -109,9 +129,12 @@ def fig_detection(d: ExperimentData, run: int, res, param: str, delta: float, me
         if np.isfinite(td):
             ax.axvline(td, color="C0", lw=0.8, ls=":")
     m = d.meta[run]
-    axs[0].set_title(f"{method} on {param}: {m['scenario']} subject {m['subject']} rep {m['rep']}"
-                     f"   t_d = {td:.2f} s (M = {d.M} s)" if np.isfinite(td) else
-                     f"{method} on {param}: {m['scenario']} subject {m['subject']}: no detection")
+    axs[0].set_title(
+        f"{method} on {param}: {m['scenario']} subject {m['subject']} rep {m['rep']}"
+        f"   t_d = {td:.2f} s (M = {d.M} s)"
+        if np.isfinite(td)
+        else f"{method} on {param}: {m['scenario']} subject {m['subject']}: no detection"
+    )
     axs[-1].set_xlabel("t [s in the measurement window]")
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -160,30 +183,40 @@ def _f(v, nd=1):
 
 
 def table5(paper: dict) -> list[str]:
-    lines = ["| Condition | Method | Parameter | TP | FP | FN | sum | Acc % | paper's pilots: TP FP FN Acc % | TI runs: FP / TN | median lag t_d - M [s] | median alarm latency [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| Condition | Method | Parameter | TP | FP | FN | sum | Acc % | paper's pilots: TP FP FN Acc % | TI runs: FP / TN | median lag t_d - M [s] | median alarm latency [s] |",  # noqa: E501 (one table row / message)
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in ("TV12F", "TV12S"):
         for key in ("TICA-Ke", "TICA-Kedot", "MA-Ke", "MA-Kedot"):
             s = paper[key]["score"]
             method, p = key.split("-")
             pt = PAPER_TABLE5[(c, key)]
-            lines.append(f"| {c} | {method} | {p} | {s[c]['TP']} | {s[c]['FP']} | {s[c]['FN']} | "
-                         f"{s[c]['sum']} | {s[c]['acc']:.0f} | {pt[0]} {pt[1]} {pt[2]} {pt[3]} | "
-                         f"{s['TI']['FP']} / {s['TI']['TN']} | {_f(s[c]['lag_median'], 2)} | "
-                         f"{_f(s[c].get('alarm_latency_median'), 2)} |")
+            lines.append(
+                f"| {c} | {method} | {p} | {s[c]['TP']} | {s[c]['FP']} | {s[c]['FN']} | "
+                f"{s[c]['sum']} | {s[c]['acc']:.0f} | {pt[0]} {pt[1]} {pt[2]} {pt[3]} | "
+                f"{s['TI']['FP']} / {s['TI']['TN']} | {_f(s[c]['lag_median'], 2)} | "
+                f"{_f(s[c].get('alarm_latency_median'), 2)} |"
+            )
     return lines
 
 
 def table3(d: ExperimentData, labels: np.ndarray, mask=None) -> list[str]:
     subj, cond = d.col("subject"), d.col("condition")
     mask = np.ones(d.n, bool) if mask is None else mask
-    lines = ["| Subject | TI1 FP | TI1 TN | TI2 FP | TI2 TN | TV12S TP | TV12S FN | TV12S FP | TV12F TP | TV12F FN | TV12F FP |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| Subject | TI1 FP | TI1 TN | TI2 FP | TI2 TN | TV12S TP | TV12S FN | TV12S FP | TV12F TP | TV12F FN | TV12F FP |",  # noqa: E501 (one table row / message)
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     tot = np.zeros(10, int)
     for s in np.unique(subj[mask]):
         row = []
-        for c, ks in (("TI1", ("FP", "TN")), ("TI2", ("FP", "TN")), ("TV12S", ("TP", "FN", "FP")),
-                      ("TV12F", ("TP", "FN", "FP"))):
+        for c, ks in (
+            ("TI1", ("FP", "TN")),
+            ("TI2", ("FP", "TN")),
+            ("TV12S", ("TP", "FN", "FP")),
+            ("TV12F", ("TP", "FN", "FP")),
+        ):
             m = (subj == s) & (cond == c) & mask
             row += [int(np.sum(labels[m] == k)) for k in ks]
         tot += row
@@ -193,10 +226,12 @@ def table3(d: ExperimentData, labels: np.ndarray, mask=None) -> list[str]:
 
 
 def summary_row(name: str, s: dict) -> str:
-    return (f"| {name} | {s['TV']['TP']} | {s['TV']['FP']} | {s['TV']['FN']} | {s['TV']['acc']:.0f} | "
-            f"{s['TI']['FP']} / {s['TI']['sum']} | {s['all']['acc']:.0f} | "
-            f"{_f(s['TV12F']['lag_median'], 2)} / {_f(s['TV12S']['lag_median'], 2)} | "
-            f"{_f(s['TV12F'].get('alarm_latency_median'), 2)} / {_f(s['TV12S'].get('alarm_latency_median'), 2)} |")
+    return (
+        f"| {name} | {s['TV']['TP']} | {s['TV']['FP']} | {s['TV']['FN']} | {s['TV']['acc']:.0f} | "
+        f"{s['TI']['FP']} / {s['TI']['sum']} | {s['all']['acc']:.0f} | "
+        f"{_f(s['TV12F']['lag_median'], 2)} / {_f(s['TV12S']['lag_median'], 2)} | "
+        f"{_f(s['TV12F'].get('alarm_latency_median'), 2)} / {_f(s['TV12S'].get('alarm_latency_median'), 2)} |"
+    )
 
 
 def write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int) -> dict:
@@ -209,21 +244,36 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fig6(d, out / "fig06_ti_boxplots.png")
-    fig_traces(d, "TV12F", out / "fig07_tv12f_traces.png", "Fig. 7 analogue: TV12F, per-subject averages of 9 runs")
-    fig_traces(d, "TV12S", out / "fig08_tv12s_traces.png", "Fig. 8 analogue: TV12S, per-subject averages of 9 runs")
+    fig_traces(
+        d, "TV12F", out / "fig07_tv12f_traces.png", "Fig. 7 analogue: TV12F, per-subject averages of 9 runs"
+    )
+    fig_traces(
+        d, "TV12S", out / "fig08_tv12s_traces.png", "Fig. 8 analogue: TV12S, per-subject averages of 9 runs"
+    )
     ex = next(i for i, m in enumerate(d.meta) if m["condition"] == "TV12F")
     pt = a["paper"]
-    fig_detection(d, ex, pt["TICA-Kedot"]["result"], "Kedot", pt["TICA-Kedot"]["delta"], "TICA",
-                  out / "fig11_tica_example.png")
-    fig_detection(d, ex, pt["MA-Kedot"]["result"], "Kedot", pt["MA-Kedot"]["delta"], "MA",
-                  out / "fig12_ma_example.png")
+    fig_detection(
+        d,
+        ex,
+        pt["TICA-Kedot"]["result"],
+        "Kedot",
+        pt["TICA-Kedot"]["delta"],
+        "TICA",
+        out / "fig11_tica_example.png",
+    )
+    fig_detection(
+        d, ex, pt["MA-Kedot"]["result"], "Kedot", pt["MA-Kedot"]["delta"], "MA", out / "fig12_ma_example.png"
+    )
     tuned = a["tuned"]
-    dets = {"TICA-Kedot (paper)": (pt["TICA-Kedot"]["t_d"], pt["TICA-Kedot"]["score"]["labels"]),
-            "MA-Kedot (paper)": (pt["MA-Kedot"]["t_d"], pt["MA-Kedot"]["score"]["labels"]),
-            "CUSUM (tuned on training)": (tuned["CUSUM-logKedot"]["t_d"],
-                                          tuned["CUSUM-logKedot"]["score_train"]["labels"]),
-            "PCUSUM (tuned on training)": (tuned["PCUSUM"]["t_d"],
-                                           tuned["PCUSUM"]["score_train"]["labels"])}
+    dets = {
+        "TICA-Kedot (paper)": (pt["TICA-Kedot"]["t_d"], pt["TICA-Kedot"]["score"]["labels"]),
+        "MA-Kedot (paper)": (pt["MA-Kedot"]["t_d"], pt["MA-Kedot"]["score"]["labels"]),
+        "CUSUM (tuned on training)": (
+            tuned["CUSUM-logKedot"]["t_d"],
+            tuned["CUSUM-logKedot"]["score_train"]["labels"],
+        ),
+        "PCUSUM (tuned on training)": (tuned["PCUSUM"]["t_d"], tuned["PCUSUM"]["score_train"]["labels"]),
+    }
     fig13(d, dets, out / "fig13_lags.png")
     fig_sensitivity(a["sensitivity"], out / "sensitivity.png")
     c = tuned["CUSUM-logKedot"]
@@ -263,14 +313,18 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         f"{int((val & ~d.tv).sum())} runs). Lags are onset "
         "t_d - M and alarm t_alarm - M of true positives (TV12F / TV12S).",
         "",
-        "| Detector (validation subjects) | TV TP | TV FP | TV FN | TV Acc % | TI FP / runs | Acc % all runs | median onset lag [s] F / S | median alarm latency [s] F / S |",
+        "| Detector (validation subjects) | TV TP | TV FP | TV FN | TV Acc % | TI FP / runs | Acc % all runs | median onset lag [s] F / S | median alarm latency [s] F / S |",  # noqa: E501 (one table row / message)
         "|---|---|---|---|---|---|---|---|---|",
         summary_row("TICA-Kedot, paper's delta", a["paper_val"]["TICA-Kedot"]),
         summary_row("MA-Kedot, paper's delta", a["paper_val"]["MA-Kedot"]),
-        summary_row(f"TICA-Kedot, delta {tuned['TICA-Kedot']['delta']:.4f} (min MSE on training)",
-                    tuned["TICA-Kedot"]["score_val"]),
-        summary_row(f"MA-Kedot, delta {tuned['MA-Kedot']['delta']:.4f} (min MSE on training)",
-                    tuned["MA-Kedot"]["score_val"]),
+        summary_row(
+            f"TICA-Kedot, delta {tuned['TICA-Kedot']['delta']:.4f} (min MSE on training)",
+            tuned["TICA-Kedot"]["score_val"],
+        ),
+        summary_row(
+            f"MA-Kedot, delta {tuned['MA-Kedot']['delta']:.4f} (min MSE on training)",
+            tuned["MA-Kedot"]["score_val"],
+        ),
         summary_row("CUSUM on log Kedot (tuned on training)", c["score_val"]),
         summary_row("PCUSUM, 4 parameters projected (tuned on training)", pcu["score_val"]),
         "",
@@ -340,21 +394,28 @@ def provenance(d: ExperimentData, seed: int) -> list[str]:
     from ..detect.registry import TUNED_ON
     from ..pilot.names import BENCHMARK_SEEDS, CALIBRATION_SEEDS
 
-    lines = ["## Tuning provenance", "",
-             f"- This report tunes TICA / MA delta, CUSUM and PCUSUM on the training subjects of "
-             f"seed {seed} (`{d.extra.get('variant')}` population) and scores them on its validation "
-             "subjects.",
-             "- The detectors the monitor runs (`--detect`) are frozen in the registry: "
-             + "; ".join(f"{n}: {t.by}" for n, t in TUNED_ON.items() if t.seeds) + ". The paper's "
-             "band detectors keep the paper's own hyperparameters.",
-             f"- The `paper` population variant was calibrated with the paper's TICA / MA only, on "
-             f"seeds {CALIBRATION_SEEDS[0]}-{CALIBRATION_SEEDS[-1]} "
-             "(`benchmarks/calibrate_population.py`).",
-             f"- `hoid-fsim benchmark` reports on unseen seeds (default "
-             f"{', '.join(map(str, BENCHMARK_SEEDS))}) and refuses the seeds above."]
+    lines = [
+        "## Tuning provenance",
+        "",
+        f"- This report tunes TICA / MA delta, CUSUM and PCUSUM on the training subjects of "
+        f"seed {seed} (`{d.extra.get('variant')}` population) and scores them on its validation "
+        "subjects.",
+        "- The detectors the monitor runs (`--detect`) are frozen in the registry: "
+        + "; ".join(f"{n}: {t.by}" for n, t in TUNED_ON.items() if t.seeds)
+        + ". The paper's "
+        "band detectors keep the paper's own hyperparameters.",
+        f"- The `paper` population variant was calibrated with the paper's TICA / MA only, on "
+        f"seeds {CALIBRATION_SEEDS[0]}-{CALIBRATION_SEEDS[-1]} "
+        "(`benchmarks/calibrate_population.py`).",
+        f"- `hoid-fsim benchmark` reports on unseen seeds (default "
+        f"{', '.join(map(str, BENCHMARK_SEEDS))}) and refuses the seeds above.",
+    ]
     if any(seed in t.seeds for t in TUNED_ON.values()) or seed in CALIBRATION_SEEDS:
-        lines += ["", f"**Seed {seed} tuned or calibrated something: the frozen detectors' figures "
-                  "on it are in-sample.**"]
+        lines += [
+            "",
+            f"**Seed {seed} tuned or calibrated something: the frozen detectors' figures "
+            "on it are in-sample.**",
+        ]
     return lines
 
 
@@ -362,17 +423,29 @@ def json_summary(d: ExperimentData, a: dict, timing: dict, seed: int) -> dict:
     pt, tuned = a["paper"], a["tuned"]
     cfg = tuned["CUSUM-logKedot"]["config"]
     return {
-        "seed": seed, "population": d.extra.get("variant"), "runs": d.n, "M": d.M, "timing": timing,
+        "seed": seed,
+        "population": d.extra.get("variant"),
+        "runs": d.n,
+        "M": d.M,
+        "timing": timing,
         "max_abs_e": float(np.max(d.extra["max_abs_e"])),
         "table5": {k: {c: _clean(v["score"])[c] for c in ("TV12F", "TV12S", "TI")} for k, v in pt.items()},
         "validation": {
             **{f"{k} (paper)": _clean(v) for k, v in a["paper_val"].items()},
             **{f"{k} (tuned)": _clean(v["score_val"]) for k, v in tuned.items()},
         },
-        "cusum_config": {"params": list(cfg.params), "k": cfg.k, "Tb": cfg.Tb, "h": cfg.h,
-                         "log": cfg.log, "scale": cfg.scale},
-        "pcusum_config": {k: (list(v) if isinstance(v, tuple) else (None if v == np.inf else v))
-                          for k, v in tuned["PCUSUM"]["config"].__dict__.items()},
+        "cusum_config": {
+            "params": list(cfg.params),
+            "k": cfg.k,
+            "Tb": cfg.Tb,
+            "h": cfg.h,
+            "log": cfg.log,
+            "scale": cfg.scale,
+        },
+        "pcusum_config": {
+            k: (list(v) if isinstance(v, tuple) else (None if v == np.inf else v))
+            for k, v in tuned["PCUSUM"]["config"].__dict__.items()
+        },
         "pcusum_vs_ma_paired_val": paired_lags(d, tuned["PCUSUM"], pt["MA-Kedot"], a["val"]),
         "lags": {k: {c: v["score"][c]["lag_median"] for c in ("TV12F", "TV12S")} for k, v in pt.items()},
     }

@@ -9,14 +9,24 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording import write_columns
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
-from ..task.scenario import Scenario
+from ..recording import write_columns
 from ..sim.loop import LoopResult, RunSpec, simulate
+from ..task.scenario import Scenario
 
 RECORDING_COLUMNS = (
-    "t", "e", "u", "ft", "y", "Kc", "wc",
-    "Ke_true", "Kedot_true", "wnm_true", "zeta_true", "tau_true",
+    "t",
+    "e",
+    "u",
+    "ft",
+    "y",
+    "Kc",
+    "wc",
+    "Ke_true",
+    "Kedot_true",
+    "wnm_true",
+    "zeta_true",
+    "tau_true",
 )
 
 
@@ -82,8 +92,10 @@ def run_scenario(
         "window": [float(lr.t[w.start]), float(lr.t[w.stop - 1])],
         "rms_e": float(lr.rms_e()[0]),
         "rms_u": float(np.sqrt(np.mean(lr["u"][0, w] ** 2))),
-        "remnant_fraction": {"target": float(lr.remnant_target[0]),
-                             "achieved": float(lr.remnant_achieved[0])},
+        "remnant_fraction": {
+            "target": float(lr.remnant_target[0]),
+            "achieved": float(lr.remnant_achieved[0]),
+        },
         "pilot": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in sub.asdict().items()},
         "wall_time_s": round(wall, 3),
     }

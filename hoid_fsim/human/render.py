@@ -38,8 +38,7 @@ class Geometry:
         return self.horizon_y + e * self.px_per_deg
 
 
-def draw(surface, e_deg: float | None, geom: Geometry, lines: list[str] | None = None,
-         font=None) -> None:
+def draw(surface, e_deg: float | None, geom: Geometry, lines: list[str] | None = None, font=None) -> None:
     """One frame: horizon, scale, symbol at e (none when ``e_deg`` is None: between runs), and
     optional centred text lines (messages between runs)."""
     import pygame

@@ -62,8 +62,9 @@ def find_recordings(paths) -> list[Path]:
     return found
 
 
-def load_run(path: str | Path, detect: list[str] | None = None, nk: int = NK,
-             lam: float = LAMBDA) -> RecordedRun:
+def load_run(
+    path: str | Path, detect: list[str] | None = None, nk: int = NK, lam: float = LAMBDA
+) -> RecordedRun:
     """One recorded run (the last run of the file)."""
     from ..recording import columns_from_log, push_times, read_log, summary_from_log
 
@@ -81,9 +82,9 @@ def load_run(path: str | Path, detect: list[str] | None = None, nk: int = NK,
     pushes = [p - t0w for p in push_times(t, cols["button"])]
     n_win = start.get("n_window")
     i0 = int(start.get("i_window") or 0)
-    e = cols["e"][i0:i0 + int(n_win)] if n_win else cols["e"]
+    e = cols["e"][i0 : i0 + int(n_win)] if n_win else cols["e"]
     e = e[np.isfinite(e)]
-    rms = float(np.sqrt(np.mean(e ** 2))) if e.size else None
+    rms = float(np.sqrt(np.mean(e**2))) if e.size else None
     if detect:
         from ..detect.registry import detect_on_traces
         from ..ident.replay import identify_arrays
@@ -98,13 +99,20 @@ def load_run(path: str | Path, detect: list[str] | None = None, nk: int = NK,
     shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
     station = entries[0].get("station") if entries else None
     return RecordedRun(
-        path=str(path), run=summ["run"], station=station, scenario=str(start.get("scenario")),
+        path=str(path),
+        run=summ["run"],
+        station=station,
+        scenario=str(start.get("scenario")),
         condition=str(start.get("condition") or start.get("scenario")),
-        time_varying=M_abs is not None, t0_window=t0w,
-        M=None if M_abs is None else float(M_abs) - t0w, pushes=pushes, rms_e=rms,
+        time_varying=M_abs is not None,
+        t0_window=t0w,
+        M=None if M_abs is None else float(M_abs) - t0w,
+        pushes=pushes,
+        rms_e=rms,
         samples=int(np.count_nonzero(np.isfinite(cols["e"]))),
         detections={k: shift(v) for k, v in det.items()},
-        alarms={k: shift(v) for k, v in alarm.items()})
+        alarms={k: shift(v) for k, v in alarm.items()},
+    )
 
 
 def _label(t: float | None, run: RecordedRun, t_max: float) -> str:
@@ -120,19 +128,28 @@ def evaluate(runs: list[RecordedRun]) -> dict:
     sources = ["push", *detectors]
     per_run = []
     for r in runs:
-        row = {"path": r.path, "scenario": r.scenario, "condition": r.condition,
-               "time_varying": r.time_varying, "M": r.M, "rms_e": r.rms_e,
-               "t_push": r.t_push, "pushes": r.pushes,
-               "labels": {"push": _label(r.t_push, r, math.inf)},
-               "t": {"push": r.t_push}}
+        row = {
+            "path": r.path,
+            "scenario": r.scenario,
+            "condition": r.condition,
+            "time_varying": r.time_varying,
+            "M": r.M,
+            "rms_e": r.rms_e,
+            "t_push": r.t_push,
+            "pushes": r.pushes,
+            "labels": {"push": _label(r.t_push, r, math.inf)},
+            "t": {"push": r.t_push},
+        }
         for d in detectors:
             row["labels"][d] = _label(r.detections.get(d), r, T_MAX)
             row["t"][d] = r.detections.get(d)
         per_run.append(row)
     conditions = sorted({r.condition for r in runs})
     scenarios = sorted({r.scenario for r in runs})
-    table3 = {s: {c: counts([p["labels"][s] for p in per_run if p["scenario"] == c])
-                  for c in scenarios} for s in sources}
+    table3 = {
+        s: {c: counts([p["labels"][s] for p in per_run if p["scenario"] == c]) for c in scenarios}
+        for s in sources
+    }
     table4 = {}
     for s in sources:
         tv = [p["labels"][s] for p in per_run if p["time_varying"]]
@@ -141,13 +158,22 @@ def evaluate(runs: list[RecordedRun]) -> dict:
     lags = {s: {} for s in sources}
     for s in sources:
         for c in conditions:
-            v = [p["t"][s] - p["M"] for p in per_run
-                 if p["condition"] == c and p["time_varying"] and p["labels"][s] == "TP"]
+            v = [
+                p["t"][s] - p["M"]
+                for p in per_run
+                if p["condition"] == c and p["time_varying"] and p["labels"][s] == "TP"
+            ]
             if v:
                 lags[s][c] = {"n": len(v), "median": float(np.median(v)), "lags": v}
-    return {"runs": per_run, "sources": sources, "conditions": conditions, "scenarios": scenarios,
-            "table3": table3,
-            "table4": table4, "lags": lags}
+    return {
+        "runs": per_run,
+        "sources": sources,
+        "conditions": conditions,
+        "scenarios": scenarios,
+        "table3": table3,
+        "table4": table4,
+        "lags": lags,
+    }
 
 
 def _fig_lags(ev: dict, path: Path) -> None:
@@ -159,8 +185,13 @@ def _fig_lags(ev: dict, path: Path) -> None:
     tv = [c for c in ev["conditions"] if any(c in ev["lags"][s] for s in ev["sources"])]
     if not tv:
         return
-    fig, axs = plt.subplots(1, len(tv), figsize=(5.5 * len(tv), 0.8 + 0.7 * len(ev["sources"])),
-                            constrained_layout=True, squeeze=False)
+    fig, axs = plt.subplots(
+        1,
+        len(tv),
+        figsize=(5.5 * len(tv), 0.8 + 0.7 * len(ev["sources"])),
+        constrained_layout=True,
+        squeeze=False,
+    )
     for ax, c in zip(axs[0], tv):
         data, names = [], []
         for s in ev["sources"]:
@@ -189,36 +220,63 @@ def write_report(ev: dict, out: Path) -> Path:
     """``report.md``, ``report.json`` and ``lags.png`` in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     _fig_lags(ev, out / "lags.png")
-    L = ["# Detection report: button pushes and detectors on recorded runs", "",
-         f"{len(ev['runs'])} runs. Times are seconds from the start of the measurement window; "
-         "a push is a TP when it comes after the change M (the first push of a run counts); a "
-         f"detector's t_d when M < t_d < {T_MAX:.0f} s.", "",
-         "## Table 3 analogue: button pushes per scenario", "",
-         "| scenario | TP | FP | FN | TN | runs | accuracy |", "|---|---|---|---|---|---|---|"]
+    L = [
+        "# Detection report: button pushes and detectors on recorded runs",
+        "",
+        f"{len(ev['runs'])} runs. Times are seconds from the start of the measurement window; "
+        "a push is a TP when it comes after the change M (the first push of a run counts); a "
+        f"detector's t_d when M < t_d < {T_MAX:.0f} s.",
+        "",
+        "## Table 3 analogue: button pushes per scenario",
+        "",
+        "| scenario | TP | FP | FN | TN | runs | accuracy |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in ev["scenarios"]:
         L.append(_md_counts(c, ev["table3"]["push"][c]))
-    L += ["", "## Table 4 analogue: summary (pushes and detectors)", "",
-          "| source | TP | FP | FN | TN | runs | accuracy |", "|---|---|---|---|---|---|---|"]
+    L += [
+        "",
+        "## Table 4 analogue: summary (pushes and detectors)",
+        "",
+        "| source | TP | FP | FN | TN | runs | accuracy |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for s in ev["sources"]:
         for part in ("TV", "TI", "all"):
             c = ev["table4"][s][part]
             if c["sum"]:
                 L.append(_md_counts(f"{'button push' if s == 'push' else s} ({part})", c))
-    L += ["", "The paper's pilots: 88 % accuracy in the time-varying runs, median push lag 5.2 s "
-          "(TV12F) and 11.4 s (TV12S).", "", "## Detection lags (true positives)", ""]
+    L += [
+        "",
+        "The paper's pilots: 88 % accuracy in the time-varying runs, median push lag 5.2 s "
+        "(TV12F) and 11.4 s (TV12S).",
+        "",
+        "## Detection lags (true positives)",
+        "",
+    ]
     for s in ev["sources"]:
         for c, v in ev["lags"][s].items():
-            L.append(f"- {'button push' if s == 'push' else s}, {c}: median {v['median']:.2f} s (n = {v['n']})")
+            L.append(
+                f"- {'button push' if s == 'push' else s}, {c}: median {v['median']:.2f} s (n = {v['n']})"
+            )
     if (out / "lags.png").exists():
         L += ["", "![lags](lags.png)"]
-    L += ["", "## Runs", "", "| run | condition | M [s] | first push [s] | RMS(e) [deg] | "
-          + " | ".join(s for s in ev["sources"] if s != "push") + " |",
-          "|---|---|---|---|---|" + "---|" * (len(ev["sources"]) - 1)]
+    L += [
+        "",
+        "## Runs",
+        "",
+        "| run | condition | M [s] | first push [s] | RMS(e) [deg] | "
+        + " | ".join(s for s in ev["sources"] if s != "push")
+        + " |",
+        "|---|---|---|---|---|" + "---|" * (len(ev["sources"]) - 1),
+    ]
     f = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     for p in ev["runs"]:
         cells = [f"{f(p['t'][s])} {p['labels'][s]}" for s in ev["sources"] if s != "push"]
-        L.append(f"| {Path(p['path']).parent.name} | {p['condition']} | {f(p['M'])} | "
-                 f"{f(p['t_push'])} {p['labels']['push']} | {f(p['rms_e'])} | " + " | ".join(cells) + " |")
+        L.append(
+            f"| {Path(p['path']).parent.name} | {p['condition']} | {f(p['M'])} | "
+            f"{f(p['t_push'])} {p['labels']['push']} | {f(p['rms_e'])} | " + " | ".join(cells) + " |"
+        )
     (out / "report.md").write_text("\n".join(L) + "\n")
     (out / "report.json").write_text(json.dumps(ev, indent=2) + "\n")
     return out / "report.md"

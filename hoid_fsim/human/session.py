@@ -30,9 +30,9 @@ from pathlib import Path
 from ..detect.names import DEFAULT_DETECT, parse_names
 from ..validate import REQUIRED, ConfigError, nonneg, one_of, take
 
-PAPER_PLAN = '''# The seed paper's session (Sec. III.D): training with each time-invariant condition and the two
-# time-varying conditions (5 s run-in), then three blocks of the eight conditions, each block in
-# the order of one row of a balanced Latin square.
+PAPER_PLAN = """# The seed paper's session (Sec. III.D): training with each time-invariant
+# condition and the two time-varying conditions (5 s run-in), then three blocks of the eight
+# conditions, each block in the order of one row of a balanced Latin square.
 participant = "P01"
 pilot = "human"
 engine = "jsbsim"
@@ -41,7 +41,7 @@ pause = "enter"
 training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
 blocks = 3
 conditions = ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15", "tv12f-t5", "tv12f-t10", "tv12f-t15"]
-'''
+"""
 
 
 class PlanError(ConfigError):
@@ -118,8 +118,11 @@ def _participant(v):
 
 
 def _pause(v):
-    return None if v == "enter" or (not isinstance(v, str) and v >= 0) else \
-        "must be 'enter' or a number of seconds >= 0"
+    return (
+        None
+        if v == "enter" or (not isinstance(v, str) and v >= 0)
+        else "must be 'enter' or a number of seconds >= 0"
+    )
 
 
 def _detect(v):
@@ -130,12 +133,21 @@ def _detect(v):
     return None
 
 
-_SPEC = {"participant": (str, _participant, REQUIRED), "conditions": (list, None, REQUIRED),
-         "training": (list, None, []), "blocks": (int, nonneg, 3), "latin_row": (int, nonneg, None),
-         "pilot": (str, one_of("human", "simulated"), "human"), "subject": (int, None, 1),
-         "seed": (int, None, 0), "realtime": (bool, None, None), "rt_priority": (int, None, 50),
-         "engine": (str, None, None), "detect": (str, _detect, DEFAULT_DETECT),
-         "pause": ((str, int, float), _pause, "enter")}
+_SPEC = {
+    "participant": (str, _participant, REQUIRED),
+    "conditions": (list, None, REQUIRED),
+    "training": (list, None, []),
+    "blocks": (int, nonneg, 3),
+    "latin_row": (int, nonneg, None),
+    "pilot": (str, one_of("human", "simulated"), "human"),
+    "subject": (int, None, 1),
+    "seed": (int, None, 0),
+    "realtime": (bool, None, None),
+    "rt_priority": (int, None, 50),
+    "engine": (str, None, None),
+    "detect": (str, _detect, DEFAULT_DETECT),
+    "pause": ((str, int, float), _pause, "enter"),
+}
 
 
 def load_plan(path: str) -> Plan:
@@ -168,8 +180,19 @@ def load_plan(path: str) -> Plan:
         except (ScenarioError, FileNotFoundError, ValueError) as exc:
             raise PlanError(f"{src}: scenario {s!r}: {exc}") from None
         resolved[s] = name
-    return Plan(participant=d["participant"], conditions=[resolved[s] for s in d["conditions"]],
-                training=[resolved[s] for s in d["training"]], blocks=d["blocks"],
-                latin_row=d["latin_row"], pilot=d["pilot"], subject=d["subject"], seed=d["seed"],
-                realtime=d["realtime"], rt_priority=d["rt_priority"], engine=d["engine"],
-                detect=d["detect"], pause=d["pause"], source=src)
+    return Plan(
+        participant=d["participant"],
+        conditions=[resolved[s] for s in d["conditions"]],
+        training=[resolved[s] for s in d["training"]],
+        blocks=d["blocks"],
+        latin_row=d["latin_row"],
+        pilot=d["pilot"],
+        subject=d["subject"],
+        seed=d["seed"],
+        realtime=d["realtime"],
+        rt_priority=d["rt_priority"],
+        engine=d["engine"],
+        detect=d["detect"],
+        pause=d["pause"],
+        source=src,
+    )

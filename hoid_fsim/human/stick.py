@@ -45,7 +45,9 @@ class Calibration:
             if not math.isfinite(getattr(self, k)):
                 raise CalibrationError(f"calibration {k} must be finite")
         if not self.lo < self.centre < self.hi:
-            raise CalibrationError(f"calibration needs lo < centre < hi, got {self.lo}, {self.centre}, {self.hi}")
+            raise CalibrationError(
+                f"calibration needs lo < centre < hi, got {self.lo}, {self.centre}, {self.hi}"
+            )
         if not 0.0 <= self.dead < 0.5:
             raise CalibrationError(f"dead band must be in [0, 0.5) of the half range, got {self.dead}")
         if self.sign not in (-1, 1):
@@ -72,7 +74,7 @@ class Calibration:
         Path(path).write_text(json.dumps({"hoid_stick_calibration": 1, **asdict(self)}, indent=2) + "\n")
 
     @classmethod
-    def load(cls, path: str | Path) -> "Calibration":
+    def load(cls, path: str | Path) -> Calibration:
         p = Path(path)
         try:
             d = json.loads(p.read_text())
@@ -89,8 +91,10 @@ class Calibration:
             raise CalibrationError(f"{p}: {exc}") from None
 
 
-_CALIBRATION = {f.name: ((int, None, f.default) if f.type in ("int", int) else (NUM, finite, f.default))
-                for f in fields(Calibration)}
+_CALIBRATION = {
+    f.name: ((int, None, f.default) if f.type in ("int", int) else (NUM, finite, f.default))
+    for f in fields(Calibration)
+}
 
 
 class Calibrator:
@@ -142,15 +146,17 @@ class Calibrator:
             if not (self.lo < self.centre < self.hi) or span < 0.2:
                 raise CalibrationError(
                     f"range too small or not around the centre (seen {self.lo:.3f} .. {self.hi:.3f}, "
-                    f"centre {self.centre:.3f}): move the stick to both stops and try again")
+                    f"centre {self.centre:.3f}): move the stick to both stops and try again"
+                )
             self.step = "sign"
         elif self.step == "sign":
             d = self.raw - self.centre
             half = (self.hi - self.centre) if d > 0 else (self.centre - self.lo)
             if abs(d) < 0.5 * half:
                 raise CalibrationError("the stick was not pulled back far enough to tell the sign")
-            self.result = Calibration(self.centre, self.lo, self.hi, self.dead,
-                                      1 if d > 0 else -1, self.gain, self.axis)
+            self.result = Calibration(
+                self.centre, self.lo, self.hi, self.dead, 1 if d > 0 else -1, self.gain, self.axis
+            )
             self.step = "done"
 
 

@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..params import LAMBDA, NK
 from .d2c import Status
 from .rls import F_MSPE, F_STATUS, FIELDS, NF, rls_run, rls_update
 
-from ..params import LAMBDA, NK  # noqa: F401 (the estimator's defaults, re-exported)
 _STATUS = tuple(Status)
 
 
@@ -51,7 +51,7 @@ class Estimate:
     tau: float
 
     @classmethod
-    def from_row(cls, row: np.ndarray) -> "Estimate":
+    def from_row(cls, row: np.ndarray) -> Estimate:
         vals = row.tolist()
         vals[F_STATUS] = Status(int(vals[F_STATUS]))
         return cls(*vals)
@@ -76,9 +76,19 @@ class BatchEstimator:
     lam_sel : forgetting of the mean squared prediction error (delay selection; ~10 s).
     """
 
-    def __init__(self, n: int = 1, nk=NK, lam: float = LAMBDA, dt: float = 0.01, p0: float = 1e4,
-                 p_max: float | None = None, e_max: float = 180.0, u_max: float = 100.0,
-                 du_idle: float = 1e-9, lam_sel: float = 0.999):
+    def __init__(
+        self,
+        n: int = 1,
+        nk=NK,
+        lam: float = LAMBDA,
+        dt: float = 0.01,
+        p0: float = 1e4,
+        p_max: float | None = None,
+        e_max: float = 180.0,
+        u_max: float = 100.0,
+        du_idle: float = 1e-9,
+        lam_sel: float = 0.999,
+    ):
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"lam must be in (0, 1], got {lam}")
         if not 0.0 < lam_sel < 1.0:
@@ -212,12 +222,20 @@ class DelayBank:
     ``n`` streams x ``len(nks)`` delays run as one :class:`BatchEstimator`.
     """
 
-    def __init__(self, n: int = 1, nks=range(21, 40), lam: float = LAMBDA, dt: float = 0.01,
-                 lam_sel: float = 0.999, **kw):
+    def __init__(
+        self,
+        n: int = 1,
+        nks=range(21, 40),
+        lam: float = LAMBDA,
+        dt: float = 0.01,
+        lam_sel: float = 0.999,
+        **kw,
+    ):
         self.nks = np.asarray(list(nks), dtype=np.int64)
         self.n, self.D = int(n), self.nks.size
-        self.est = BatchEstimator(self.n * self.D, nk=np.tile(self.nks, self.n), lam=lam, dt=dt,
-                                  lam_sel=lam_sel, **kw)
+        self.est = BatchEstimator(
+            self.n * self.D, nk=np.tile(self.nks, self.n), lam=lam, dt=dt, lam_sel=lam_sel, **kw
+        )
         self.choice = np.full(self.n, self.D // 2)
 
     def _select(self, mspe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,8 +248,9 @@ class DelayBank:
 
     def update(self, e, u) -> np.ndarray:
         """One sample per stream; returns the chosen models' estimates, array (n, NF)."""
-        out = self.est.update(np.repeat(np.asarray(e, float), self.D),
-                              np.repeat(np.asarray(u, float), self.D)).reshape(self.n, self.D, NF)
+        out = self.est.update(
+            np.repeat(np.asarray(e, float), self.D), np.repeat(np.asarray(u, float), self.D)
+        ).reshape(self.n, self.D, NF)
         j, none = self._select(out[:, :, F_MSPE])
         self.choice = np.where(none, self.choice, j)
         return out[np.arange(self.n), self.choice]
@@ -248,7 +267,7 @@ class DelayBank:
         for i in range(T):
             self.choice = np.where(none[:, i], self.choice, j[:, i])
             j[:, i] = self.choice
-        rows = (np.arange(self.n)[:, None] * self.D + j)  # (n, T) row in the bank
+        rows = np.arange(self.n)[:, None] * self.D + j  # (n, T) row in the bank
         cols = np.arange(T)[None, :]
         return {k: v[rows, cols] for k, v in tr.items()}
 

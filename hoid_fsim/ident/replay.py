@@ -26,8 +26,13 @@ def identify_arrays(t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None
     tr = {k: v[0] for k, v in tr.items()}
     tr["t"] = t
     s = summarize_traces(t, tr)
-    s.update(n_samples=int(t.size), dt=dt, lam=lam, nk="auto" if nk == "auto" else int(nk),
-             tau=float(tr["tau"][-1]))
+    s.update(
+        n_samples=int(t.size),
+        dt=dt,
+        lam=lam,
+        nk="auto" if nk == "auto" else int(nk),
+        tau=float(tr["tau"][-1]),
+    )
     if nk == "auto":
         s["nk_chosen"] = int(round(tr["tau"][-1] / dt)) + 1
     return tr, s

@@ -41,8 +41,7 @@ from numba import njit, prange
 from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP, d2c_arx
 
 #: Output fields of one estimate, in kernel order.
-FIELDS = ("Ke", "Kedot", "wnm", "zeta_nm", "a1", "a2", "b0", "b1", "pe", "mspe", "vaf", "status",
-          "tau")
+FIELDS = ("Ke", "Kedot", "wnm", "zeta_nm", "a1", "a2", "b0", "b1", "pe", "mspe", "vaf", "status", "tau")
 F_KE, F_KD, F_WNM, F_ZETA, F_A1, F_A2, F_B0, F_B1, F_PE, F_MSPE, F_VAF, F_STATUS, F_TAU = range(13)
 NF = len(FIELDS)
 
@@ -94,7 +93,8 @@ def _run_stream(k, e, u, i0, T, cfg, nk, theta, P, he, hu, ist, fst, out, row0):
             e2 = hek[h - n - 1]
             e0 = hek[h - n + 1] if n > 1 else ei
             if (abs(ui - u1) <= du_idle and abs(u1 - u2) <= du_idle) or (
-                    abs(e0 - e1) <= du_idle and abs(e1 - e2) <= du_idle):
+                abs(e0 - e1) <= du_idle and abs(e1 - e2) <= du_idle
+            ):
                 status = IDLE
             else:
                 f0, f1, f2, f3 = -u1, -u2, e1, e2

@@ -17,6 +17,7 @@ from ..bus.schema import encode, encoding_for, make
 def stop_on_signals(stop: threading.Event) -> None:
     """SIGINT / SIGTERM set ``stop`` (main thread only): how every node process is asked to stop
     cleanly."""
+
     def handler(signum, frame):
         stop.set()
 
@@ -52,8 +53,11 @@ def exit_guard(name: str, seconds: float = 5.0) -> None:
     import sys
 
     def force():
-        print(f"[{name}] clean-up still running after {seconds:.0f} s: exiting anyway",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{name}] clean-up still running after {seconds:.0f} s: exiting anyway",
+            file=sys.stderr,
+            flush=True,
+        )
         os._exit(3)
 
     t = threading.Timer(seconds, force)
@@ -100,7 +104,8 @@ class Outlet:
         self.run = ""
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(
-            key, encoding=zenoh.Encoding(encoding_for(schema)), congestion_control=cc)
+            key, encoding=zenoh.Encoding(encoding_for(schema)), congestion_control=cc
+        )
 
     def put(self, stamp: float | None = None, **fields) -> dict:
         msg = make(self.schema, self.seq, self.run, stamp, **fields)
@@ -132,7 +137,8 @@ class Node:
     def announce(self, name: str | None = None) -> None:
         """Declare the liveliness token ``hoid/S/node/NAME`` (after the node is ready)."""
         self._token = self.session.liveliness().declare_token(
-            keys.node_token(self.station or "_", name or self.name))
+            keys.node_token(self.station or "_", name or self.name)
+        )
 
     def wait_for_nodes(self, names, timeout: float | None = None) -> bool:
         """Block until every ``hoid/S/node/NAME`` token is alive (or stop / timeout)."""
@@ -156,8 +162,7 @@ class Node:
                     seen.discard(n)
                 cond.notify_all()
 
-        sub = self.session.liveliness().declare_subscriber(
-            f"{keys.ROOT}/*/node/*", on_token, history=True)
+        sub = self.session.liveliness().declare_subscriber(f"{keys.ROOT}/*/node/*", on_token, history=True)
         t_end = None if timeout is None else time.monotonic() + timeout
         try:
             with cond:

@@ -18,16 +18,19 @@ def _log(name: str, msg: str) -> None:
 
 
 def _session(a, mode="client"):
-    return open_session(mode, connect=a.connect, listen=getattr(a, "listen", None),
-                        config_file=a.config)
+    return open_session(mode, connect=a.connect, listen=getattr(a, "listen", None), config_file=a.config)
 
 
 def run_hub(a) -> int:
     stop = threading.Event()
     s = _session(a, "router")
     with run_node("hub", stop, s.close):
-        _log("hub", f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}"
-             if not a.config else f"router from {a.config}")
+        _log(
+            "hub",
+            f"router listening on {', '.join(a.listen or ['tcp/127.0.0.1:7447'])}"
+            if not a.config
+            else f"router from {a.config}",
+        )
         while not stop.wait(0.5):
             pass
     return 0
@@ -50,11 +53,13 @@ def run_sim(a, scenario) -> int:
     s = _session(a)
     if a.realtime and a.rt_priority:
         _realtime_priority(a.rt_priority)
-    node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime,
-                   retry=a.retry, speed=a.speed)
+    node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime, retry=a.retry, speed=a.speed)
     wait = [w for w in (a.wait_for or "").split(",") if w]
-    _log("sim", f"{scenario.name} on {node.engine_name}, station {a.station}, "
-         f"{'realtime' if a.realtime else 'lockstep'}; waiting for {', '.join(wait) or 'nobody'}")
+    _log(
+        "sim",
+        f"{scenario.name} on {node.engine_name}, station {a.station}, "
+        f"{'realtime' if a.realtime else 'lockstep'}; waiting for {', '.join(wait) or 'nobody'}",
+    )
     with run_node("sim", node.stop, node.close, s.close):
         try:
             t0 = time.perf_counter()
@@ -63,15 +68,27 @@ def run_sim(a, scenario) -> int:
             _log("sim", str(exc))
             return 3
         st = node.stats
-        out = {"station": a.station, "run": node.run_id, "samples": st.samples,
-               "reason": st.reason, "sticks": st.sticks, "rejected_sticks": st.rejected,
-               "stale": st.stale, "resent": st.resent, "wall_s": round(time.perf_counter() - t0, 3)}
+        out = {
+            "station": a.station,
+            "run": node.run_id,
+            "samples": st.samples,
+            "reason": st.reason,
+            "sticks": st.sticks,
+            "rejected_sticks": st.rejected,
+            "stale": st.stale,
+            "resent": st.resent,
+            "wall_s": round(time.perf_counter() - t0, 3),
+        }
         if a.realtime and st.periods:
             import numpy as np
 
             p = np.asarray(st.periods) * 1e3
-            out["period_ms"] = {"p50": float(np.percentile(p, 50)), "p99": float(np.percentile(p, 99)),
-                                "max": float(p.max()), "late": st.late}
+            out["period_ms"] = {
+                "p50": float(np.percentile(p, 50)),
+                "p99": float(np.percentile(p, 99)),
+                "max": float(p.max()),
+                "late": st.late,
+            }
             if a.periods:
                 np.savetxt(a.periods, p, fmt="%.4f", header="tick period [ms]")
         print(json.dumps(out), flush=True)
@@ -85,11 +102,17 @@ def run_pilot(a, scenario) -> int:
     pushes = list(a.push_at or [])
     if a.push_after is not None and scenario.time_varying:
         pushes.append(scenario.M_abs + a.push_after)
-    node = SimulatedPilotNode(s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes,
-                              variant=a.population)
+    node = SimulatedPilotNode(
+        s, a.station, scenario, subject=a.subject, seed=a.seed, pushes=pushes, variant=a.population
+    )
     _log("pilot", f"simulated subject {a.subject} (seed {a.seed}) on station {a.station}, ready")
-    with run_node("pilot", node.stop, node.close, s.close,
-                  report=lambda: f"answered {node.answered} displays, rejected {node.rejected}"):
+    with run_node(
+        "pilot",
+        node.stop,
+        node.close,
+        s.close,
+        report=lambda: f"answered {node.answered} displays, rejected {node.rejected}",
+    ):
         while not node.stop.wait(0.5):
             pass
     return 0
@@ -121,20 +144,48 @@ def run_display(a) -> int:
         cal = Calibration.load(cal_path) if cal_path.is_file() else Calibration(gain=a.gain, axis=a.axis)
         calibrator = None
     s = _session(a)
-    node = DisplayNode(s, a.station, cal, geom, rate=a.rate, fps=a.fps, button=a.button,
-                       joystick=a.joystick, calibrate=calibrator)
-    _log("display", f"station {a.station}: stick from {node.source}"
-         + (f" ({node.joystick.get_name()})" if node.joystick is not None else "")
-         + ("; calibrating" if calibrator else f"; calibration {cal_path if cal_path.is_file() else 'default'}"))
+    node = DisplayNode(
+        s,
+        a.station,
+        cal,
+        geom,
+        rate=a.rate,
+        fps=a.fps,
+        button=a.button,
+        joystick=a.joystick,
+        calibrate=calibrator,
+    )
+    _log(
+        "display",
+        f"station {a.station}: stick from {node.source}"
+        + (f" ({node.joystick.get_name()})" if node.joystick is not None else "")
+        + (
+            "; calibrating"
+            if calibrator
+            else f"; calibration {cal_path if cal_path.is_file() else 'default'}"
+        ),
+    )
 
     def save_calibration():
         if calibrator is not None and calibrator.result is not None:
             calibrator.result.save(cal_path)
             _log("display", f"calibration saved to {cal_path}: {calibrator.result}")
 
-    with run_node("display", node.stop, save_calibration, node.close, s.close,
-                  report=lambda: json.dumps({"frames": node.frames, "sticks": node.sent,
-                                             "presses": node.stick.presses, "rejected": node.rejected})):
+    with run_node(
+        "display",
+        node.stop,
+        save_calibration,
+        node.close,
+        s.close,
+        report=lambda: json.dumps(
+            {
+                "frames": node.frames,
+                "sticks": node.sent,
+                "presses": node.stick.presses,
+                "rejected": node.rejected,
+            }
+        ),
+    ):
         node.serve()
     return 0 if calibrator is None or calibrator.result is not None else 1
 
@@ -147,11 +198,9 @@ def run_monitor(a) -> int:
     names = parse_names(a.detect) if a.detect else []
     factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False)
     s = _session(a)
-    node = MonitorNode(s, factory, stations=a.stations, timeout=a.timeout,
-                       estimate_every=a.estimate_every)
+    node = MonitorNode(s, factory, stations=a.stations, timeout=a.timeout, estimate_every=a.estimate_every)
     _log("monitor", f"serving hoid/{a.stations}/loop with {', '.join(names) or 'no detectors'}")
-    with run_node("monitor", node.stop, node.close, s.close,
-                  report=lambda: json.dumps(node.node_status())):
+    with run_node("monitor", node.stop, node.close, s.close, report=lambda: json.dumps(node.node_status())):
         node.serve()
     return 0
 

@@ -30,9 +30,18 @@ STALE_S = 0.5  # no display message for this long during a run: say so on the sc
 class DisplayNode(Node):
     name = "display"
 
-    def __init__(self, session, station: str, cal: Calibration = Calibration(),
-                 geom: Geometry = Geometry(), rate: float = 100.0, fps: float = 60.0,
-                 button: int = 0, joystick: int | None = 0, calibrate: Calibrator | None = None):
+    def __init__(
+        self,
+        session,
+        station: str,
+        cal: Calibration = Calibration(),
+        geom: Geometry = Geometry(),
+        rate: float = 100.0,
+        fps: float = 60.0,
+        button: int = 0,
+        joystick: int | None = 0,
+        calibrate: Calibrator | None = None,
+    ):
         super().__init__(session, station)
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import pygame
@@ -93,8 +102,9 @@ class DisplayNode(Node):
             return self._reject(exc.reason)
         with self._lock:
             if msg["kind"] == "start":
-                self.feedback.start(msg["run"], msg.get("scenario"), msg.get("i_window") or 0,
-                                    msg.get("n_window"))
+                self.feedback.start(
+                    msg["run"], msg.get("scenario"), msg.get("i_window") or 0, msg.get("n_window")
+                )
                 self._in_run = True
             elif msg["kind"] == "end":
                 self.feedback.end(msg["run"])
@@ -138,9 +148,11 @@ class DisplayNode(Node):
             return []
         if finished and rms is not None:
             return ["Run complete", f"RMS(e) = {rms:.2f} deg", "Wait for the next run"]
-        return ["Waiting for the run to start",
-                "Keep the symbol on the horizon line;",
-                "press the button when the aircraft's dynamics change"]
+        return [
+            "Waiting for the run to start",
+            "Keep the symbol on the horizon line;",
+            "press the button when the aircraft's dynamics change",
+        ]
 
     def frame(self) -> None:
         pg = self.pg
@@ -162,8 +174,9 @@ class DisplayNode(Node):
         pg, c = self.pg, self.calibrator
         if ev.type == pg.JOYAXISMOTION and ev.axis == c.axis:
             c.axis_value(float(ev.value))
-        pressed = (ev.type == pg.JOYBUTTONDOWN and ev.button == self.stick.button) or \
-                  (ev.type == pg.KEYDOWN and ev.key == pg.K_SPACE)
+        pressed = (ev.type == pg.JOYBUTTONDOWN and ev.button == self.stick.button) or (
+            ev.type == pg.KEYDOWN and ev.key == pg.K_SPACE
+        )
         if pressed:
             try:
                 c.press()
@@ -203,4 +216,3 @@ class DisplayNode(Node):
         undeclare(*self._subs)
         super().close()
         self.pg.display.quit()
-

@@ -47,8 +47,15 @@ HEALTHY = (Status.OK, Status.IDLE)
 class StationMonitor:
     """Sequencing, rejection and alerts for one station's loop stream (no I/O)."""
 
-    def __init__(self, station: str, make_monitor, timeout: float = 1.0, max_gap: int = 500,
-                 health_after: float = 2.0, estimate_every: int = 1):
+    def __init__(
+        self,
+        station: str,
+        make_monitor,
+        timeout: float = 1.0,
+        max_gap: int = 500,
+        health_after: float = 2.0,
+        estimate_every: int = 1,
+    ):
         self.station = station
         self.make_monitor = make_monitor  # t0 -> Monitor
         self.timeout, self.max_gap = float(timeout), int(max_gap)
@@ -120,8 +127,9 @@ class StationMonitor:
                 self.gaps += 1
                 if gap > self.max_gap:  # too long to bridge: start the estimator again
                     self.restarts += 1
-                    self.monitor = self.make_monitor(float(msg["t"]) if not bad else
-                                                     self.monitor.t0 + seq * self.monitor.dt)
+                    self.monitor = self.make_monitor(
+                        float(msg["t"]) if not bad else self.monitor.t0 + seq * self.monitor.dt
+                    )
                 else:
                     self.monitor.skip(gap)
         self.last_seq = seq
@@ -129,8 +137,7 @@ class StationMonitor:
         self.last_rx = now
         if self.lost:
             self.lost = False
-            self._alert(out, "stream_resumed", "info", "loop stream resumed",
-                        t=None if bad else msg["t"])
+            self._alert(out, "stream_resumed", "info", "loop stream resumed", t=None if bad else msg["t"])
         if bad:
             self.monitor.skip(1)
             return out
@@ -139,17 +146,36 @@ class StationMonitor:
         m = self.monitor
         x = m.update(msg["e"], msg["u"])
         self._health(out, x, msg["t"])
-        for d, st in zip(m.detectors, m.det_states):
+        for d in m.detectors:
             if d.t_alarm is not None and d.name not in self.alerted:
                 self.alerted.add(d.name)
-                self._alert(out, "adaptation", "warning",
-                            f"{d.name} adaptation t_d={d.t_d:.2f}s alarm={d.t_alarm:.2f}s",
-                            t=msg["t"], detector=d.name, t_d=d.t_d, t_alarm=d.t_alarm)
+                self._alert(
+                    out,
+                    "adaptation",
+                    "warning",
+                    f"{d.name} adaptation t_d={d.t_d:.2f}s alarm={d.t_alarm:.2f}s",
+                    t=msg["t"],
+                    detector=d.name,
+                    t_d=d.t_d,
+                    t_alarm=d.t_alarm,
+                )
         if seq % self.estimate_every == 0:
-            out.append(("estimate", dict(
-                sample=seq, t=msg["t"], status=x.status.name, Ke=_fin(x.Ke), Kedot=_fin(x.Kedot),
-                wnm=_fin(x.wnm), zeta_nm=_fin(x.zeta_nm), tau=_fin(x.tau),
-                detectors={name: _clean(v) for name, v in m.views().items()})))
+            out.append(
+                (
+                    "estimate",
+                    dict(
+                        sample=seq,
+                        t=msg["t"],
+                        status=x.status.name,
+                        Ke=_fin(x.Ke),
+                        Kedot=_fin(x.Kedot),
+                        wnm=_fin(x.wnm),
+                        zeta_nm=_fin(x.zeta_nm),
+                        tau=_fin(x.tau),
+                        detectors={name: _clean(v) for name, v in m.views().items()},
+                    ),
+                )
+            )
         return out
 
     def _health(self, out, x, t: float) -> None:
@@ -160,8 +186,7 @@ class StationMonitor:
             self.bad_since = None
             if self.health_alerted:
                 self.health_alerted = False
-                self._alert(out, "estimator_health", "info",
-                            "estimates usable again", t=t)
+                self._alert(out, "estimator_health", "info", "estimates usable again", t=t)
             return
         if not self.seen_ok:
             return
@@ -169,9 +194,14 @@ class StationMonitor:
             self.bad_since = t
         elif not self.health_alerted and t - self.bad_since >= self.health_after:
             self.health_alerted = True
-            self._alert(out, "estimator_health", "warning",
-                        f"no usable estimate for {t - self.bad_since:.1f}s "
-                        f"({x.status.name})", t=t, status=x.status.name)
+            self._alert(
+                out,
+                "estimator_health",
+                "warning",
+                f"no usable estimate for {t - self.bad_since:.1f}s ({x.status.name})",
+                t=t,
+                status=x.status.name,
+            )
 
     def on_event(self, msg: dict) -> list:
         out: list = []
@@ -184,12 +214,16 @@ class StationMonitor:
     def node_left(self, name: str, now: float) -> list:
         """A liveliness token of this station went away."""
         out: list = []
-        if name in ("sim", "pilot", "display") and self.run is not None and not self.ended \
-                and not self.lost:
+        if name in ("sim", "pilot", "display") and self.run is not None and not self.ended and not self.lost:
             self.lost = True
-            self._alert(out, "stream_lost", "critical",
-                        f"loop stream lost ({name} node left)", t=self.last_t,
-                        reason=f"{name} left")
+            self._alert(
+                out,
+                "stream_lost",
+                "critical",
+                f"loop stream lost ({name} node left)",
+                t=self.last_t,
+                reason=f"{name} left",
+            )
         return out
 
     def watchdog(self, now: float) -> list:
@@ -200,9 +234,14 @@ class StationMonitor:
         last = self.last_rx
         if now - last > self.timeout:
             self.lost = True
-            self._alert(out, "stream_lost", "critical",
-                        f"loop stream lost (no sample for {now - last:.1f}s)",
-                        t=self.last_t, reason="timeout")
+            self._alert(
+                out,
+                "stream_lost",
+                "critical",
+                f"loop stream lost (no sample for {now - last:.1f}s)",
+                t=self.last_t,
+                reason="timeout",
+            )
         return out
 
     def status(self) -> dict:
@@ -210,19 +249,34 @@ class StationMonitor:
         est = None
         if m is not None:
             x = m.last
-            est = {"samples": m.i, "status": x.status.name if x is not None else None,
-                   "rejected": dict(m.est.rejected), "nk": m.nk,
-                   "healthy": not self.health_alerted,
-                   "last": None if x is None else {k: getattr(x, k) for k in
-                                                   ESTIMATED}}
+            est = {
+                "samples": m.i,
+                "status": x.status.name if x is not None else None,
+                "rejected": dict(m.est.rejected),
+                "nk": m.nk,
+                "healthy": not self.health_alerted,
+                "last": None if x is None else {k: getattr(x, k) for k in ESTIMATED},
+            }
         return dict(
-            station=self.station, run=self.run, received=self.received, accepted=self.accepted,
-            rejected=dict(self.rejected), missing=self.missing, gaps=self.gaps, runs=self.runs,
-            restarts=self.restarts, last_seq=self.last_seq, last_t=self.last_t, lost=self.lost,
-            ended=self.ended, estimator=est,
-            detections={d.name: {"t_d": d.t_d, "t_alarm": d.t_alarm}
-                        for d in (m.detectors if m is not None else [])},
-            alerts=list(self.alerts))
+            station=self.station,
+            run=self.run,
+            received=self.received,
+            accepted=self.accepted,
+            rejected=dict(self.rejected),
+            missing=self.missing,
+            gaps=self.gaps,
+            runs=self.runs,
+            restarts=self.restarts,
+            last_seq=self.last_seq,
+            last_t=self.last_t,
+            lost=self.lost,
+            ended=self.ended,
+            estimator=est,
+            detections={
+                d.name: {"t_d": d.t_d, "t_alarm": d.t_alarm} for d in (m.detectors if m is not None else [])
+            },
+            alerts=list(self.alerts),
+        )
 
 
 def _fin(x: float):
@@ -254,8 +308,16 @@ class MonitorNode:
 
     name = "monitor"
 
-    def __init__(self, session, make_monitor, stations: str = "*", timeout: float = 1.0,
-                 max_stations: int = 1024, max_queue: int = 100_000, estimate_every: int = 1):
+    def __init__(
+        self,
+        session,
+        make_monitor,
+        stations: str = "*",
+        timeout: float = 1.0,
+        max_stations: int = 1024,
+        max_queue: int = 100_000,
+        estimate_every: int = 1,
+    ):
         import zenoh
 
         self.session, self.make_monitor = session, make_monitor
@@ -275,17 +337,18 @@ class MonitorNode:
         pat = f"{keys.ROOT}/{stations}"
         # samples wait in zenoh's own FIFO (no Python callback per sample, no GIL ping-pong);
         # when it is full the hub feels the back-pressure
-        self._loop_sub = session.declare_subscriber(
-            f"{pat}/loop", zenoh.handlers.FifoChannel(max_queue))
+        self._loop_sub = session.declare_subscriber(f"{pat}/loop", zenoh.handlers.FifoChannel(max_queue))
         self._event_sub = session.declare_subscriber(f"{pat}/event", zenoh.handlers.FifoChannel(1024))
         self._subs = [
-            self._loop_sub, self._event_sub,
+            self._loop_sub,
+            self._event_sub,
             session.liveliness().declare_subscriber(f"{pat}/node/*", self._on_token, history=True),
             session.declare_queryable(f"{pat}/monitor/status", self._on_query),
         ]
         self._zenoh = zenoh
         self._token = session.liveliness().declare_token(
-            keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor"))
+            keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor")
+        )
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -302,21 +365,24 @@ class MonitorNode:
         except ValueError:
             return
         if sample.kind == self._zenoh.SampleKind.DELETE:
-            self._q.put(("left", str(sample.key_expr), rest.rsplit("/", 1)[-1].encode(),
-                         time.monotonic()))
+            self._q.put(("left", str(sample.key_expr), rest.rsplit("/", 1)[-1].encode(), time.monotonic()))
 
     def _on_query(self, query) -> None:
         with self._lock:
             for name, st in list(self.stations.items()):
                 k = keys.status_key(name)
                 if self._zenoh.KeyExpr(k).intersects(query.key_expr):
-                    body = dict(schema="hoid.status", version=1, seq=self.queries,
-                                stamp=time.time(), node=self.node_status())
+                    body = dict(
+                        schema="hoid.status",
+                        version=1,
+                        seq=self.queries,
+                        stamp=time.time(),
+                        node=self.node_status(),
+                    )
                     body.update(st.status())
                     body["run"] = st.run or ""
                     self.queries += 1
-                    query.reply(k, encode(body),
-                                encoding=self._zenoh.Encoding(encoding_for("hoid.status")))
+                    query.reply(k, encode(body), encoding=self._zenoh.Encoding(encoding_for("hoid.status")))
 
     # -------------------------------------------------------------- worker
     def station(self, name: str) -> StationMonitor | None:
@@ -325,22 +391,26 @@ class MonitorNode:
             if len(self.stations) >= self.max_stations:
                 self.over_limit += 1
                 return None
-            st = StationMonitor(name, self.make_monitor, self.timeout,
-                                estimate_every=self.estimate_every)
+            st = StationMonitor(name, self.make_monitor, self.timeout, estimate_every=self.estimate_every)
             self.stations[name] = st
         return st
 
     def node_status(self) -> dict:
-        return {"stations": len(self.stations), "unroutable": self.unroutable,
-                "station_limit": self.over_limit, "processed": self.processed}
+        return {
+            "stations": len(self.stations),
+            "unroutable": self.unroutable,
+            "station_limit": self.over_limit,
+            "processed": self.processed,
+        }
 
     def _publish(self, station: str, items) -> None:
         st = self.stations.get(station)
         for topic, fields in items:
             out = self.pubs.get((station, topic))
             if out is None:
-                out = self.pubs[(station, topic)] = Outlet(self.session, keys.key(station, topic),
-                                                           f"hoid.{topic}")
+                out = self.pubs[(station, topic)] = Outlet(
+                    self.session, keys.key(station, topic), f"hoid.{topic}"
+                )
             out.run = (st.run if st else "") or ""
             out.put(**fields)
 

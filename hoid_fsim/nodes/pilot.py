@@ -1,9 +1,10 @@
 """The pilot node: the simulated pilot behind the same stick interface a human device uses.
 
 It answers each ``hoid/S/display`` sample ``i`` with one ``hoid/S/stick`` message
-``{u, button, ref: i, truth}`` (``button``: pressed for 0.3 s from each of ``pushes``, run times
-in seconds, so that push evaluation can be tested with known pushes) (``truth``: the simulated pilot's true parameters at that
-sample, so a recording carries its own ground truth; a human's stick has none). A display sent
+``{u, button, ref: i, truth}``. ``button`` is pressed for 0.3 s from each of ``pushes`` (run
+times in seconds, so that push evaluation can be tested with known pushes); ``truth`` holds the
+simulated pilot's true parameters at that sample, so a recording carries its own ground truth (a
+human's stick has none). A display sent
 again for the same ``i`` (the sim re-asks after a loss) gets the same answer again; a new
 ``run`` restarts the pilot.
 """
@@ -16,10 +17,9 @@ import numpy as np
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
-from ..sim.loop import RunSpec, prepare
-from ..pilot.population import pick_subject
 from ..pilot.model import SimulatedPilot
-from ..pilot.population import DEFAULT_VARIANT
+from ..pilot.population import DEFAULT_VARIANT, pick_subject
+from ..sim.loop import RunSpec, prepare
 from ..task.scenario import Scenario
 from .base import Node
 
@@ -29,8 +29,16 @@ class SimulatedPilotNode(Node):
 
     PUSH_S = 0.3  # a simulated push holds the button this long
 
-    def __init__(self, session, station: str, scenario: Scenario, subject: int = 1, seed: int = 0,
-                 pushes=(), variant: str = DEFAULT_VARIANT):
+    def __init__(
+        self,
+        session,
+        station: str,
+        scenario: Scenario,
+        subject: int = 1,
+        seed: int = 0,
+        pushes=(),
+        variant: str = DEFAULT_VARIANT,
+    ):
         super().__init__(session, station)
         self.pushes = sorted(float(p) for p in pushes)  # run time [s] of each button push
         sub = pick_subject(subject, seed, variant)
@@ -52,9 +60,13 @@ class SimulatedPilotNode(Node):
 
     def truth_at(self, i: int) -> dict:
         tr = self.prep.truth
-        return {"Ke": float(tr.Ke[0, i]), "Kedot": float(tr.Kedot[0, i]),
-                "wnm": float(tr.wnm[0, i]), "zeta_nm": float(tr.zeta_nm[0, i]),
-                "tau": float(tr.tau_at(i)[0])}
+        return {
+            "Ke": float(tr.Ke[0, i]),
+            "Kedot": float(tr.Kedot[0, i]),
+            "wnm": float(tr.wnm[0, i]),
+            "zeta_nm": float(tr.zeta_nm[0, i]),
+            "tau": float(tr.tau_at(i)[0]),
+        }
 
     def _on_display(self, sample) -> None:
         try:

@@ -14,9 +14,8 @@ import time
 from pathlib import Path
 
 from ..bus import keys
-from .base import undeclare
-
 from ..recording import HEADER_KEY
+from .base import undeclare
 
 
 class RecorderNode:
@@ -62,8 +61,7 @@ class RecorderNode:
         except (ValueError, UnicodeDecodeError, RecursionError):
             entry["raw"] = data.decode("utf-8", "replace")
         self._write(entry)
-        if k.endswith("/event") and isinstance(entry.get("msg"), dict) \
-                and entry["msg"].get("kind") == "end":
+        if k.endswith("/event") and isinstance(entry.get("msg"), dict) and entry["msg"].get("kind") == "end":
             self.ended.set()
 
     def _on_token(self, sample) -> None:

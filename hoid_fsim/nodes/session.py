@@ -27,8 +27,16 @@ def _completed(folder: Path) -> bool:
     return (s.get("end") or {}).get("reason") == "complete"
 
 
-def run_session(plan: Plan, out: Path, *, endpoint: str | None = None, no_pause: bool = False,
-                display_args=(), log=print, ask=input) -> dict:
+def run_session(
+    plan: Plan,
+    out: Path,
+    *,
+    endpoint: str | None = None,
+    no_pause: bool = False,
+    display_args=(),
+    log=print,
+    ask=input,
+) -> dict:
     root = Path(out) / plan.participant
     root.mkdir(parents=True, exist_ok=True)
     runs = plan.runs()
@@ -37,10 +45,17 @@ def run_session(plan: Plan, out: Path, *, endpoint: str | None = None, no_pause:
     station = "s1"
     st = Stack(root, endpoint, station)
     state_path = root / "session.json"
-    state = {"participant": plan.participant, "plan": plan.source, "pilot": plan.pilot,
-             "latin_row": plan.row, "realtime": plan.is_realtime,
-             "order": [{"index": r.index, "part": r.part, "scenario": r.scenario, "folder": r.folder}
-                       for r in runs], "runs": {}}
+    state = {
+        "participant": plan.participant,
+        "plan": plan.source,
+        "pilot": plan.pilot,
+        "latin_row": plan.row,
+        "realtime": plan.is_realtime,
+        "order": [
+            {"index": r.index, "part": r.part, "scenario": r.scenario, "folder": r.folder} for r in runs
+        ],
+        "runs": {},
+    }
     if state_path.is_file():
         try:
             old = json.loads(state_path.read_text())
@@ -73,8 +88,10 @@ def run_session(plan: Plan, out: Path, *, endpoint: str | None = None, no_pause:
             state["runs"][r.folder] = res
             save()
             rms = res.get("rms_e")
-            log(f"session: run {r.index}/{len(runs)} ({r.part}, {r.scenario}) {res['reason']}"
-                + (f", RMS(e) {rms:.2f} deg" if rms is not None else ""))
+            log(
+                f"session: run {r.index}/{len(runs)} ({r.part}, {r.scenario}) {res['reason']}"
+                + (f", RMS(e) {rms:.2f} deg" if rms is not None else "")
+            )
             if res["reason"] != "complete":
                 raise RuntimeError(f"run {r.folder} did not complete ({res['reason']}); see {root}/logs")
             if k + 1 < len(todo) and not no_pause:
@@ -106,8 +123,9 @@ def _one_run(st: Stack, plan: Plan, r: PlannedRun, folder: Path, station: str, l
     rec = st.spawn("recorder", "recorder", *common, "--out", str(folder), "--exit-on-end")
     wait = ["monitor", "recorder", "display" if plan.pilot == "human" else "pilot"]
     if plan.pilot == "simulated":
-        st.spawn("pilot", "pilot", r.scenario, *common, "--seed", str(plan.seed),
-                 "--subject", str(plan.subject))
+        st.spawn(
+            "pilot", "pilot", r.scenario, *common, "--seed", str(plan.seed), "--subject", str(plan.subject)
+        )
     args = [r.scenario, *common, "--wait-for", ",".join(wait), "--wait-timeout", "120"]
     if plan.engine:
         args += ["--engine", plan.engine]
@@ -128,8 +146,11 @@ def _one_run(st: Stack, plan: Plan, r: PlannedRun, folder: Path, station: str, l
     if p is not None and p.poll() is None:
         p.terminate()
         p.wait(10)
-    res = {"reason": stats.get("reason"), "samples": stats.get("samples"),
-           "period_ms": stats.get("period_ms")}
+    res = {
+        "reason": stats.get("reason"),
+        "samples": stats.get("samples"),
+        "period_ms": stats.get("period_ms"),
+    }
     try:
         summ = json.loads((folder / "summary.json").read_text())
         from ..human.report import load_run

@@ -48,8 +48,16 @@ class SimStats:
 class SimNode(Node):
     name = "sim"
 
-    def __init__(self, session, station: str, scenario: Scenario, engine: str | None = None,
-                 realtime: bool = False, retry: float = 0.25, speed: float = 1.0):
+    def __init__(
+        self,
+        session,
+        station: str,
+        scenario: Scenario,
+        engine: str | None = None,
+        realtime: bool = False,
+        retry: float = 0.25,
+        speed: float = 1.0,
+    ):
         super().__init__(session, station)
         self.sc = scenario
         self.engine_name = engine or scenario.engine or "jsbsim"
@@ -68,8 +76,9 @@ class SimNode(Node):
             # the GIL with the loop's timing (a callback at 100 Hz cost up to 5 ms of jitter)
             import zenoh
 
-            self._sub = session.declare_subscriber(keys.key(station, "stick"),
-                                                   zenoh.handlers.FifoChannel(4096))
+            self._sub = session.declare_subscriber(
+                keys.key(station, "stick"), zenoh.handlers.FifoChannel(4096)
+            )
         else:
             self._sub = session.declare_subscriber(keys.key(station, "stick"), self._on_stick)
 
@@ -109,13 +118,16 @@ class SimNode(Node):
         if sc.ce is not None and sc.ce.time_varying:
             ce = sc.ce
             out[int(np.ceil(sc.M_abs / sc.dt - 1e-9))] = dict(
-                kind="change", what="controlled_element", t=sc.M_abs,
-                truth={"Kc1": ce.Kc1, "wc1": ce.wc1, "Kc2": ce.Kc2, "wc2": ce.wc2, "G": ce.G,
-                       "M": sc.M_abs})
+                kind="change",
+                what="controlled_element",
+                t=sc.M_abs,
+                truth={"Kc1": ce.Kc1, "wc1": ce.wc1, "Kc2": ce.Kc2, "wc2": ce.wc2, "G": ce.G, "M": sc.M_abs},
+            )
         for ev in sc.events:
-            out.setdefault(int(np.ceil(ev.t / sc.dt - 1e-9)), dict(
-                kind="change", what=ev.kind, t=float(ev.t),
-                truth={"kind": ev.kind, "value": ev.value}))
+            out.setdefault(
+                int(np.ceil(ev.t / sc.dt - 1e-9)),
+                dict(kind="change", what=ev.kind, t=float(ev.t), truth={"kind": ev.kind, "value": ev.value}),
+            )
         return out
 
     def run(self, wait_for=("pilot",), wait_timeout: float | None = None) -> dict:
@@ -132,17 +144,35 @@ class SimNode(Node):
         time.sleep(0.2)  # let the routes to the nodes just seen settle (the first put may be lost)
         eng = make_engine(self.engine_name, 1, dt, sc)
         self.announce()
-        self.event.put(kind="start", t=0.0, scenario=sc.name, scenario_file=sc.path,
-                       engine=self.engine_name, dt=dt, n_samples=N, run_in=sc.run_in,
-                       i_window=sc.i_window, n_window=sc.n_window, condition=sc.condition,
-                       M=sc.M_abs, mode="realtime" if self.realtime else "lockstep")
+        self.event.put(
+            kind="start",
+            t=0.0,
+            scenario=sc.name,
+            scenario_file=sc.path,
+            engine=self.engine_name,
+            dt=dt,
+            n_samples=N,
+            run_in=sc.run_in,
+            i_window=sc.i_window,
+            n_window=sc.n_window,
+            condition=sc.condition,
+            M=sc.M_abs,
+            mode="realtime" if self.realtime else "lockstep",
+        )
         pilot = BusPilot(self, t, self.events_at())
         buttons = np.zeros(N)
 
         def publish(i, e, u, y):  # the loop message of sample i, once its stick is known
-            fields = dict(t=float(t[i]), e=float(e[0]), u=float(u[0]), ft=float(f[0, i]),
-                          y=float(y[0]), Kc=float(Kc[0, i]), wc=float(wc[0, i]),
-                          button=pilot.button)
+            fields = dict(
+                t=float(t[i]),
+                e=float(e[0]),
+                u=float(u[0]),
+                ft=float(f[0, i]),
+                y=float(y[0]),
+                Kc=float(Kc[0, i]),
+                wc=float(wc[0, i]),
+                button=pilot.button,
+            )
             if pilot.truth is not None:
                 fields["truth"] = pilot.truth
             self.loop_out.put(**fields)
@@ -161,8 +191,16 @@ class SimNode(Node):
             n_done = self.stats.samples
             self.event.put(kind="end", t=n_done * dt, reason=self.stats.reason, samples=n_done)
         n = e.shape[1]
-        return {"t": t[:n], "e": e[0], "u": u[0], "ft": f[0, :n], "y": y[0], "Kc": Kc[0, :n],
-                "wc": wc[0, :n], "button": buttons[:n]}
+        return {
+            "t": t[:n],
+            "e": e[0],
+            "u": u[0],
+            "ft": f[0, :n],
+            "y": y[0],
+            "Kc": Kc[0, :n],
+            "wc": wc[0, :n],
+            "button": buttons[:n],
+        }
 
 
 class BusPilot:

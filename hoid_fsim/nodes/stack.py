@@ -13,9 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..params import LAMBDA, NK
 from ..detect.names import DEFAULT_DETECT
-
+from ..params import LAMBDA, NK
 
 # -P: the current folder is not put on sys.path, so that a source checkout in it does not
 # shadow the installed package (whose scenarios/ and bridge/ are mapped in at install time)
@@ -66,19 +65,24 @@ class Stack:
     def spawn(self, name: str, node: str, *args: str) -> subprocess.Popen:
         if node == "hub":
             cmd = [*NODE_CMD, "hub", *args]
-            cmd += (["--config", str(self.config_dir / "hub.json5")] if self.config_dir
-                    else ["--listen", self.endpoint])
+            cmd += (
+                ["--config", str(self.config_dir / "hub.json5")]
+                if self.config_dir
+                else ["--listen", self.endpoint]
+            )
         else:
             cmd = self._cmd(node, *args)
         log = open(self.out / "logs" / f"{name}.log", "w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE if name == "sim" else log, stderr=log,
-                             env=env, text=True)
+        p = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE if name == "sim" else log, stderr=log, env=env, text=True
+        )
         self.procs[name] = p
         return p
 
-    def shutdown(self, order=("sim", "pilot", "monitor", "bridge", "station", "recorder", "hub"),
-                 timeout: float = 10.0) -> dict[str, int | None]:
+    def shutdown(
+        self, order=("sim", "pilot", "monitor", "bridge", "station", "recorder", "hub"), timeout: float = 10.0
+    ) -> dict[str, int | None]:
         codes = {}
         for name in order:
             p = self.procs.get(name)
@@ -109,11 +113,27 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
         s.close()
 
 
-def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=None, engine=None,
-              realtime=False,
-              speed=1.0, web=None,
-              station="s1", endpoint=None, detect=DEFAULT_DETECT, nk=str(NK), lam=LAMBDA,
-              bridge_args=None, config_dir=None, pilot_args=(), log=print) -> dict:
+def run_stack(
+    scenario_arg: str,
+    out: Path,
+    *,
+    seed=0,
+    subject=1,
+    population=None,
+    engine=None,
+    realtime=False,
+    speed=1.0,
+    web=None,
+    station="s1",
+    endpoint=None,
+    detect=DEFAULT_DETECT,
+    nk=str(NK),
+    lam=LAMBDA,
+    bridge_args=None,
+    config_dir=None,
+    pilot_args=(),
+    log=print,
+) -> dict:
     """Run one scenario over the bus; returns the summary (also written to ``out``)."""
     from .commands import export
 
@@ -140,8 +160,18 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=Non
         st.spawn("monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam))
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
-        st.spawn("pilot", "pilot", scenario_arg, *common, "--seed", str(seed), "--subject", str(subject),
-                 *pop, *pilot_args)
+        st.spawn(
+            "pilot",
+            "pilot",
+            scenario_arg,
+            *common,
+            "--seed",
+            str(seed),
+            "--subject",
+            str(subject),
+            *pop,
+            *pilot_args,
+        )
         wait = ["pilot", "monitor", "recorder"]
         if bridge_args is not None:
             st.spawn("bridge", "bridge", *common, *bridge_args)
@@ -157,8 +187,10 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=Non
             if not wait_port(wh.strip("[]") or "127.0.0.1", int(wp), 20):
                 raise RuntimeError(f"the station did not open {web} (see {out}/logs/station.log)")
             log(f"stack: monitoring station on http://{web}/")
-        log(f"stack: hub on {endpoint}; hub, monitor, recorder, pilot{', bridge' if bridge_args is not None else ''} "
-            f"and sim started (logs in {out / 'logs'})")
+        log(
+            f"stack: hub on {endpoint}; hub, monitor, recorder, pilot{', bridge' if bridge_args is not None else ''} "  # noqa: E501 (one table row / message)
+            f"and sim started (logs in {out / 'logs'})"
+        )
         sim = st.spawn("sim", "sim", *sim_args)
         sim_out, _ = sim.communicate()
         if sim.returncode != 0:
@@ -167,7 +199,9 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=Non
         status = None
         end = time.monotonic() + 30
         while time.monotonic() < end:  # the monitor drains its queue
-            status = query_status(endpoint, station, config=(config_dir / "stack.json5") if config_dir else None)
+            status = query_status(
+                endpoint, station, config=(config_dir / "stack.json5") if config_dir else None
+            )
             if status and status.get("last_seq") == sim_stats["samples"] - 1:
                 break
             time.sleep(0.2)
@@ -181,7 +215,12 @@ def run_stack(scenario_arg: str, out: Path, *, seed=0, subject=1, population=Non
         signal.signal(signal.SIGINT, prev)
         signal.signal(signal.SIGTERM, prev_term)
     summary = export(out)
-    summary.update(sim=sim_stats, monitor_status=status, exit_codes=codes,
-                   wall_time_s=round(time.perf_counter() - t0, 2), endpoint=endpoint)
+    summary.update(
+        sim=sim_stats,
+        monitor_status=status,
+        exit_codes=codes,
+        wall_time_s=round(time.perf_counter() - t0, 2),
+        endpoint=endpoint,
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary

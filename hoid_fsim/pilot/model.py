@@ -27,7 +27,6 @@ import numpy as np
 from ..lti import nms_zoh
 
 
-
 @dataclass
 class PilotTruth:
     """Ground truth of a batch of ``n`` simulated pilots over ``N`` samples.
@@ -66,12 +65,18 @@ class PilotTruth:
         """The delay [s] as (n, N) traces."""
         return np.broadcast_to(self.tau if self.tau.ndim == 2 else self.tau[:, None], (self.n, N))
 
-    def take(self, idx) -> "PilotTruth":
+    def take(self, idx) -> PilotTruth:
         """A sub-batch (rows ``idx``)."""
         idx = np.atleast_1d(idx)
         return PilotTruth(
-            self.Ke[idx], self.Kedot[idx], self.wnm[idx], self.zeta_nm[idx], self.tau[idx],
-            self.dt, self.remnant_unit[idx], self.Kn[idx],
+            self.Ke[idx],
+            self.Kedot[idx],
+            self.wnm[idx],
+            self.zeta_nm[idx],
+            self.tau[idx],
+            self.dt,
+            self.remnant_unit[idx],
+            self.Kn[idx],
             None if self.observe is None else self.observe[idx],
         )
 

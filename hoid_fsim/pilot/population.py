@@ -80,14 +80,17 @@ def nominal_subject(id: int = 0, **kw) -> Subject:
 MIN_PHASE_MARGIN = 20.0
 
 
-def margins(sub: "Subject") -> dict:
+def margins(sub: Subject) -> dict:
     """Crossover frequency [rad/s] and phase margin [deg] of a subject in TI1 and TI2, and of the
     unadapted subject (state 1) flying H_c2."""
     from .model import crossover
 
     out = {}
-    for label, k, (Kc, wc) in (("TI1", 1, (90.0, 6.0)), ("TI2", 2, (30.0, 0.2)),
-                               ("unadapted_Hc2", 1, (30.0, 0.2))):
+    for label, k, (Kc, wc) in (
+        ("TI1", 1, (90.0, 6.0)),
+        ("TI2", 2, (30.0, 0.2)),
+        ("unadapted_Hc2", 1, (30.0, 0.2)),
+    ):
         st = sub.state(k)
         out[label] = crossover(st["Ke"], st["Kedot"], sub.tau, st["wnm"], st["zeta_nm"], Kc, wc)
     return out
@@ -147,29 +150,50 @@ class Variant:
 
 #: the ``paper`` variant: ``python benchmarks/calibrate_population.py`` on CALIBRATION_SEEDS
 _PAPER: dict[str, Any] = dict(
-    remnant=(0.08, 0.25), remnant_tau=(0.12, 0.35), lag=(0.8, 3.0), G_max=(0.5, 2.0),
-    drift=(0.05, 0.10), drift_T=(3.0, 8.0), Ke2_spread=0.25, Kedot2_spread=0.25,
-    common_wander=(0.02, 0.06), Ke_wander=(0.15, 0.30), nms_wander=(0.05, 0.12),
-    tau_wander=(0.0, 0.02), lapse_rate=(0.3, 1.5), lapse_depth=(0.2, 0.5), lapse_dur=1.0,
+    remnant=(0.08, 0.25),
+    remnant_tau=(0.12, 0.35),
+    lag=(0.8, 3.0),
+    G_max=(0.5, 2.0),
+    drift=(0.05, 0.10),
+    drift_T=(3.0, 8.0),
+    Ke2_spread=0.25,
+    Kedot2_spread=0.25,
+    common_wander=(0.02, 0.06),
+    Ke_wander=(0.15, 0.30),
+    nms_wander=(0.05, 0.12),
+    tau_wander=(0.0, 0.02),
+    lapse_rate=(0.3, 1.5),
+    lapse_depth=(0.2, 0.5),
+    lapse_dur=1.0,
     min_margin=30.0,
 )
 
 #: The population variants by name. ``paper`` is calibrated (on :data:`CALIBRATION_SEEDS` only,
 #: with the paper's own TICA / MA detectors and hyperparameters) so that those detectors score
 #: near the paper's Table 5; the others vary one aspect of it for ``hoid-fsim benchmark``.
-VARIANTS: dict[str, Variant] = {v.name: v for v in (
-    Variant("clean", "the first simulated population: small slow drift, 5-25 % output remnant"),
-    Variant("paper", "calibrated to the paper's real pilots (Table 5 with its own detectors)",
-            **_PAPER),
-    Variant("high-remnant", "the paper variant with 25-40 % remnant (the top of the 5-40 % reported)",
-            **{**_PAPER, "remnant": (0.25, 0.40)}),
-    Variant("high-wander", "the paper variant with 1.5x the gain wander, twice as fast, and "
-            "twice the lapses", **{**_PAPER, "drift": (0.075, 0.15), "drift_T": (1.5, 4.0),
-                                   "lapse_rate": (0.6, 3.0)}),
-    Variant("observation-remnant", "the paper variant with the remnant as noise on the perceived "
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("clean", "the first simulated population: small slow drift, 5-25 % output remnant"),
+        Variant("paper", "calibrated to the paper's real pilots (Table 5 with its own detectors)", **_PAPER),
+        Variant(
+            "high-remnant",
+            "the paper variant with 25-40 % remnant (the top of the 5-40 % reported)",
+            **{**_PAPER, "remnant": (0.25, 0.40)},
+        ),
+        Variant(
+            "high-wander",
+            "the paper variant with 1.5x the gain wander, twice as fast, and twice the lapses",
+            **{**_PAPER, "drift": (0.075, 0.15), "drift_T": (1.5, 4.0), "lapse_rate": (0.6, 3.0)},
+        ),
+        Variant(
+            "observation-remnant",
+            "the paper variant with the remnant as noise on the perceived "
             "error (a share of var(e), Levison et al. 1969) instead of on the stick",
-            **{**_PAPER, "remnant_at": "observation"}),
-)}
+            **{**_PAPER, "remnant_at": "observation"},
+        ),
+    )
+}
 assert tuple(VARIANTS) == VARIANT_NAMES
 
 
@@ -177,8 +201,7 @@ def get_variant(name: str) -> Variant:
     try:
         return VARIANTS[name]
     except KeyError:
-        raise ValueError(f"unknown population variant {name!r} (choose from "
-                         f"{', '.join(VARIANTS)})") from None
+        raise ValueError(f"unknown population variant {name!r} (choose from {', '.join(VARIANTS)})") from None
 
 
 def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> list[Subject]:
@@ -189,8 +212,9 @@ def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> lis
     grid, wnm 10 %, zeta_nm 12 %, remnant fraction uniform 0.05-0.25, lag uniform 0.3-1.5 s,
     G_max uniform 1.5-4 1/s, drift uniform 3-7 %. A draw whose phase margin in TI1 or TI2 is
     below the variant's ``min_margin`` (clean: :data:`MIN_PHASE_MARGIN`) is drawn again: the
-    realistic variants ask for more, so that their wander does not take a pilot past the edge. The same seed draws the same base values in
-    every variant (until a redraw), so variants of one seed are comparable pilot by pilot.
+    realistic variants ask for more, so that their wander does not take a pilot past the edge.
+    The same seed draws the same base values in every variant (until a redraw), so variants of
+    one seed are comparable pilot by pilot.
     """
     v = get_variant(variant)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0B]))
@@ -214,10 +238,19 @@ def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> lis
             drift=U(v.drift),
         )
         if not v.clean:  # drawn after the clean values, so those stay the same per seed
-            kw.update(drift_T=U(v.drift_T), remnant_tau=U(v.remnant_tau), remnant_at=v.remnant_at,
-                      common_wander=U(v.common_wander), Ke_wander=U(v.Ke_wander), nms_wander=U(v.nms_wander),
-                      tau_wander=U(v.tau_wander), lapse_rate=U(v.lapse_rate),
-                      lapse_depth=U(v.lapse_depth), lapse_dur=v.lapse_dur, variant=v.name)
+            kw.update(
+                drift_T=U(v.drift_T),
+                remnant_tau=U(v.remnant_tau),
+                remnant_at=v.remnant_at,
+                common_wander=U(v.common_wander),
+                Ke_wander=U(v.Ke_wander),
+                nms_wander=U(v.nms_wander),
+                tau_wander=U(v.tau_wander),
+                lapse_rate=U(v.lapse_rate),
+                lapse_depth=U(v.lapse_depth),
+                lapse_dur=v.lapse_dur,
+                variant=v.name,
+            )
         sub = Subject(**kw)
         m = margins(sub)
         if min(m["TI1"][1], m["TI2"][1]) >= max(MIN_PHASE_MARGIN, v.min_margin):
@@ -324,8 +357,9 @@ def _wander(params: dict, sub: Subject, rng: np.random.Generator, N: int, dt: fl
         z = bounded(2.0 * sub.drift_T)
         params["tau"] = np.maximum(0.1, sub.tau + np.rint(sub.tau_wander * z / dt) * dt)
     if sub.lapse_rate > 0 and sub.lapse_depth > 0:
-        params["Ke"], params["Kedot"] = (x * lapse_gain(rng, N, dt, sub) for x in
-                                         (params["Ke"], params["Kedot"]))
+        params["Ke"], params["Kedot"] = (
+            x * lapse_gain(rng, N, dt, sub) for x in (params["Ke"], params["Kedot"])
+        )
 
 
 def lapse_gain(rng: np.random.Generator, N: int, dt: float, sub: Subject) -> np.ndarray:
@@ -351,9 +385,14 @@ def stack_truth(items: list[tuple[dict, np.ndarray]], dt: float) -> PilotTruth:
     wander = any(np.ndim(p["tau"]) for p, _ in items)  # a delay that varies within a run
     observe = np.array([bool(p.get("observe", False)) for p, _ in items])
     return PilotTruth(
-        Ke=g("Ke"), Kedot=g("Kedot"), wnm=g("wnm"), zeta_nm=g("zeta_nm"),
-        tau=g("tau") if wander else np.array([p["tau"] for p, _ in items], dtype=float), dt=dt,
-        remnant_unit=np.stack([r for _, r in items]), Kn=np.zeros(len(items)),
+        Ke=g("Ke"),
+        Kedot=g("Kedot"),
+        wnm=g("wnm"),
+        zeta_nm=g("zeta_nm"),
+        tau=g("tau") if wander else np.array([p["tau"] for p, _ in items], dtype=float),
+        dt=dt,
+        remnant_unit=np.stack([r for _, r in items]),
+        Kn=np.zeros(len(items)),
         observe=observe if observe.any() else None,
     )
 

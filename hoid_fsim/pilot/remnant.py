@@ -71,8 +71,10 @@ def two_phase_gain(r, b, uf, ua, ub, frac: float, phases: tuple[slice, slice]):
     kn1, c1 = solve_remnant_gain(r[None, A], uf[None, A], ua[None, A], fr)
     kn2, c2 = solve_remnant_gain(r[None, B], (uf + kn1[0] * ua)[None, B], ub[None, B], fr)
     k1, k2 = float(kn1[0]), float(kn2[0])
-    target = [min(frac, REMNANT_CLIP * r[ph].var() / (ua if i == 0 else ub)[ph].var())
-              for i, ph in enumerate((A, B))]
+    target = [
+        min(frac, REMNANT_CLIP * r[ph].var() / (ua if i == 0 else ub)[ph].var())
+        for i, ph in enumerate((A, B))
+    ]
 
     def phase_frac(x1, x2, ph):
         return (x1 * ra[ph] + x2 * rb[ph]).var() / (uf[ph] + x1 * ua[ph] + x2 * ub[ph]).var()

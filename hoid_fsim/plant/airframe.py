@@ -36,6 +36,7 @@ import numpy as np
 
 from ..task.airframe import AirframeSpec, Event
 
+
 class AirframeEngine:
     """A batch of ``n`` trimmed JSBSim airframes with the CE engine interface (``y``, ``step``);
     ``Kc``, ``wc`` passed to :meth:`step` are ignored."""
@@ -63,13 +64,24 @@ class AirframeEngine:
                     ok = False
                     log.append(str(exc))
             if not ok:
-                raise EngineError(f"could not trim {spec.model} at {spec.speed_kts} kts, "
-                                  f"{spec.altitude_ft} ft: {' '.join(''.join(log).split())[-300:]}")
+                raise EngineError(
+                    f"could not trim {spec.model} at {spec.speed_kts} kts, "
+                    f"{spec.altitude_ft} ft: {' '.join(''.join(log).split())[-300:]}"
+                )
             pm = fdm.get_property_manager()
-            self.nodes.append({k: pm.get_node(p) for k, p in (
-                ("theta", "attitude/theta-deg"), ("q", "velocities/q-rad_sec"),
-                ("phi", "attitude/phi-deg"), ("p", "velocities/p-rad_sec"),
-                ("elev", "fcs/elevator-cmd-norm"), ("ail", "fcs/aileron-cmd-norm"))})
+            self.nodes.append(
+                {
+                    k: pm.get_node(p)
+                    for k, p in (
+                        ("theta", "attitude/theta-deg"),
+                        ("q", "velocities/q-rad_sec"),
+                        ("phi", "attitude/phi-deg"),
+                        ("p", "velocities/p-rad_sec"),
+                        ("elev", "fcs/elevator-cmd-norm"),
+                        ("ail", "fcs/aileron-cmd-norm"),
+                    )
+                }
+            )
             theta0.append(fdm["attitude/theta-deg"])
             self.fdms.append(fdm)
         self.theta0 = np.array(theta0)
@@ -107,9 +119,15 @@ class AirframeEngine:
             if self.sas:
                 cmd += sp.sas_kq * nd["q"].get_double_value() + sp.sas_ktheta * (th - self.theta0[k])
             nd["elev"].set_double_value(float(np.clip(cmd, -1.0, 1.0)))
-            nd["ail"].set_double_value(float(np.clip(
-                -(sp.kphi * nd["phi"].get_double_value() + sp.kp * nd["p"].get_double_value()),
-                -1.0, 1.0)))
+            nd["ail"].set_double_value(
+                float(
+                    np.clip(
+                        -(sp.kphi * nd["phi"].get_double_value() + sp.kp * nd["p"].get_double_value()),
+                        -1.0,
+                        1.0,
+                    )
+                )
+            )
             fdm.run()
             y[k] = nd["theta"].get_double_value() - self.theta0[k]
         self.y = y

@@ -68,9 +68,11 @@ def new_fdm(model: str, dt: float, aircraft_path: Path | None = None, root: Path
             ok, err = False, exc
     if not ok:
         said = " ".join("".join(log).split())[-400:]
-        raise EngineError(f"JSBSim could not load aircraft {model!r}"
-                          + (f": {err}" if err else " (missing or invalid file)")
-                          + (f"; JSBSim said: {said}" if said else ""))
+        raise EngineError(
+            f"JSBSim could not load aircraft {model!r}"
+            + (f": {err}" if err else " (missing or invalid file)")
+            + (f"; JSBSim said: {said}" if said else "")
+        )
     return fdm
 
 
@@ -93,8 +95,9 @@ class JSBSimCE:
             if not fdm.run_ic():
                 raise EngineError("JSBSim run_ic failed for the CE model")
             pm = fdm.get_property_manager()
-            self.nodes.append(tuple(pm.get_node(p) for p in (
-                "hoid/ce/u", "hoid/ce/Kc", "hoid/ce/wc", "hoid/ce/theta-deg")))
+            self.nodes.append(
+                tuple(pm.get_node(p) for p in ("hoid/ce/u", "hoid/ce/Kc", "hoid/ce/wc", "hoid/ce/theta-deg"))
+            )
             self.fdms.append(fdm)
         self.y = np.array([nd[3].get_double_value() for nd in self.nodes])
 

@@ -15,8 +15,8 @@ solved by one calibration pass of the loop (:mod:`hoid_fsim.pilot.remnant`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -119,10 +119,17 @@ def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.nda
             target = {"Ke": af.pilot_Ke0 * af.pilot_Ke, "Kedot": af.pilot_Kedot0 * af.pilot_Kedot}
             initial = {"Ke": af.pilot_Ke0, "Kedot": af.pilot_Kedot0}
         params, r, frac = truth_for(
-            s.subject, t, run_rng(s.seed, s.subject.id, sc.name, s.rep),
-            states=(k1, k2), M=sc.M_abs, G=G, adapt=s.adapt and sc.pilot.get("adapt", True),
-            remnant=s.remnant if s.remnant is not None else sc.pilot.get("remnant"), drift=s.drift,
-            target=target, scale=initial,
+            s.subject,
+            t,
+            run_rng(s.seed, s.subject.id, sc.name, s.rep),
+            states=(k1, k2),
+            M=sc.M_abs,
+            G=G,
+            adapt=s.adapt and sc.pilot.get("adapt", True),
+            remnant=s.remnant if s.remnant is not None else sc.pilot.get("remnant"),
+            drift=s.drift,
+            target=target,
+            scale=initial,
         )
         items.append((params, r))
         fracs.append(frac)
@@ -218,7 +225,7 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
         cal.close()
     if truth.observe is not None:  # observation noise: its fraction is of the error's variance
         u3 = np.where(truth.observe[rows][:, None], e3, u3)
-    u_f, u_a = u3[:n], u3[n:2 * n]
+    u_f, u_a = u3[:n], u3[n : 2 * n]
     Kn, clipped = solve_remnant_gain(r[:, w], u_f[:, w], u_a[:, w], frac)
     if not tv.any():
         return Kn, clipped
@@ -227,7 +234,7 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
         uf, ua, ub = u_f[k], u_a[k], u3[2 * n + j]
         phases = phase_slices(specs[k].scenario.M_abs, w, dt)
         if phases is None:  # one gain over the window: the response to r is u_a + u_b
-            kn, c = solve_remnant_gain(r[k:k + 1, w], uf[None, w], (ua + ub)[None, w], frac[k:k + 1])
+            kn, c = solve_remnant_gain(r[k : k + 1, w], uf[None, w], (ua + ub)[None, w], frac[k : k + 1])
             Kn_t[k], clipped[k] = kn[0], c[0]
         else:
             Kn_t[k], clipped[k] = two_phase_gain(r[k], b[k], uf, ua, ub, float(frac[k]), phases)
@@ -266,9 +273,26 @@ def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
         for j, ph in enumerate(phase_slices(specs[k].scenario.M_abs, w, float(p.t[1] - p.t[0])) or ()):
             phases[k, j] = rem[k, ph].var() / ref[k, ph].var()
     signals = dict(
-        e=e, u=u, ft=p.f, y=y, Kc=p.Kc, wc=p.wc, n=rem,
-        Ke_true=truth.Ke, Kedot_true=truth.Kedot, wnm_true=truth.wnm, zeta_true=truth.zeta_nm,
+        e=e,
+        u=u,
+        ft=p.f,
+        y=y,
+        Kc=p.Kc,
+        wc=p.wc,
+        n=rem,
+        Ke_true=truth.Ke,
+        Kedot_true=truth.Kedot,
+        wnm_true=truth.wnm,
+        zeta_true=truth.zeta_nm,
         tau_true=np.array(truth.tau_trace(N)),
     )
-    return LoopResult(specs, p.t, signals, truth, p.frac, achieved, engine,
-                      extra={"remnant_clipped": p.clipped, "remnant_achieved_phases": phases})
+    return LoopResult(
+        specs,
+        p.t,
+        signals,
+        truth,
+        p.frac,
+        achieved,
+        engine,
+        extra={"remnant_clipped": p.clipped, "remnant_achieved_phases": phases},
+    )

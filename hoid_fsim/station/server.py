@@ -50,10 +50,14 @@ class BusSource:
         from ..bus import keys
 
         self.views, self._zenoh, self._keys = views, zenoh, keys
-        self._subs = [session.declare_subscriber(f"{keys.ROOT}/{stations}/{t}", self._on_sample)
-                      for t in TOPICS]
-        self._subs.append(session.liveliness().declare_subscriber(
-            f"{keys.ROOT}/{stations}/node/*", self._on_token, history=True))
+        self._subs = [
+            session.declare_subscriber(f"{keys.ROOT}/{stations}/{t}", self._on_sample) for t in TOPICS
+        ]
+        self._subs.append(
+            session.liveliness().declare_subscriber(
+                f"{keys.ROOT}/{stations}/node/*", self._on_token, history=True
+            )
+        )
         self._session, self._stations = session, stations
         self._stop = threading.Event()
         self._poller = threading.Thread(target=self._poll_status, daemon=True)
@@ -63,8 +67,9 @@ class BusSource:
         """The monitor's status queryable of every station, every ``every`` seconds."""
         while not self._stop.wait(every):
             try:
-                replies = list(self._session.get(f"{self._keys.ROOT}/{self._stations}/monitor/status",
-                                                 timeout=1.0))
+                replies = list(
+                    self._session.get(f"{self._keys.ROOT}/{self._stations}/monitor/status", timeout=1.0)
+                )
             except Exception:  # the session is closing, or the hub is away: try again later
                 continue
             for r in replies:
@@ -88,8 +93,7 @@ class BusSource:
             station, rest = self._keys.split(str(sample.key_expr))
         except ValueError:
             return
-        self.views.on_token(station, rest.rsplit("/", 1)[-1],
-                            sample.kind == self._zenoh.SampleKind.PUT)
+        self.views.on_token(station, rest.rsplit("/", 1)[-1], sample.kind == self._zenoh.SampleKind.PUT)
 
     def close(self) -> None:
         from ..nodes.base import undeclare
@@ -121,8 +125,12 @@ class ReplaySource:
         clock, t_prev, self.times = 0.0, None, []
         for e in self.entries:
             m = e.get("msg")
-            if isinstance(m, dict) and str(e.get("key", "")).endswith("/loop") and \
-                    isinstance(m.get("t"), (int, float)) and not isinstance(m.get("t"), bool):
+            if (
+                isinstance(m, dict)
+                and str(e.get("key", "")).endswith("/loop")
+                and isinstance(m.get("t"), (int, float))
+                and not isinstance(m.get("t"), bool)
+            ):
                 if t_prev is not None and m["t"] < t_prev:  # a new run in the same file
                     clock += 1.0
                 clock += max(0.0, m["t"] - (t_prev if t_prev is not None and m["t"] >= t_prev else m["t"]))
@@ -162,8 +170,15 @@ class ReplaySource:
 
 # ---------------------------------------------------------------------- the web service
 class StationService:
-    def __init__(self, views: Views, host: str = "127.0.0.1", port: int = 8765,
-                 token: str | None = None, fps: float = 25.0, info: dict | None = None):
+    def __init__(
+        self,
+        views: Views,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        token: str | None = None,
+        fps: float = 25.0,
+        info: dict | None = None,
+    ):
         self.views, self.host, self.port, self.fps = views, host, int(port), float(fps)
         self.token = token
         self.info = info or {}
@@ -197,8 +212,9 @@ class StationService:
             return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
         async def state(request):
-            return web.json_response({"info": self.info, **self.views.summary(time.monotonic()),
-                                      "clients": len(self.clients)})
+            return web.json_response(
+                {"info": self.info, **self.views.summary(time.monotonic()), "clients": len(self.clients)}
+            )
 
         app = web.Application(middlewares=[auth])
         app.router.add_get("/", index)
@@ -212,9 +228,13 @@ class StationService:
 
         ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=1 << 16)
         await ws.prepare(request)
-        await ws.send_str(json.dumps({"type": "snapshot", "info": self.info,
-                                      **self.views.snapshot(time.monotonic())}, allow_nan=False,
-                                     default=str))
+        await ws.send_str(
+            json.dumps(
+                {"type": "snapshot", "info": self.info, **self.views.snapshot(time.monotonic())},
+                allow_nan=False,
+                default=str,
+            )
+        )
         self.clients.add(ws)
         try:
             async for msg in ws:  # read-only: what a browser sends is ignored
@@ -231,8 +251,9 @@ class StationService:
             if not self.clients:
                 self.views.frame(time.monotonic())  # drop what nobody will see
                 continue
-            data = json.dumps({"type": "frame", **self.views.frame(time.monotonic())},
-                              allow_nan=False, default=str)
+            data = json.dumps(
+                {"type": "frame", **self.views.frame(time.monotonic())}, allow_nan=False, default=str
+            )
             for ws in list(self.clients):
                 try:
                     await asyncio.wait_for(ws.send_str(data), timeout=1.0)

@@ -12,11 +12,15 @@ import math
 import threading
 from collections import deque
 
-from ..params import ESTIMATED
 from ..bus.schema import MessageError, check, decode, view_kind
+from ..params import ESTIMATED
 
-TOPIC_SCHEMA = {"loop": "hoid.loop", "estimate": "hoid.estimate", "alert": "hoid.alert",
-                "event": "hoid.event"}
+TOPIC_SCHEMA = {
+    "loop": "hoid.loop",
+    "estimate": "hoid.estimate",
+    "alert": "hoid.alert",
+    "event": "hoid.event",
+}
 EST = ESTIMATED
 RMS_WINDOW_S = 10.0
 
@@ -35,7 +39,9 @@ class StationView:
         n = int(history_s * 100 / self.decimate) + 1
         self.loop = deque(maxlen=n)  # (t, e, u)
         self.est = deque(maxlen=n)  # (t, Ke, Kedot, wnm, zeta_nm, tau, status)
-        self.det: dict[str, deque] = {}  # name -> (t, a, b, c): band (center, delta, level), CUSUM (stat, h, alarm)
+        self.det: dict[
+            str, deque
+        ] = {}  # name -> (t, a, b, c): band (center, delta, level), CUSUM (stat, h, alarm)
         self.det_kind: dict[str, str] = {}
         self.alerts: deque = deque(maxlen=100)
         self.events: deque = deque(maxlen=100)
@@ -80,8 +86,11 @@ class StationView:
 
     def add(self, topic: str, msg: dict, rx: float) -> None:
         run = msg.get("run")
-        if topic in ("loop", "event", "estimate") and run != self.run and \
-                (topic != "event" or msg.get("kind") == "start" or self.run is None):
+        if (
+            topic in ("loop", "event", "estimate")
+            and run != self.run
+            and (topic != "event" or msg.get("kind") == "start" or self.run is None)
+        ):
             self._new_run(run)
         elif run != self.run:  # an alert or stick of another run: not this run's view
             return
@@ -130,8 +139,14 @@ class StationView:
             if keep:
                 self.det[name].append(r)
                 self.pending["det"].setdefault(name, []).append(r)
-            self.last_det[name] = {"kind": kind, "t": m["t"], "v": vals, "alarm": d.get("alarm"),
-                                   "t_d": _num(d.get("t_d")), "t_alarm": _num(d.get("t_alarm"))}
+            self.last_det[name] = {
+                "kind": kind,
+                "t": m["t"],
+                "v": vals,
+                "alarm": d.get("alarm"),
+                "t_d": _num(d.get("t_d")),
+                "t_alarm": _num(d.get("t_alarm")),
+            }
 
     def _alert(self, m: dict, rx: float) -> None:
         a = {k: m.get(k) for k in ("kind", "severity", "text", "t", "detector", "t_d", "t_alarm", "stamp")}
@@ -152,12 +167,21 @@ class StationView:
         rms_w = math.sqrt(self._sq / self._nw) if self._nw else None
         rms_r = math.sqrt(max(self._recent_sum, 0.0) / len(self._recent)) if self._recent else None
         ended = bool(self.events) and self.events[-1].get("kind") == "end"
-        return {"run": self.run, "scenario": self.scenario, "samples": self.samples,
-                "t": self.last_t, "rms_window": rms_w, "rms_recent": rms_r,
-                "age_s": None if self.rx_loop is None else max(0.0, now - self.rx_loop),
-                "ended": ended, "est": self.last_est,
-                "det": self.last_det, "M": (self.start or {}).get("M"),
-                "t_window": (self.start or {}).get("t_window"), "monitor": self.monitor}
+        return {
+            "run": self.run,
+            "scenario": self.scenario,
+            "samples": self.samples,
+            "t": self.last_t,
+            "rms_window": rms_w,
+            "rms_recent": rms_r,
+            "age_s": None if self.rx_loop is None else max(0.0, now - self.rx_loop),
+            "ended": ended,
+            "est": self.last_est,
+            "det": self.last_det,
+            "M": (self.start or {}).get("M"),
+            "t_window": (self.start or {}).get("t_window"),
+            "monitor": self.monitor,
+        }
 
     def take(self, now: float) -> dict:
         p, self.pending = self.pending, self._empty()
@@ -165,9 +189,16 @@ class StationView:
         return p
 
     def snapshot(self, now: float) -> dict:
-        return {"reset": True, "loop": [r + (None,) for r in self.loop], "est": list(self.est),
-                "det": {k: list(v) for k, v in self.det.items()}, "alerts": list(self.alerts),
-                "events": list(self.events), "pushes": list(self.pushes), "now": self.scalars(now)}
+        return {
+            "reset": True,
+            "loop": [r + (None,) for r in self.loop],
+            "est": list(self.est),
+            "det": {k: list(v) for k, v in self.det.items()},
+            "alerts": list(self.alerts),
+            "events": list(self.events),
+            "pushes": list(self.pushes),
+            "now": self.scalars(now),
+        }
 
 
 class Views:
@@ -229,18 +260,24 @@ class Views:
 
     def frame(self, now: float) -> dict:
         with self._lock:
-            return {"stations": {k: v.take(now) for k, v in self.stations.items()},
-                    "nodes": {k: sorted(v) for k, v in self.nodes.items()},
-                    "rejected": dict(self.rejected)}
+            return {
+                "stations": {k: v.take(now) for k, v in self.stations.items()},
+                "nodes": {k: sorted(v) for k, v in self.nodes.items()},
+                "rejected": dict(self.rejected),
+            }
 
     def snapshot(self, now: float) -> dict:
         with self._lock:
-            return {"stations": {k: v.snapshot(now) for k, v in self.stations.items()},
-                    "nodes": {k: sorted(v) for k, v in self.nodes.items()},
-                    "rejected": dict(self.rejected)}
+            return {
+                "stations": {k: v.snapshot(now) for k, v in self.stations.items()},
+                "nodes": {k: sorted(v) for k, v in self.nodes.items()},
+                "rejected": dict(self.rejected),
+            }
 
     def summary(self, now: float) -> dict:
         with self._lock:
-            return {"stations": {k: v.scalars(now) for k, v in self.stations.items()},
-                    "nodes": {k: sorted(v) for k, v in self.nodes.items()},
-                    "rejected": dict(self.rejected)}
+            return {
+                "stations": {k: v.scalars(now) for k, v in self.stations.items()},
+                "nodes": {k: sorted(v) for k, v in self.nodes.items()},
+                "rejected": dict(self.rejected),
+            }

@@ -36,9 +36,14 @@ class Event:
 
 
 _POSITIVE = ("speed_kts", "stick_gain")
-_AIRFRAME = {f.name: ((str, None, f.default) if f.name == "model" else
-                      (NUM, all_of(finite, positive) if f.name in _POSITIVE else finite, f.default))
-             for f in fields(AirframeSpec)}
+_AIRFRAME = {
+    f.name: (
+        (str, None, f.default)
+        if f.name == "model"
+        else (NUM, all_of(finite, positive) if f.name in _POSITIVE else finite, f.default)
+    )
+    for f in fields(AirframeSpec)
+}
 
 
 def parse_airframe(table: dict, events: list, file: str, duration: float, error=ValueError):
@@ -51,13 +56,22 @@ def parse_airframe(table: dict, events: list, file: str, duration: float, error=
     for j, ev in enumerate(events):
         where = f"event[{j}]"
         elev = isinstance(ev, dict) and ev.get("kind") == "elevator_effectiveness"
-        d = take(ev, {
-            "t": (NUM, inside, REQUIRED),
-            "kind": (str, one_of(*EVENT_KINDS), REQUIRED),
-            "value": (NUM, (lambda v: None if 0 < v <= 1 else "must be a fraction in (0, 1]")
-                      if elev else finite, 0.0),
-            "mass": (int, None, -1),
-            "weight": (NUM, all_of(finite, positive), None),
-        }, where, file, error)
+        d = take(
+            ev,
+            {
+                "t": (NUM, inside, REQUIRED),
+                "kind": (str, one_of(*EVENT_KINDS), REQUIRED),
+                "value": (
+                    NUM,
+                    (lambda v: None if 0 < v <= 1 else "must be a fraction in (0, 1]") if elev else finite,
+                    0.0,
+                ),
+                "mass": (int, None, -1),
+                "weight": (NUM, all_of(finite, positive), None),
+            },
+            where,
+            file,
+            error,
+        )
         out.append(Event(d["t"], d["kind"], d["value"], d["mass"], d["weight"]))
     return spec, tuple(sorted(out, key=lambda e: e.t))

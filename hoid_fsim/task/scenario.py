@@ -40,11 +40,9 @@ from typing import Any
 import numpy as np
 
 from ..plant import ENGINES
+from ..validate import NUM, REQUIRED, ConfigError, all_of, finite, nonneg, one_of, positive, take
 from .airframe import parse_airframe
-from ..validate import (NUM, REQUIRED, ConfigError, all_of, finite, nonneg, one_of, positive,
-                        take)
 from .forcing import T_M, Forcing, sigmoid
-
 
 
 class ScenarioError(ConfigError):
@@ -216,12 +214,11 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
             )
         ce = CESchedule(**c)
     elif "airframe" in data:
-
         if run["engine"] is not None:
-            raise ScenarioError(f"{file}: an [airframe] scenario runs on its own engine; "
-                                "remove run.engine")
-        airframe, events = parse_airframe(data["airframe"], data.get("event", []), file, duration,
-                                          ScenarioError)
+            raise ScenarioError(f"{file}: an [airframe] scenario runs on its own engine; remove run.engine")
+        airframe, events = parse_airframe(
+            data["airframe"], data.get("event", []), file, duration, ScenarioError
+        )
         run["engine"] = "airframe"
     else:
         raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")
@@ -277,4 +274,3 @@ def load_scenario(spec: str | Path) -> Scenario:
 def ce_scenario_names() -> list[str]:
     """The paper's eight conditions in Table 2 order."""
     return ["ti1", "ti2", "tv12s-t5", "tv12s-t10", "tv12s-t15", "tv12f-t5", "tv12f-t10", "tv12f-t15"]
-
