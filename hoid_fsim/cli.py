@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from .detect.names import BUS_DETECT, DEFAULT_DETECT, NAMES, parse_names
-from .params import LAMBDA, NK, PARAMS
+from .params import ESTIMATORS, LAMBDA, NK, PARAMS
 from .pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
 from .pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 
@@ -34,7 +34,9 @@ def cmd_run(a) -> int:
         from .monitor import monitor_factory
 
         try:
-            factory = monitor_factory(nk=a.nk, lam=a.lam, detectors=parse_names(a.detect))
+            factory = monitor_factory(
+                nk=a.nk, lam=a.lam, detectors=parse_names(a.detect), estimator=a.estimator
+            )
         except ValueError as exc:
             return _err(str(exc))
     try:
@@ -64,6 +66,17 @@ def _expand_inputs(items: list[str]) -> list[Path]:
     return out
 
 
+def _forcing_of(cols: dict, estimator: str):
+    """The forcing frequencies the IV needs, from the recording's ``ft`` column (None for RLS)."""
+    if estimator != "iv":
+        return None
+    if "ft" not in cols:
+        raise ValueError("the iv estimator needs the forcing function: a column ft (or use --estimator rls)")
+    from .ident.iv import forcing_frequencies
+
+    return forcing_frequencies(cols["t"], cols["ft"])
+
+
 def cmd_identify(a) -> int:
     from .detect.registry import detect_on_traces, reference_from_traces
     from .ident.replay import TRACE_COLUMNS, identify_arrays
@@ -83,9 +96,18 @@ def cmd_identify(a) -> int:
             refs = [read_recording(f) for f in _expand_inputs(a.reference)]
         except RecordingError as exc:
             return _err(f"reference: {exc}")
-        reference = reference_from_traces(
-            [identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt)[0] for c, dt in refs]
-        )
+        try:
+            reference = reference_from_traces(
+                [
+                    identify_arrays(
+                        c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator,
+                        freqs=_forcing_of(c, a.estimator),
+                    )[0]
+                    for c, dt in refs
+                ]
+            )  # fmt: skip
+        except ValueError as exc:
+            return _err(f"reference: {exc}")
     files = _expand_inputs(a.files)
     if not files:
         return _err("no input files (a folder is searched for *.csv)")
@@ -102,7 +124,17 @@ def cmd_identify(a) -> int:
             if a.json:
                 print(json.dumps({"file": str(f), "error": str(exc)}))
             continue
-        tr, s = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt)
+        try:
+            freqs = _forcing_of(cols, a.estimator)
+        except ValueError as exc:
+            failed += 1
+            print(f"hoid-fsim: error: {f}: {exc}", file=sys.stderr)
+            if a.json:
+                print(json.dumps({"file": str(f), "error": str(exc)}))
+            continue
+        tr, s = identify_arrays(
+            cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator, freqs=freqs
+        )
         s = {"file": str(f), **s}
         if names:
             det, alarm = detect_on_traces(
@@ -158,7 +190,9 @@ def cmd_experiment(a) -> int:
         bar.refresh()
 
     t0 = time.perf_counter()
-    d = run_experiment(a.seed, engine=a.engine, progress=progress, variant=a.population)
+    d = run_experiment(
+        a.seed, engine=a.engine, progress=progress, variant=a.population, estimator=a.estimator
+    )
     t1 = time.perf_counter()
     an = analyse(d)
     t2 = time.perf_counter()
@@ -384,6 +418,7 @@ def cmd_stack(a) -> int:
             detect=a.detect,
             nk=a.nk,
             lam=a.lam,
+            estimator=a.estimator,
             config_dir=Path(a.secure) if a.secure else None,
             bridge_args=_bridge_args(a),
             log=lambda m: print(m, file=sys.stderr),
@@ -465,6 +500,18 @@ def _estimator_args(p) -> None:
     p.add_argument(
         "--lam", type=float, default=LAMBDA, help=f"RLS forgetting factor (default {LAMBDA}, the paper's)"
     )
+    _estimator_arg(p)
+
+
+def _estimator_arg(p) -> None:
+    p.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        default="rls",
+        help="rls: the paper's recursive least squares (biased by the remnant); iv: recursive "
+        "instrumental variables with forcing-function instruments (unbiased; needs the forcing "
+        "function: the scenario's, or an ft column for identify)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -525,6 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object"
     )
     _population_arg(x)
+    _estimator_arg(x)
     x.set_defaults(func=cmd_experiment)
 
     b = sub.add_parser(

@@ -13,10 +13,13 @@ import numpy as np
 from .contracts import Detector, DetectorView, StreamEstimator
 from .detect.names import DEFAULT_NAMES
 from .ident.d2c import Status
-from .ident.estimator import Estimate, make_estimator
+from .ident.estimator import Estimate
 from .ident.rls import FIELDS, NF
+from .ident.select import make_estimator
 from .ident.summary import summarize_traces
 from .params import ESTIMATED, LAMBDA, NK, PARAMS, TRUTH
+
+ESTIMATOR_MODELS = {"rls": "ARX(2,2) RLS", "iv": "ARX(2,2) recursive IV, forcing-function instruments"}
 
 
 def parse_nk(nk) -> int | str:
@@ -44,10 +47,15 @@ class Monitor:
         keep: bool = True,
         t0: float = 0.0,
         reference: dict | None = None,
+        estimator: str = "rls",
+        freqs=None,
     ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
         ``reference``). ``keep``: store every estimate (for :meth:`traces`); a long-running bus
-        monitor does not. ``t0``: the time of the first sample (detection times count from it)."""
+        monitor does not. ``t0``: the time of the first sample (detection times count from it).
+        ``estimator``: ``rls`` (the paper's) or ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the
+        forcing function's frequencies ``freqs`` [rad/s]; default the paper's). The detectors'
+        own slower estimators stay RLS: their thresholds were tuned on RLS traces."""
         from .detect.registry import make_detector
 
         self.nk = parse_nk(nk)
@@ -55,16 +63,20 @@ class Monitor:
         self.keep = keep
         self.t0 = float(t0)
         self.lam = lam
-        self.est: StreamEstimator = make_estimator(self.nk, lam, dt)
+        self.estimator = estimator
+        kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
+        self.est: StreamEstimator = make_estimator(self.nk, lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
             make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors
         ]
-        # a detector that reads an estimator of its own memory (its ``lam``, e.g. the projected
-        # CUSUM's slower detection estimator) gets one, run next to the paper's estimator
+        # each detector reads the RLS it was tuned on: the paper's (lam None) or one of its own
+        # memory (``d.lam``, e.g. the projected CUSUM's slower detection estimator). It is run
+        # next to the monitor's estimator unless that one is the same RLS.
         self.det_est: dict[float, StreamEstimator] = {}
         for d in self.detectors:
-            if d.lam is not None and d.lam != lam and d.lam not in self.det_est:
-                self.det_est[d.lam] = make_estimator(self.nk, d.lam, dt)
+            dl = self._source(d)
+            if dl is not None and dl not in self.det_est:
+                self.det_est[dl] = make_estimator(self.nk, dl, dt)
         self._det_x: dict[float, Estimate] = {}
         self.det_states: list = [None] * len(self.detectors)  # each detector's last output
         self._rows = np.empty((4096 if keep else 1, NF))
@@ -85,21 +97,27 @@ class Monitor:
             self._rows[self.i] = row
         t = self.t0 + self.i * self.dt
         for j, d in enumerate(self.detectors):
-            dl = d.lam
-            self.det_states[j] = d.update(t, x if dl is None or dl == self.lam else self._det_x[dl])
+            dl = self._source(d)
+            self.det_states[j] = d.update(t, x if dl is None else self._det_x[dl])
         self.i += 1
         self.last = x
+
+    def _source(self, d: Detector) -> float | None:
+        """The forgetting factor of the extra RLS detector ``d`` reads, or None for the
+        monitor's own estimate."""
+        lam = self.lam if d.lam is None else d.lam
+        return None if (lam == self.lam and self.estimator == "rls") else lam
 
     def skip(self, k: int = 1) -> None:
         """``k`` samples that never arrived (or were rejected): the estimator refills its
         history before it updates again (theta and P kept); the detectors see no estimate, so
         their sample clock stays on the stream's."""
-        self.est.gap()
+        self.est.gap(int(k))
         row = np.full(NF, np.nan)
         row[FIELDS.index("status")] = Status.WARMUP.value
         x = Estimate.from_row(row)
         for dl, est in self.det_est.items():
-            est.gap()
+            est.gap(int(k))
             self._det_x[dl] = x
         for _ in range(int(k)):
             self._advance(row, x)
@@ -126,7 +144,8 @@ class Monitor:
         tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
         s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in TRUTH.items()}
         s["estimator"] = {
-            "model": "ARX(2,2) RLS",
+            "model": ESTIMATOR_MODELS[self.estimator],
+            "name": self.estimator,
             "nk": self.nk,
             "lam": self.lam,
             "tau_convention": "tau = (nk - 1) dt",
@@ -172,17 +191,21 @@ def monitor_factory(
     dt: float = 0.01,
     keep: bool = True,
     reference: dict | None = None,
+    estimator: str = "rls",
 ):
-    """The one way to build monitors: ``make(t0=0.0, dt=None) -> Monitor`` with these settings
-    (``dt`` defaults to the factory's). ``detectors``: names from :mod:`hoid_fsim.detect.registry`,
-    checked now, so that a bad name fails before any run starts; ``keep=False`` for a
-    long-running bus monitor (no traces)."""
+    """The one way to build monitors: ``make(t0=0.0, dt=None, freqs=None) -> Monitor`` with these
+    settings (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which
+    the IV estimator uses). ``detectors``: names from :mod:`hoid_fsim.detect.registry`, checked
+    now, so that a bad name fails before any run starts, as does a bad ``estimator``;
+    ``keep=False`` for a long-running bus monitor (no traces)."""
     from .detect.names import check_names
+    from .ident.select import batch_class
 
     nk = parse_nk(nk)
     names = check_names(detectors)
+    batch_class(estimator)  # a ValueError naming the choices
 
-    def make(t0: float = 0.0, dt_: float | None = None) -> Monitor:
+    def make(t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
         return Monitor(
             nk=nk,
             lam=lam,
@@ -191,6 +214,8 @@ def monitor_factory(
             keep=keep,
             t0=t0,
             reference=reference,
+            estimator=estimator,
+            freqs=freqs,
         )
 
     return make

@@ -27,6 +27,8 @@ DT = 0.01
 NK = 28
 #: the paper's RLS forgetting factor (a memory of about 2.6 s at 100 Hz)
 LAMBDA = 0.99609
+#: the online estimators (``--estimator``): the paper's RLS and the IV of :mod:`hoid_fsim.ident.iv`
+ESTIMATORS = ("rls", "iv")
 #: the paper's band detectors: persistence dT [s] and the MA window ns [samples]
 BAND_DT = 3.0
 MA_NS = 1500

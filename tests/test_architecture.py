@@ -165,7 +165,7 @@ def test_the_providers_meet_the_written_contracts():
     from hoid_fsim import contracts as c
     from hoid_fsim.detect.names import NAMES
     from hoid_fsim.detect.registry import make_detector
-    from hoid_fsim.ident.estimator import make_estimator
+    from hoid_fsim.ident.select import make_estimator
     from hoid_fsim.pilot.model import SimulatedPilot
     from hoid_fsim.plant import make_engine
 

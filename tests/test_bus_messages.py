@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode, encode, make
-from hoid_fsim.monitor import Monitor
+from hoid_fsim.monitor import Monitor, monitor_factory
 from hoid_fsim.nodes.monitor import StationMonitor
 from hoid_fsim.pilot.population import population
 from hoid_fsim.sim.loop import RunSpec, simulate
@@ -23,10 +23,7 @@ def loop_msg(seq, e, u, run="r1", t=None, **kw):
 
 
 def new_station(**kw):
-    def factory(t0):
-        return Monitor(nk=28, dt=0.01, detectors=["CUSUM", "MA-Kedot"], keep=True, t0=t0)
-
-    return StationMonitor("s1", factory, **kw)
+    return StationMonitor("s1", monitor_factory(28, detectors=["CUSUM", "MA-Kedot"]), **kw)
 
 
 @pytest.fixture(scope="module")
@@ -256,3 +253,14 @@ def test_stream_lost_and_resumed(stream):
     assert [a["kind"] for t, a in out if t == "alert"] == ["stream_resumed"]
     st_.on_event({"kind": "end", "run": "r1"})
     assert st_.watchdog(200.0) == []  # a finished run is not a lost stream
+
+
+def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
+    from hoid_fsim.ident.iv import paper_frequencies
+
+    st = StationMonitor("s1", monitor_factory(28, detectors=[], estimator="iv"))
+    st.on_event({"kind": "start", "run": "r1", "t": 0.0, "forcing_w": [0.5, 1.5, 4.0]})
+    np.testing.assert_array_equal(st.monitor.est.batch.w, [0.5, 1.5, 4.0])
+    for bad in ([0.5, -1.0], "fast", [True], None):  # not usable: the paper's forcing function
+        st.on_event({"kind": "start", "run": f"r{bad!r}", "t": 0.0, "forcing_w": bad})
+        np.testing.assert_array_equal(st.monitor.est.batch.w, paper_frequencies())

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..ident.estimator import BatchEstimator
+from ..ident.select import batch_class
 from ..params import NK, PARAMS, TRUTH_COLUMNS
 from ..pilot.population import DEFAULT_VARIANT, Subject, population
 from ..sim.loop import RunSpec, simulate
@@ -75,6 +75,7 @@ def run_experiment(
     plan=PLAN,
     progress=None,
     variant: str = DEFAULT_VARIANT,
+    estimator: str = "rls",
 ) -> ExperimentData:
     """Simulate the protocol with a population ``variant`` and identify every run online.
     ``progress(done, total, label)``."""
@@ -102,7 +103,7 @@ def run_experiment(
         done += len(idx)
         if progress:
             progress(done, n, "simulated")
-    est = BatchEstimator(n, nk=NK).run(e, u)
+    est = batch_class(estimator)(n, nk=NK).run(e, u)
     if progress:
         progress(n, n, "identified")
     sc0 = specs[0].scenario
@@ -130,5 +131,5 @@ def run_experiment(
         rms,
         M,
         sc0.dt,
-        extra={"seed": seed, "variant": variant, "max_abs_e": max_abs_e},
+        extra={"seed": seed, "variant": variant, "max_abs_e": max_abs_e, "estimator": estimator},
     )

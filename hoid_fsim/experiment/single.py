@@ -69,7 +69,7 @@ def run_scenario(
     engine = engine or scenario.engine or "jsbsim"
     sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
-    monitor = monitor_factory(0.0, scenario.dt) if monitor_factory else None
+    monitor = monitor_factory(0.0, scenario.dt, scenario.forcing.omega) if monitor_factory else None
     feed = (lambda i, e, u, y: monitor.update(float(e[0]), float(u[0]))) if monitor else None
     t0 = time.perf_counter()
     lr = simulate([spec], engine=engine, monitor=feed, progress=progress)

@@ -20,6 +20,7 @@ give the same numbers on the same data, bit for bit.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +64,7 @@ class Estimate:
 
 
 class BatchEstimator:
-    """RLS-ARX estimators for ``n`` independent streams (one nk per stream).
+    """RLS-ARX estimators for ``n`` independent streams (one nk per stream): the paper's.
 
     Parameters
     ----------
@@ -103,6 +104,13 @@ class BatchEstimator:
         self.du_idle = float(du_idle)
         self.reset()
 
+    name = "rls"
+    # the compiled kernels, called as kernel(e, u, *self.args, out) (a subclass brings its own)
+    _kernel_update: Callable[..., None] = staticmethod(rls_update)
+    _kernel_run: Callable[..., None] = staticmethod(rls_run)
+    cfg: tuple
+    args: tuple
+
     def reset(self) -> None:
         """Forget everything: theta = 0, P = p0 I, empty history, counters zero."""
         n, L = self.n, int(self.nk.max()) + 2
@@ -130,7 +138,7 @@ class BatchEstimator:
         column names in :data:`FIELDS` (a view, overwritten by the next call)."""
         e = np.ascontiguousarray(e, dtype=float).reshape(self.n)
         u = np.ascontiguousarray(u, dtype=float).reshape(self.n)
-        rls_update(e, u, *self.args, self._out)
+        self._kernel_update(e, u, *self.args, self._out)
         self._count(self._out[:, F_STATUS])
         return self._out
 
@@ -142,19 +150,17 @@ class BatchEstimator:
         if e.shape != u.shape or e.shape[0] != self.n:
             raise ValueError(f"e and u must both have shape ({self.n}, T); got {e.shape}, {u.shape}")
         out = np.empty(e.shape + (NF,))
-        rls_run(e, u, *self.args, out)
+        self._kernel_run(e, u, *self.args, out)
         self._count(out[..., F_STATUS])
         tr = {k: out[..., j] for j, k in enumerate(FIELDS)}
         tr["status"] = tr["status"].astype(np.int8)
         return tr
 
-    def gap(self, streams=None) -> None:
-        """Declare a gap in the data: the history is refilled before updates resume; theta and
-        P are kept."""
-        if streams is None:
-            self.ist[:, 2] = 0
-        else:
-            self.ist[np.atleast_1d(streams), 2] = 0
+    def gap(self, streams=None, samples: int = 1) -> None:
+        """Declare a gap of ``samples`` lost samples: the history is refilled before updates
+        resume; theta and P are kept."""
+        rows = slice(None) if streams is None else np.atleast_1d(streams)
+        self.ist[rows, 2] = 0
 
 
 class OnlineEstimator:
@@ -163,8 +169,8 @@ class OnlineEstimator:
     Same parameters as :class:`BatchEstimator` (with ``n = 1``).
     """
 
-    def __init__(self, nk: int = NK, lam: float = LAMBDA, dt: float = 0.01, **kw):
-        self.batch = BatchEstimator(1, nk=nk, lam=lam, dt=dt, **kw)
+    def __init__(self, nk: int = NK, lam: float = LAMBDA, dt: float = 0.01, batch=None, **kw):
+        self.batch = (batch or BatchEstimator)(1, nk=nk, lam=lam, dt=dt, **kw)
         self._e = np.empty(1)
         self._u = np.empty(1)
 
@@ -173,7 +179,7 @@ class OnlineEstimator:
         b = self.batch
         self._e[0] = e
         self._u[0] = u
-        rls_update(self._e, self._u, *b.args, b._out)
+        b._kernel_update(self._e, self._u, *b.args, b._out)
         vals = b._out[0].tolist()
         st = _STATUS[int(vals[F_STATUS])]
         vals[F_STATUS] = st
@@ -185,8 +191,8 @@ class OnlineEstimator:
     def reset(self) -> None:
         self.batch.reset()
 
-    def gap(self) -> None:
-        self.batch.gap()
+    def gap(self, samples: int = 1) -> None:
+        self.batch.gap(samples=samples)
 
     @property
     def row(self) -> np.ndarray:
@@ -229,11 +235,14 @@ class DelayBank:
         lam: float = LAMBDA,
         dt: float = 0.01,
         lam_sel: float = 0.999,
+        batch=None,
         **kw,
     ):
+        """``batch``: the estimator class of every delay (default the RLS, :class:`BatchEstimator`;
+        :class:`~hoid_fsim.ident.iv.IVBatch` for the IV)."""
         self.nks = np.asarray(list(nks), dtype=np.int64)
         self.n, self.D = int(n), self.nks.size
-        self.est = BatchEstimator(
+        self.est = (batch or BatchEstimator)(
             self.n * self.D, nk=np.tile(self.nks, self.n), lam=lam, dt=dt, lam_sel=lam_sel, **kw
         )
         self.choice = np.full(self.n, self.D // 2)
@@ -282,8 +291,8 @@ class OnlineDelayBank:
 
     nk = "auto"
 
-    def __init__(self, lam: float = LAMBDA, dt: float = 0.01, **kw):
-        self.bank = DelayBank(1, lam=lam, dt=dt, **kw)
+    def __init__(self, lam: float = LAMBDA, dt: float = 0.01, batch=None, **kw):
+        self.bank = DelayBank(1, lam=lam, dt=dt, batch=batch, **kw)
         self.lam = float(lam)
         self._row = np.full(NF, np.nan)
 
@@ -291,8 +300,8 @@ class OnlineDelayBank:
         self._row = self.bank.update(np.array([e]), np.array([u]))[0]
         return Estimate.from_row(self._row)
 
-    def gap(self) -> None:
-        self.bank.est.gap()
+    def gap(self, samples: int = 1) -> None:
+        self.bank.est.gap(samples=samples)
 
     @property
     def row(self) -> np.ndarray:
@@ -301,12 +310,3 @@ class OnlineDelayBank:
     @property
     def rejected(self) -> dict:
         return self.bank.rejected
-
-
-def make_estimator(nk=NK, lam: float = LAMBDA, dt: float = 0.01):
-    """The per-sample estimator of one stream: an :class:`OnlineEstimator` with delay ``nk``
-    samples, or with ``nk = "auto"`` an :class:`OnlineDelayBank` (a
-    :class:`~hoid_fsim.contracts.StreamEstimator` either way)."""
-    if nk == "auto":
-        return OnlineDelayBank(lam=lam, dt=dt)
-    return OnlineEstimator(nk=nk, lam=lam, dt=dt)

@@ -5,23 +5,30 @@ from __future__ import annotations
 import numpy as np
 
 from .estimator import LAMBDA, NK, BatchEstimator, DelayBank
+from .select import batch_class
 from .summary import summarize_traces
 
 TRACE_COLUMNS = ("t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status")
 
 
-def identify_arrays(t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None) -> tuple[dict, dict]:
+def identify_arrays(
+    t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None, estimator: str = "rls", freqs=None
+) -> tuple[dict, dict]:
     """Run the online estimator over one recording. Returns ``(traces, summary)``.
 
-    ``nk = 'auto'`` runs the delay bank. Times in the output are those of the input.
+    ``nk = 'auto'`` runs the delay bank. ``estimator``: ``rls`` or ``iv`` (with the forcing
+    function's frequencies ``freqs`` [rad/s], default the paper's). Times in the output are those
+    of the input.
     """
     t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t))) if dt is None else dt
+    batch = batch_class(estimator)
+    kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
     est: DelayBank | BatchEstimator
     if nk == "auto":
-        est = DelayBank(1, lam=lam, dt=dt)
+        est = DelayBank(1, lam=lam, dt=dt, batch=batch, **kw)
     else:
-        est = BatchEstimator(1, nk=int(nk), lam=lam, dt=dt)
+        est = batch(1, nk=int(nk), lam=lam, dt=dt, **kw)
     tr = est.run(np.asarray(e, float)[None, :], np.asarray(u, float)[None, :])
     tr = {k: v[0] for k, v in tr.items()}
     tr["t"] = t
@@ -30,6 +37,7 @@ def identify_arrays(t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None
         n_samples=int(t.size),
         dt=dt,
         lam=lam,
+        estimator=estimator,
         nk="auto" if nk == "auto" else int(nk),
         tau=float(tr["tau"][-1]),
     )

@@ -196,7 +196,7 @@ def run_monitor(a) -> int:
     from .monitor import MonitorNode
 
     names = parse_names(a.detect) if a.detect else []
-    factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False)
+    factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator)
     s = _session(a)
     node = MonitorNode(s, factory, stations=a.stations, timeout=a.timeout, estimate_every=a.estimate_every)
     _log("monitor", f"serving hoid/{a.stations}/loop with {', '.join(names) or 'no detectors'}")

@@ -57,13 +57,14 @@ class StationMonitor:
         estimate_every: int = 1,
     ):
         self.station = station
-        self.make_monitor = make_monitor  # t0 -> Monitor
+        self.make_monitor = make_monitor  # (t0, freqs=None) -> Monitor: hoid_fsim.monitor.monitor_factory
         self.timeout, self.max_gap = float(timeout), int(max_gap)
         self.health_after, self.estimate_every = float(health_after), max(1, int(estimate_every))
         self.rejected = {r: 0 for r in REASONS}
         self.rejected.update(duplicate=0, out_of_order=0)
         self.received = self.accepted = self.missing = self.gaps = self.runs = self.restarts = 0
         self.run: str | None = None
+        self.freqs: list[float] | None = None  # the run's forcing frequencies (its start event)
         self.monitor: Monitor | None = None
         self.last_seq: int | None = None
         self.last_t: float | None = None
@@ -83,10 +84,11 @@ class StationMonitor:
         self.alerts.append(a)
         out.append(("alert", a))
 
-    def _new_run(self, run: str, t: float) -> None:
+    def _new_run(self, run: str, t: float, freqs=None) -> None:
         self.run = run
         self.runs += 1
-        self.monitor = self.make_monitor(t)
+        self.freqs = freqs
+        self.monitor = self.make_monitor(t, freqs=freqs)
         self.last_seq = None
         self.recent.clear()
         self.alerted.clear()
@@ -128,7 +130,8 @@ class StationMonitor:
                 if gap > self.max_gap:  # too long to bridge: start the estimator again
                     self.restarts += 1
                     self.monitor = self.make_monitor(
-                        float(msg["t"]) if not bad else self.monitor.t0 + seq * self.monitor.dt
+                        float(msg["t"]) if not bad else self.monitor.t0 + seq * self.monitor.dt,
+                        freqs=self.freqs,
                     )
                 else:
                     self.monitor.skip(gap)
@@ -206,7 +209,7 @@ class StationMonitor:
     def on_event(self, msg: dict) -> list:
         out: list = []
         if msg.get("kind") == "start" and msg.get("run") != self.run:
-            self._new_run(msg["run"], float(msg.get("t") or 0.0))
+            self._new_run(msg["run"], float(msg.get("t") or 0.0), _frequencies(msg.get("forcing_w")))
         elif msg.get("kind") == "end" and msg.get("run") == self.run:
             self.ended = True
         return out
@@ -277,6 +280,16 @@ class StationMonitor:
             },
             alerts=list(self.alerts),
         )
+
+
+def _frequencies(w) -> list[float] | None:
+    """The start event's forcing frequencies [rad/s], or None (the paper's) when absent or not a
+    list of positive finite numbers."""
+    if not isinstance(w, list) or not w or len(w) > 64:
+        return None
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1e4 for x in w):
+        return None
+    return [float(x) for x in w]
 
 
 def _fin(x: float):

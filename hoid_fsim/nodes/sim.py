@@ -158,6 +158,7 @@ class SimNode(Node):
             condition=sc.condition,
             M=sc.M_abs,
             mode="realtime" if self.realtime else "lockstep",
+            forcing_w=[float(x) for x in sc.forcing.omega],
         )
         pilot = BusPilot(self, t, self.events_at())
         buttons = np.zeros(N)

@@ -129,6 +129,7 @@ def run_stack(
     detect=DEFAULT_DETECT,
     nk=str(NK),
     lam=LAMBDA,
+    estimator="rls",
     bridge_args=None,
     config_dir=None,
     pilot_args=(),
@@ -157,7 +158,10 @@ def run_stack(
         if not wait_port(host, port):
             raise RuntimeError(f"the hub did not open {endpoint} (see {out}/logs/hub.log)")
         common = ["--station", station]
-        st.spawn("monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam))
+        st.spawn(
+            "monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam),
+            "--estimator", estimator,
+        )  # fmt: skip
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
         st.spawn(
