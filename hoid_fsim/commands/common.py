@@ -1,0 +1,94 @@
+"""What the command modules share: errors, argument groups, input helpers."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..params import ESTIMATORS, LAMBDA, NK
+from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
+
+
+def err(msg: str) -> int:
+    print(f"hoid-fsim: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def expand_inputs(items: list[str]) -> list[Path]:
+    out: list[Path] = []
+    for it in items:
+        p = Path(it)
+        out.extend(sorted(p.rglob("*.csv")) if p.is_dir() else [p])
+    return out
+
+
+def forcing_of(cols: dict, estimator: str):
+    """The forcing frequencies the IV needs, from the recording's ``ft`` column (None for RLS)."""
+    if estimator != "iv":
+        return None
+    if "ft" not in cols:
+        raise ValueError("the iv estimator needs the forcing function: a column ft (or use --estimator rls)")
+    from ..ident.iv import forcing_frequencies
+
+    return forcing_frequencies(cols["t"], cols["ft"])
+
+
+def scenario(arg: str):
+    from ..task.scenario import load_scenario
+
+    return load_scenario(arg)
+
+
+def bridge_args(a):
+    if not a.bridge:
+        return None
+    args = ["--mavlink", a.bridge]
+    if a.signing_key:
+        args += ["--signing-key", a.signing_key]
+    if a.tlog:
+        args += ["--tlog", a.tlog]
+    return args
+
+
+def bus_args(p, station=True) -> None:
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)",
+    )
+    p.add_argument("--config", metavar="FILE", help="zenoh config file (JSON5), e.g. a secure profile")
+    if station:
+        p.add_argument("--station", default="s1", help="station id (default s1)")
+
+
+def population_arg(p) -> None:
+    p.add_argument(
+        "--population",
+        default=DEFAULT_VARIANT,
+        choices=VARIANT_NAMES,
+        help=f"simulated population variant (default {DEFAULT_VARIANT}: calibrated to the "
+        "paper's real pilots; clean: the easier first population)",
+    )
+
+
+def estimator_args(p) -> None:
+    """The online estimator's options, the same for every command that runs one."""
+    p.add_argument(
+        "--nk", default=str(NK), help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})"
+    )
+    p.add_argument(
+        "--lam", type=float, default=LAMBDA, help=f"RLS forgetting factor (default {LAMBDA}, the paper's)"
+    )
+    estimator_arg(p)
+
+
+def estimator_arg(p) -> None:
+    p.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        default="rls",
+        help="rls: the paper's recursive least squares (biased by the remnant); iv: recursive "
+        "instrumental variables with forcing-function instruments (unbiased; needs the forcing "
+        "function: the scenario's, or an ft column for identify)",
+    )

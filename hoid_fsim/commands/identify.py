@@ -1,0 +1,115 @@
+"""``hoid-fsim identify``: recorded e, u through the online estimator and detectors."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..detect.names import parse_names
+from ..params import PARAMS
+from . import common
+
+
+def add(sub) -> None:
+    i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
+    i.add_argument("files", nargs="+", help="CSV files with a header containing t, e, u; or folders")
+    common.estimator_args(i)
+    i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
+    i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
+    i.add_argument(
+        "--detect",
+        metavar="NAMES",
+        help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
+        "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)",
+    )
+    i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
+    i.set_defaults(func=main)
+
+
+def main(a) -> int:
+    from ..detect.registry import detect_on_traces, reference_from_traces
+    from ..ident.replay import TRACE_COLUMNS, identify_arrays
+    from ..monitor import parse_nk
+    from ..recording import RecordingError, read_recording, write_columns
+
+    try:
+        nk = parse_nk(a.nk)
+        names = parse_names(a.detect) if a.detect else []
+    except ValueError as exc:
+        return common.err(str(exc))
+    reference = None
+    if any(n.startswith("TICA") for n in names):
+        if not a.reference:
+            return common.err("TICA detectors need --reference FILE... (time-invariant runs of the pilot)")
+        try:
+            refs = [read_recording(f) for f in common.expand_inputs(a.reference)]
+        except RecordingError as exc:
+            return common.err(f"reference: {exc}")
+        try:
+            reference = reference_from_traces(
+                [
+                    identify_arrays(
+                        c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator,
+                        freqs=common.forcing_of(c, a.estimator),
+                    )[0]
+                    for c, dt in refs
+                ]
+            )  # fmt: skip
+        except ValueError as exc:
+            return common.err(f"reference: {exc}")
+    files = common.expand_inputs(a.files)
+    if not files:
+        return common.err("no input files (a folder is searched for *.csv)")
+    out = Path(a.out) if a.out else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    for f in files:
+        try:
+            cols, dt = read_recording(f)
+        except RecordingError as exc:
+            failed += 1
+            print(f"hoid-fsim: error: {exc}", file=sys.stderr)
+            if a.json:
+                print(json.dumps({"file": str(f), "error": str(exc)}))
+            continue
+        try:
+            freqs = common.forcing_of(cols, a.estimator)
+        except ValueError as exc:
+            failed += 1
+            print(f"hoid-fsim: error: {f}: {exc}", file=sys.stderr)
+            if a.json:
+                print(json.dumps({"file": str(f), "error": str(exc)}))
+            continue
+        tr, s = identify_arrays(
+            cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator, freqs=freqs
+        )
+        s = {"file": str(f), **s}
+        if names:
+            det, alarm = detect_on_traces(
+                tr, names, dt, reference, signals=(cols["e"], cols["u"]), nk=nk, lam=a.lam
+            )
+            rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
+            s["detections"] = {k: rnd(v) for k, v in det.items()}
+            s["alarms"] = {k: rnd(v) for k, v in alarm.items()}
+            s["time_origin"] = "seconds from the file's first sample"
+        if out:
+            name = (
+                f.stem
+                if len(files) == 1 or f.parent == files[0].parent
+                else "_".join(f.with_suffix("").parts[-2:])
+            )
+            dest = out / f"{name}.estimates.csv"
+            write_columns(dest, {k: tr[k] for k in TRACE_COLUMNS})
+            s["estimates_file"] = str(dest)
+        if a.json:
+            print(json.dumps(s))
+        else:
+            m = s["median_last_20s"]
+            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
+            print(
+                f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
+                + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS)
+            )
+    return 1 if failed else 0

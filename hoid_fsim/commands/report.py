@@ -1,0 +1,66 @@
+"""``hoid-fsim report``: button pushes and detectors on recorded runs."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..detect.names import parse_names
+from . import common
+
+
+def add(sub) -> None:
+    rp = sub.add_parser("report", help="button pushes and detectors on recorded runs (Tables 3-4, lags)")
+    rp.add_argument(
+        "recordings",
+        nargs="+",
+        metavar="RECORDING",
+        help="recorder files (bus.jsonl) or folders searched for them",
+    )
+    rp.add_argument("--out", metavar="DIR", help="report folder (default out/report)")
+    rp.add_argument(
+        "--detect",
+        metavar="NAMES",
+        help="run these detectors again on the recorded e, u (default: the monitor's alerts)",
+    )
+    rp.add_argument("--json", action="store_true", help="print Tables 3-4 and the lags as one JSON object")
+    rp.set_defaults(func=main)
+
+
+def main(a) -> int:
+    from ..human.report import evaluate, find_recordings, load_run, write_report
+
+    try:
+        names = parse_names(a.detect) if a.detect else None
+        files = find_recordings(a.recordings)
+    except (ValueError, FileNotFoundError) as exc:
+        return common.err(str(exc))
+    if names and any(n.startswith("TICA") for n in names):
+        return common.err("TICA needs reference runs; report --detect takes the reference-free detectors")
+    if not files:
+        return common.err("no bus.jsonl recordings found")
+    runs, failed = [], 0
+    for f in files:
+        try:
+            runs.append(load_run(f, names))
+        except (ValueError, OSError) as exc:
+            failed += 1
+            print(f"hoid-fsim: skipped {f}: {exc}", file=sys.stderr)
+    if not runs:
+        return common.err("no readable recording")
+    ev = evaluate(runs)
+    out = Path(a.out or "out/report")
+    md = write_report(ev, out)
+    if a.json:
+        print(json.dumps({k: ev[k] for k in ("table3", "table4", "lags")}))
+    else:
+        t4 = ev["table4"]
+        for s in ev["sources"]:
+            c = t4[s]["all"]
+            print(
+                f"{'button push' if s == 'push' else s:>14}: TP {c['TP']} FP {c['FP']} FN {c['FN']} "
+                f"TN {c['TN']}  accuracy {c['acc']:.0f} %"
+            )
+        print(f"report: {md}", file=sys.stderr)
+    return 1 if failed else 0

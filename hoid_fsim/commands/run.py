@@ -1,0 +1,72 @@
+"""``hoid-fsim run``: one closed-loop run with the online monitor."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..detect.names import DEFAULT_DETECT, parse_names
+from . import common
+
+
+def add(sub) -> None:
+    r = sub.add_parser("run", help="fly one scenario headless with a simulated pilot and the monitor")
+    r.add_argument("scenario", help="scenario file, or the name of an installed one (e.g. tv12f-t5)")
+    r.add_argument(
+        "--engine",
+        choices=("jsbsim", "native"),
+        default=None,
+        help="CE engine (default: the scenario's, else jsbsim)",
+    )
+    r.add_argument("--subject", type=int, default=1, help="simulated subject 1-8, 0 = nominal (default 1)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
+    r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    common.estimator_args(r)
+    r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
+    r.add_argument(
+        "--detect",
+        default=DEFAULT_DETECT,
+        help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})",
+    )
+    common.population_arg(r)
+    r.set_defaults(func=main)
+
+
+def main(a) -> int:
+    from ..experiment.single import format_summary, run_scenario
+    from ..task.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(a.scenario)
+    except ScenarioError as exc:
+        return common.err(str(exc))
+    if sc.engine == "airframe" and a.engine not in (None, "airframe"):
+        return common.err(f"{sc.path}: an airframe scenario runs on its own engine, not --engine {a.engine}")
+    factory = None
+    if not a.no_monitor:
+        from ..monitor import monitor_factory
+
+        try:
+            factory = monitor_factory(
+                nk=a.nk, lam=a.lam, detectors=parse_names(a.detect), estimator=a.estimator
+            )
+        except ValueError as exc:
+            return common.err(str(exc))
+    try:
+        res = run_scenario(
+            sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory, variant=a.population
+        )
+    except (ValueError, RuntimeError) as exc:
+        return common.err(str(exc))
+    if a.out:
+        paths = res.write(Path(a.out))
+        res.summary["files"] = [str(p) for p in paths]
+        (Path(a.out) / "summary.json").write_text(json.dumps(res.summary, indent=2) + "\n")
+    if a.json:
+        print(json.dumps(res.summary))
+    else:
+        print(format_summary(res.summary))
+        if a.out:
+            print(f"  wrote {', '.join(res.summary['files'])}")
+    return 0
