@@ -27,6 +27,8 @@ DT = 0.01
 NK = 28
 #: the paper's RLS forgetting factor (a memory of about 2.6 s at 100 Hz)
 LAMBDA = 0.99609
+#: the engines of the controlled element (``--engine``; an airframe scenario brings its own)
+ENGINES = ("jsbsim", "native")
 #: the online estimators (``--estimator``): the paper's RLS and the IV of :mod:`hoid_fsim.ident.iv`
 ESTIMATORS = ("rls", "iv")
 #: the paper's band detectors: persistence dT [s] and the MA window ns [samples]

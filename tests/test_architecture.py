@@ -107,6 +107,19 @@ def test_the_import_graph_has_no_cycle_and_the_bus_never_imports_the_experiment(
     assert low == []
 
 
+def test_the_packages_form_layers_too():
+    """No cycle between packages either (task <-> plant was one: a scenario checked its engine
+    against plant.ENGINES, which now lives in params)."""
+    g = import_graph()
+    top = lambda m: m.split(".")[1] if "." in m else m  # noqa: E731
+    pk: dict[str, set[str]] = {}
+    for a, bs in g.items():
+        pk.setdefault(top(a), set()).update(top(b) for b in bs if top(b) != top(a))
+    for b in {x for v in pk.values() for x in v}:
+        pk.setdefault(b, set())
+    assert cycles(pk) == []
+
+
 def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

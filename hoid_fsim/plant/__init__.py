@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-ENGINES = ("jsbsim", "native")
+from ..params import ENGINES
 
 
 def make_engine(name: str, n: int, dt: float, scenario=None):

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..plant import ENGINES
+from ..params import ENGINES
 from ..validate import NUM, REQUIRED, ConfigError, all_of, finite, nonneg, one_of, positive, take
 from .airframe import parse_airframe
 from .forcing import T_M, Forcing, sigmoid
