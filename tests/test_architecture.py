@@ -108,8 +108,8 @@ def test_the_import_graph_has_no_cycle_and_the_bus_never_imports_the_experiment(
 
 
 def test_the_packages_form_layers_too():
-    """No cycle between packages either (task <-> plant was one: a scenario checked its engine
-    against plant.ENGINES, which now lives in params)."""
+    """No cycle between packages either: shared names (e.g. the engine names a scenario is
+    checked against) live in params, below both."""
     g = import_graph()
     top = lambda m: m.split(".")[1] if "." in m else m  # noqa: E731
     pk: dict[str, set[str]] = {}

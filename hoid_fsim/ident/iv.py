@@ -38,8 +38,9 @@ discrete denominator of a nominal neuromuscular system (11.25 rad/s, damping 0.3
 q^-1`` undoes a first-order remnant filter of 0.2 s. Filtering every signal by the same ``L``
 leaves the IV estimate consistent. With ``L`` near the inverse of the equation error's colour,
 the estimate is less noisy (the refined IV idea of Young, with a fixed filter). An adaptive
-``1 / A^`` was unstable in closed loop. Chosen on training seed 7 (clean and paper
-populations): ``benchmarks/ident_accuracy.py --estimators`` shows the result on other seeds.
+``1 / A^`` would feed the estimate back into its own data, and it was unstable in closed loop.
+Chosen on training seed 7 (clean and paper populations): ``benchmarks/ident_accuracy.py`` shows
+the result on other seeds.
 
 Warm-up. For the first ``t_warm`` seconds (10 s) the phasors converge and the status is WARMUP
 (no parameters: a detector would take a switch from a biased RLS estimate to the IV's for an
@@ -51,10 +52,9 @@ seconds to forget the RLS's early error. The IV gets no start from the first sam
 with instruments that are not yet converged, its covariance went astray.
 
 Delay bank. The delay bank picks the delay with the smallest recent mean square of a residual
-(``mspe``). Here that residual is the prefiltered, whitened one, ``y_f - phi' theta``. The raw
-one-step error of an IV model is not what the IV minimises: by it the bank chose a delay within
-10 ms of the truth in 0-4 % of the runs of training seed 7; by the whitened residual it did in
-46-67 %. ``pe`` and ``vaf`` stay the raw one-step error, as the RLS's.
+(``mspe``). Here that residual is the prefiltered, whitened one, ``y_f - phi' theta``: the IV
+does not minimise the raw one-step error, so that error does not rank delays (it favours longer
+ones). ``pe`` and ``vaf`` stay the raw one-step error, as the RLS's.
 
 Everything else is the RLS's: input checks, rejected samples leaving the state untouched, the
 history refilled after a gap, idle detection, the d2c conversion, and the output row
