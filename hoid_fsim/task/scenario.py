@@ -42,6 +42,7 @@ import numpy as np
 from ..params import ENGINES
 from ..validate import NUM, REQUIRED, ConfigError, all_of, finite, nonneg, one_of, positive, take
 from .airframe import parse_airframe
+from .expect import parse_expect
 from .forcing import T_M, Forcing, sigmoid
 
 
@@ -132,6 +133,7 @@ class Scenario:
     condition: str = ""
     description: str = ""
     pilot: dict = field(default_factory=dict)
+    expect: Any = None  # the [expect] table: hoid_fsim.task.expect.Expectations
 
     @property
     def n_samples(self) -> int:
@@ -183,7 +185,7 @@ class Scenario:
 
 def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
     """Validate the parsed TOML ``data`` and build a :class:`Scenario`."""
-    sections = {"run", "forcing", "ce", "airframe", "event", "pilot"}
+    sections = {"run", "forcing", "ce", "airframe", "event", "pilot", "expect"}
     top = {k: v for k, v in data.items() if k not in sections}
     top = _take(top, _TOP, "", file)
     run = _take(data.get("run", {}), _RUN, "run", file)
@@ -224,7 +226,7 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{file}: needs a [ce] or an [airframe] table")
     if "event" in data and airframe is None:
         raise ScenarioError(f"{file}: [[event]] tables belong to [airframe] scenarios")
-    return Scenario(
+    sc = Scenario(
         name=top["name"],
         condition=top["condition"] or top["name"],
         description=top["description"],
@@ -240,6 +242,11 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
         engine=run["engine"],
         pilot={k: v for k, v in pilot.items() if v is not None},
     )
+    if "expect" in data:
+        from dataclasses import replace
+
+        sc = replace(sc, expect=parse_expect(data["expect"], sc, file, ScenarioError))
+    return sc
 
 
 def builtin_scenarios() -> dict[str, Path]:
