@@ -235,3 +235,89 @@ def push_times(t, button) -> list[float]:
             out.append(float(ti))
         prev = now
     return out
+
+
+# ---------------------------------------------------------------------- exports
+def load_any(path: str | Path) -> tuple[dict[str, np.ndarray], dict, list[dict]]:
+    """``(columns, summary, alerts)`` of a recording: a recorder file (``bus.jsonl``), a run's
+    ``recording.csv`` (with the ``summary.json`` beside it, if any), or a folder holding either."""
+    p = Path(path)
+    if p.is_dir():
+        for name in ("bus.jsonl", "recording.csv"):
+            if (p / name).is_file():
+                p = p / name
+                break
+        else:
+            raise RecordingError(f"{p}: no bus.jsonl or recording.csv in this folder")
+    if not p.is_file():
+        raise RecordingError(f"no recording at {p}")
+    if p.suffix == ".jsonl":
+        try:
+            entries, bad = read_log(p)
+        except ValueError as exc:
+            raise RecordingError(str(exc)) from None
+        try:
+            cols = columns_from_log(entries)
+        except ValueError as exc:
+            raise RecordingError(f"{p}: {exc}") from None
+        summary = summary_from_log(entries)
+        summary["skipped_lines"] = bad
+        return cols, summary, summary.get("alerts", [])
+    cols, _ = read_recording(p)
+    sj = p.with_name("summary.json")
+    summary = json.loads(sj.read_text()) if sj.is_file() else {}
+    return cols, summary, list(summary.get("alerts", []))
+
+
+def _mat_name(key: str) -> str:
+    """A MATLAB identifier for ``key``: letters, digits and _, starting with a letter."""
+    name = "".join(c if c.isalnum() or c == "_" else "_" for c in str(key))
+    return name if name[:1].isalpha() else f"x{name}"
+
+
+def _mat_value(v):
+    """A value savemat writes and MATLAB / Octave read: dicts as structs, lists of numbers as
+    row vectors, other lists as cell arrays, None as an empty matrix."""
+    if isinstance(v, dict):
+        return {_mat_name(k): _mat_value(x) for k, x in v.items()}
+    if v is None:
+        return np.zeros((0, 0))
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, (list, tuple)):
+        if v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            return np.asarray(v, float)
+        cell = np.empty((1, len(v)), dtype=object)
+        for i, x in enumerate(v):
+            cell[0, i] = _mat_value(x)
+        return cell
+    return v
+
+
+def to_matlab(columns: dict, summary: dict, alerts: list[dict]) -> dict:
+    """The ``.mat`` contents: ``columns`` (a struct of column vectors), ``summary`` and ``alerts``
+    (a cell array of structs), with every name made a MATLAB identifier."""
+    cols = {_mat_name(k): np.asarray(v, float).reshape(-1, 1) for k, v in columns.items()}
+    return {"columns": cols, "summary": _mat_value(summary), "alerts": _mat_value(list(alerts)),
+            "hoid_fsim_export": 1}  # fmt: skip
+
+
+def write_mat(path: str | Path, columns: dict, summary: dict, alerts: list[dict]) -> None:
+    """A MATLAB 5 ``.mat`` file (scipy.io.savemat), readable in MATLAB and GNU Octave."""
+    from scipy.io import savemat
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    savemat(str(path), to_matlab(columns, summary, alerts), do_compression=True, oned_as="column")
+
+
+def write_parquet(path: str | Path, columns: dict, summary: dict) -> None:
+    """The columns as a Parquet table, the summary as its JSON metadata (needs pyarrow)."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise RecordingError("--parquet needs pyarrow (pip install pyarrow)") from None
+    table = pa.table({k: np.asarray(v, float) for k, v in columns.items()})
+    table = table.replace_schema_metadata({"hoid_fsim_summary": json.dumps(summary, default=str)})
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, str(path))

@@ -4,4 +4,4 @@ library (no numerics here). :mod:`hoid_fsim.cli` puts them together."""
 
 #: in the order ``hoid-fsim --help`` lists them
 MODULES = ("run", "identify", "experiment", "benchmark", "regress", "nodes", "stack", "session",
-           "report", "station", "bridge", "secure_profile")  # fmt: skip
+           "report", "export", "station", "bridge", "secure_profile")  # fmt: skip

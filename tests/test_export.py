@@ -1,0 +1,78 @@
+"""``hoid-fsim export``: recordings as MATLAB / Octave .mat files, read back with scipy."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from busutil import short_scenario
+from scipy.io import loadmat
+
+from hoid_fsim.experiment.single import run_scenario
+from hoid_fsim.monitor import monitor_factory
+from hoid_fsim.recording import RecordingError, load_any, read_recording, to_matlab, write_mat
+from hoid_fsim.task.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    f = d / "short.toml"
+    f.write_text(short_scenario())
+    res = run_scenario(
+        load_scenario(str(f)), engine="native", monitor_factory=monitor_factory(detectors=["CUSUM"])
+    )
+    res.write(d / "out")
+    return d / "out"
+
+
+def test_a_run_folder_exports_every_column_and_the_summary(run_dir, tmp_path):
+    cols, summary, alerts = load_any(run_dir)
+    write_mat(tmp_path / "r.mat", cols, summary, alerts)
+    m = loadmat(tmp_path / "r.mat", simplify_cells=True)
+    csv_cols, _ = read_recording(run_dir / "recording.csv")
+    assert set(m["columns"]) == {k.replace("-", "_") for k in csv_cols}
+    for k, v in csv_cols.items():
+        np.testing.assert_array_equal(m["columns"][k], v)
+    assert m["summary"]["scenario"] == "SHORT-TV" and m["summary"]["seed"] == 0
+    assert m["hoid_fsim_export"] == 1
+
+
+def test_a_recorder_file_exports_its_alerts(tmp_path):
+    rec = tmp_path / "bus.jsonl"
+    lines = [{"hoid_recording": 1, "station": "s1", "started": 0.0}]
+    for i in range(5):
+        msg = {"schema": "hoid.loop", "seq": i, "run": "r1", "t": i * 0.01, "e": 0.1 * i, "u": 0.0}
+        lines.append({"rx": i, "key": "hoid/s1/loop", "msg": msg})
+    alert = {"run": "r1", "kind": "adaptation", "severity": "warning", "text": "CUSUM", "detector": "CUSUM"}
+    lines.append({"rx": 9, "key": "hoid/s1/alert", "msg": {**alert, "t": 0.04}})
+    rec.write_text("\n".join(json.dumps(x) for x in lines) + "\n{cut by a crash\n")
+    cols, summary, alerts = load_any(rec)
+    assert summary["skipped_lines"] == 1 and len(alerts) == 1
+    write_mat(tmp_path / "b.mat", cols, summary, alerts)
+    m = loadmat(tmp_path / "b.mat", simplify_cells=True)
+    np.testing.assert_allclose(m["columns"]["e"], 0.1 * np.arange(5))
+    a = m["alerts"][0] if isinstance(m["alerts"], (list, np.ndarray)) else m["alerts"]
+    assert a["kind"] == "adaptation" and a["detector"] == "CUSUM"
+
+
+def test_names_and_values_become_matlab_friendly():
+    out = to_matlab({"e": [1.0, 2.0]}, {"MA-Kedot": None, "1st": True, "mix": [1, "a"], "v": [1, 2]}, [])
+    s = out["summary"]
+    assert set(s) == {"MA_Kedot", "x1st", "mix", "v"}
+    assert s["MA_Kedot"].shape == (0, 0) and s["x1st"] == 1 and s["mix"].dtype == object
+    np.testing.assert_array_equal(s["v"], [1.0, 2.0])
+
+
+def test_bad_inputs_say_what_is_wrong(tmp_path):
+    with pytest.raises(RecordingError, match="no bus.jsonl or recording.csv"):
+        load_any(tmp_path)
+    (tmp_path / "x.jsonl").write_text('{"not": "a recording"}\n')
+    with pytest.raises(RecordingError, match="not a hoid-fsim recorder file"):
+        load_any(tmp_path / "x.jsonl")
+    p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "export", str(tmp_path)], capture_output=True,
+                       text=True, timeout=60)  # fmt: skip
+    assert p.returncode == 2 and "--mat FILE.mat" in p.stderr
