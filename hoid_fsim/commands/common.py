@@ -22,17 +22,6 @@ def expand_inputs(items: list[str]) -> list[Path]:
     return out
 
 
-def forcing_of(cols: dict, estimator: str):
-    """The forcing frequencies the IV needs, from the recording's ``ft`` column (None for RLS)."""
-    if estimator != "iv":
-        return None
-    if "ft" not in cols:
-        raise ValueError("the iv estimator needs the forcing function: a column ft (or use --estimator rls)")
-    from ..ident.iv import forcing_frequencies
-
-    return forcing_frequencies(cols["t"], cols["ft"])
-
-
 def scenario(arg: str):
     from ..task.scenario import load_scenario
 

@@ -27,6 +27,17 @@ def add(sub) -> None:
     i.set_defaults(func=main)
 
 
+def _forcing_of(cols: dict, estimator: str):
+    """The forcing frequencies the IV needs, from the recording's ``ft`` column (None for RLS)."""
+    if estimator != "iv":
+        return None
+    if "ft" not in cols:
+        raise ValueError("the iv estimator needs the forcing function: a column ft (or use --estimator rls)")
+    from ..ident.iv import forcing_frequencies
+
+    return forcing_frequencies(cols["t"], cols["ft"])
+
+
 def main(a) -> int:
     from ..detect.registry import detect_on_traces, reference_from_traces
     from ..ident.replay import TRACE_COLUMNS, identify_arrays
@@ -51,7 +62,7 @@ def main(a) -> int:
                 [
                     identify_arrays(
                         c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator,
-                        freqs=common.forcing_of(c, a.estimator),
+                        freqs=_forcing_of(c, a.estimator),
                     )[0]
                     for c, dt in refs
                 ]
@@ -75,7 +86,7 @@ def main(a) -> int:
                 print(json.dumps({"file": str(f), "error": str(exc)}))
             continue
         try:
-            freqs = common.forcing_of(cols, a.estimator)
+            freqs = _forcing_of(cols, a.estimator)
         except ValueError as exc:
             failed += 1
             print(f"hoid-fsim: error: {f}: {exc}", file=sys.stderr)
