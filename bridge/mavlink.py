@@ -16,11 +16,14 @@
   ``HO_tau``   tau, the estimate's time delay [s]
   ``HO_ok``    1 when the estimate is usable (status OK), else 0
   ``HO_alarm`` number of detectors in alarm (adaptation detected)
-  ``HO_cusum`` CUSUM statistic / threshold (alarm at 1), when present
+  ``HO_cusum`` the ``CUSUM`` detector's statistic / threshold (alarm at 1), when present
+  ``HO_stat``  the same for the monitor's first detector with a statistic (the default
+               PCUSUM): what a station shows of the default detector
+  ``HO_adapt`` number of adaptation alerts of the current run
   ===========  ======================================================
 
   and, optionally, one DEBUG_FLOAT_ARRAY ``name="hoid_est"``, ``array_id=1`` with
-  ``[Ke, Kedot, wnm, zeta_nm, tau, ok, alarms, cusum]`` (NaN where unknown).
+  ``[Ke, Kedot, wnm, zeta_nm, tau, ok, alarms, cusum, stat, adapt]`` (NaN where unknown).
 
 Severities (MAV_SEVERITY): adaptation WARNING (4), stream_lost CRITICAL (2), stream_resumed
 INFO (6), estimator_health WARNING (4) / INFO (6) when it recovers; an alert's own ``severity``
@@ -32,6 +35,8 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
+
+from hoid_fsim.bus.schema import view_kind
 
 SEVERITY = {
     "emergency": 0,
@@ -52,6 +57,8 @@ VALUE_NAMES = {
     "ok": "HO_ok",
     "alarms": "HO_alarm",
     "cusum": "HO_cusum",
+    "stat": "HO_stat",
+    "adapt": "HO_adapt",
 }
 assert all(len(n) <= 10 for n in VALUE_NAMES.values())
 CHUNK = 50
@@ -106,6 +113,12 @@ def _num(v) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None else math.nan
 
 
+def _ratio(view: dict) -> float:
+    """A statistic view's ``stat / h`` (alarm at 1), NaN when it has none."""
+    stat, h = _num(view.get("stat")), _num(view.get("h"))
+    return stat / h if h and math.isfinite(h) and h > 0 else math.nan
+
+
 class BridgeCore:
     """What to send, from bus messages; the node supplies the clock and the link."""
 
@@ -116,8 +129,18 @@ class BridgeCore:
         self.latest: dict | None = None
         self.next_values = 0.0
         self._id = 0
+        self.run: str | None = None  # the run whose adaptation alerts are counted
+        self.adaptations = 0
+
+    def _run(self, msg: dict) -> None:
+        run = msg.get("run")
+        if run is not None and run != self.run:
+            self.run, self.adaptations = run, 0
 
     def on_alert(self, msg: dict) -> list[tuple[str, dict]]:
+        self._run(msg)
+        if msg.get("kind") == "adaptation":
+            self.adaptations += 1
         sev = SEVERITY.get(str(msg.get("severity", "info")).lower(), SEVERITY["info"])
         text = f"{self.station}: {msg.get('text', msg.get('kind', 'alert'))}"
         self._id = self._id % 65535 + 1
@@ -127,13 +150,15 @@ class BridgeCore:
         ]
 
     def on_estimate(self, msg: dict) -> None:
+        self._run(msg)
         self.latest = msg
 
     def values(self) -> dict[str, float]:
         m = self.latest or {}
         dets = m.get("detectors") or {}
+        views = [d for d in dets.values() if isinstance(d, dict)]
+        first = next((d for d in views if view_kind(d) == "statistic"), {})
         cusum = dets.get("CUSUM") or {}
-        stat, h = _num(cusum.get("stat")), _num(cusum.get("h"))
         return {
             "Ke": _num(m.get("Ke")),
             "Kedot": _num(m.get("Kedot")),
@@ -142,7 +167,9 @@ class BridgeCore:
             "tau": _num(m.get("tau")),
             "ok": 1.0 if m.get("status") == "OK" else 0.0,
             "alarms": float(sum(1 for d in dets.values() if isinstance(d, dict) and d.get("alarm"))),
-            "cusum": stat / h if h and math.isfinite(h) and h > 0 else math.nan,
+            "cusum": _ratio(cusum),
+            "stat": _ratio(first),
+            "adapt": float(self.adaptations),
         }
 
     def due(self, now: float, boot_ms: int) -> list[tuple[str, dict]]:

@@ -95,6 +95,24 @@ def test_core_severity_and_rate():
     assert core.due(10.2, 2) == [] and core.due(10.5, 3)  # 2 Hz
 
 
+def test_the_default_detector_and_the_adaptations_of_the_run_are_shown():
+    """HO_stat follows the monitor's first statistic detector (PCUSUM by default, which the
+    CUSUM-only HO_cusum never showed); HO_adapt counts this run's adaptation alerts."""
+    core = BridgeCore("s1", rate=2.0)
+    dets = {"MA-Kedot": {"alarm": False, "center": 0.1, "delta": 0.012, "level": 0},
+            "PCUSUM": {"alarm": False, "stat": 30.0, "h": 120.0},
+            "CUSUM": {"alarm": False, "stat": 10.0, "h": 100.0}}  # fmt: skip
+    core.on_estimate({"run": "r1", "status": "OK", "detectors": dets})
+    for _ in range(2):
+        core.on_alert({"run": "r1", "kind": "adaptation", "severity": "warning", "text": "x"})
+    core.on_alert({"run": "r1", "kind": "stream_lost", "severity": "critical", "text": "y"})
+    v = {f["name"]: f["value"] for _, f in core.due(1.0, 1)}
+    assert v[b"HO_stat"] == 0.25 and v[b"HO_cusum"] == 0.1 and v[b"HO_adapt"] == 2.0
+    core.on_estimate({"run": "r2", "status": "OK", "detectors": {}})  # a new run: counted anew
+    v = {f["name"]: f["value"] for _, f in core.due(2.0, 2)}
+    assert v[b"HO_adapt"] == 0.0 and v[b"HO_stat"] != v[b"HO_stat"]
+
+
 @pytest.fixture
 def hub():
     h = Hub()

@@ -264,3 +264,26 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
     for bad in ([0.5, -1.0], "fast", [True], None):  # not usable: the paper's forcing function
         st.on_event({"kind": "start", "run": f"r{bad!r}", "t": 0.0, "forcing_w": bad})
         np.testing.assert_array_equal(st.monitor.est.batch.w, paper_frequencies())
+
+
+def test_a_re_arming_detector_alerts_every_change_with_an_id():
+    """GLR re-arms: each of its detections is an adaptation alert with its own id and the
+    parameters before and after; a latching detector still alerts once."""
+    st = StationMonitor("s1", monitor_factory(28, detectors=["GLR", "CUSUM"]))
+    rng = np.random.default_rng(5)
+    n = 12000
+    e = rng.normal(size=n)
+    gain = np.where((np.arange(n) // 4000) % 2 == 0, 0.05, 0.15)  # changes at 40 s and 80 s
+    u = np.zeros(n)
+    for i in range(30, n):
+        u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + gain[i] * (e[i - 28] + 0.6 * e[i - 29])
+    u += 0.002 * rng.normal(size=n)
+    alerts = []
+    for i in range(n):
+        alerts += [f for topic, f in st.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=i * 0.01)
+                   if topic == "alert" and f["kind"] == "adaptation"]  # fmt: skip
+    glr = [a for a in alerts if a["detector"] == "GLR"]
+    assert len(glr) >= 2, [a["text"] for a in alerts]
+    assert [a["id"] for a in glr] == [f"r1:GLR:{k}" for k in range(1, len(glr) + 1)]
+    assert all("before" in a and "after" in a for a in glr) and "(#2)" in glr[1]["text"]
+    assert len([a for a in alerts if a["detector"] == "CUSUM"]) <= 1

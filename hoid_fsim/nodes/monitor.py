@@ -72,7 +72,7 @@ class StationMonitor:
         self.recent: deque = deque(maxlen=256)
         self.lost = False
         self.ended = False
-        self.alerted: set[str] = set()
+        self.alerted: dict[str, int] = {}  # detector -> its detections alerted in this run
         self.alerts: deque = deque(maxlen=50)
         self.bad_since: float | None = None  # sample time the estimate went unhealthy
         self.health_alerted = False
@@ -150,18 +150,10 @@ class StationMonitor:
         x = m.update(msg["e"], msg["u"])
         self._health(out, x, msg["t"])
         for d in m.detectors:
-            if d.t_alarm is not None and d.name not in self.alerted:
-                self.alerted.add(d.name)
-                self._alert(
-                    out,
-                    "adaptation",
-                    "warning",
-                    f"{d.name} adaptation t_d={d.t_d:.2f}s alarm={d.t_alarm:.2f}s",
-                    t=msg["t"],
-                    detector=d.name,
-                    t_d=d.t_d,
-                    t_alarm=d.t_alarm,
-                )
+            # the first alarm on its sample; later ones of a re-arming detector within 0.1 s
+            # (a detector's events list is not rebuilt on every sample)
+            if d.t_alarm is not None and (d.name not in self.alerted or seq % 10 == 0):
+                self._adaptations(out, d, msg["t"])
         if seq % self.estimate_every == 0:
             out.append(
                 (
@@ -180,6 +172,20 @@ class StationMonitor:
                 )
             )
         return out
+
+    def _adaptations(self, out, d, t: float) -> None:
+        """An ``adaptation`` alert for each detection of ``d`` not alerted yet: one for a
+        latching detector, one per change for a re-arming one (GLR). Each has an ``id``
+        (run:detector:n) and, where the detector knows them, the parameters before and after."""
+        events = d.events
+        done = self.alerted.get(d.name, 0)
+        for n, ev in enumerate(events[done:], start=done + 1):
+            text = f"{d.name} adaptation t_d={ev.t_d:.2f}s alarm={ev.t_alarm:.2f}s"
+            extra = {"before": ev.before, "after": ev.after} if ev.before else {}
+            self._alert(out, "adaptation", "warning", text + (f" (#{n})" if n > 1 else ""), t=t,
+                        detector=d.name, t_d=ev.t_d, t_alarm=ev.t_alarm, id=f"{self.run}:{d.name}:{n}",
+                        **extra)  # fmt: skip
+        self.alerted[d.name] = len(events)
 
     def _health(self, out, x, t: float) -> None:
         """Estimator health: an alert when no usable estimate for ``health_after`` s (after the
