@@ -72,9 +72,9 @@ from numba import njit, prange
 
 from ..params import LAMBDA, NK
 from ..task.forcing import Forcing
-from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP, d2c_arx
+from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP
 from .estimator import BatchEstimator
-from .rls import F_A1, F_A2, F_B0, F_B1, F_KD, F_KE, F_MSPE, F_PE, F_STATUS, F_TAU, F_VAF, F_WNM, F_ZETA
+from .rls import F_STATUS, F_TAU, write_row
 from .rls import FIELDS as FIELDS_
 
 #: the prefilter's nominal neuromuscular system [rad/s], its damping, and the remnant filter
@@ -297,25 +297,9 @@ def _iv_stream(k, e, u, i0, T, cfg, nk, w, th, P, thr, Pr, C, Pf, hist, ist, fst
         if valid < L:
             valid += 1
         ot = thrk if pos <= n_warm else thk  # pos has moved on by one
-        out[r, F_A1] = ot[0]
-        out[r, F_A2] = ot[1]
-        out[r, F_B0] = ot[2]
-        out[r, F_B1] = ot[3]
-        out[r, F_PE] = eps
-        out[r, F_MSPE] = s_sel
         if status == OK and pos <= n_warm:  # the IV's estimate is not out yet (pos moved on)
             status = WARMUP
-        out[r, F_VAF] = 1.0 - s_pe2 / s_u2 if (s_u2 > 0.0 and status == OK) else np.nan
-        if status == OK:
-            Ke, Kd, wnm, zeta, st = d2c_arx(ot[0], ot[1], ot[2], ot[3], dt)
-            out[r, F_KE] = Ke
-            out[r, F_KD] = Kd
-            out[r, F_WNM] = wnm
-            out[r, F_ZETA] = zeta
-            out[r, F_STATUS] = st
-        else:
-            out[r, F_KE] = out[r, F_KD] = out[r, F_WNM] = out[r, F_ZETA] = np.nan
-            out[r, F_STATUS] = status
+        write_row(out, r, ot[0], ot[1], ot[2], ot[3], eps, s_sel, s_pe2, s_u2, status, dt)
     ist[k, 0], ist[k, 1], ist[k, 2], ist[k, 3] = pos, head, valid, clock
     fst[k, 0], fst[k, 1], fst[k, 2] = s_pe2, s_u2, s_sel
 

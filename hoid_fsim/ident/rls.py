@@ -144,23 +144,7 @@ def _run_stream(k, e, u, i0, T, cfg, nk, theta, P, he, hu, ist, fst, out, row0):
         pos += 1
         if valid < L:
             valid += 1
-        out[r, F_A1] = t0
-        out[r, F_A2] = t1
-        out[r, F_B0] = t2
-        out[r, F_B1] = t3
-        out[r, F_PE] = eps
-        out[r, F_MSPE] = s_sel
-        out[r, F_VAF] = 1.0 - s_pe2 / s_u2 if (s_u2 > 0.0 and status == OK) else np.nan
-        if status == OK:
-            Ke, Kd, wnm, zeta, st = d2c_arx(t0, t1, t2, t3, dt)
-            out[r, F_KE] = Ke
-            out[r, F_KD] = Kd
-            out[r, F_WNM] = wnm
-            out[r, F_ZETA] = zeta
-            out[r, F_STATUS] = st
-        else:
-            out[r, F_KE] = out[r, F_KD] = out[r, F_WNM] = out[r, F_ZETA] = np.nan
-            out[r, F_STATUS] = status
+        write_row(out, r, t0, t1, t2, t3, eps, s_sel, s_pe2, s_u2, status, dt)
     # ---- store state
     theta[k, 0], theta[k, 1], theta[k, 2], theta[k, 3] = t0, t1, t2, t3
     P[k, 0, 0], P[k, 1, 1], P[k, 2, 2], P[k, 3, 3] = p00, p11, p22, p33
@@ -172,6 +156,30 @@ def _run_stream(k, e, u, i0, T, cfg, nk, theta, P, he, hu, ist, fst, out, row0):
     P[k, 2, 3] = P[k, 3, 2] = p23
     ist[k, 0], ist[k, 1], ist[k, 2] = pos, head, valid
     fst[k, 0], fst[k, 1], fst[k, 2] = s_pe2, s_u2, s_sel
+
+
+@njit(cache=True)
+def write_row(out, r, a1, a2, b0, b1, eps, s_sel, s_pe2, s_u2, status, dt):
+    """One output row (:data:`FIELDS`) from theta and the criteria; the pilot parameters by
+    d2c when ``status`` is OK (else NaN, and the status says why). Every estimator writes its
+    rows with this."""
+    out[r, F_A1] = a1
+    out[r, F_A2] = a2
+    out[r, F_B0] = b0
+    out[r, F_B1] = b1
+    out[r, F_PE] = eps
+    out[r, F_MSPE] = s_sel
+    out[r, F_VAF] = 1.0 - s_pe2 / s_u2 if (s_u2 > 0.0 and status == OK) else np.nan
+    if status == OK:
+        Ke, Kd, wnm, zeta, st = d2c_arx(a1, a2, b0, b1, dt)
+        out[r, F_KE] = Ke
+        out[r, F_KD] = Kd
+        out[r, F_WNM] = wnm
+        out[r, F_ZETA] = zeta
+        out[r, F_STATUS] = st
+    else:
+        out[r, F_KE] = out[r, F_KD] = out[r, F_WNM] = out[r, F_ZETA] = np.nan
+        out[r, F_STATUS] = status
 
 
 @njit(cache=True)
