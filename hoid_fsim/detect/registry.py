@@ -9,7 +9,7 @@ seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
 reference runs (``--reference``).
 
 A detector whose ``lam`` is not None reads an estimator with that forgetting factor (PCUSUM's
-and GLR's slower detection estimator, :func:`estimator_lam`); :class:`~hoid_fsim.monitor.Monitor`,
+and GLR's slower detection estimator); :class:`~hoid_fsim.monitor.Monitor`,
 :func:`detect_on_traces` and the experiment's analysis run it next to the paper's estimator.
 """
 
@@ -108,13 +108,6 @@ def make_detector(
             raise ValueError(f"{name} needs reference runs (--reference FILE...)")
         return BandDetector(p, delta, BAND_DT, dt, ref=np.asarray(reference[p], float), name=name, **kw)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
-
-
-def estimator_lam(name: str) -> float | None:
-    """The forgetting factor of the estimator the detector ``name`` reads (None: the paper's,
-    the monitor's own). The monitor, :func:`detect_on_traces` and the experiment's analysis all
-    build a detector's estimator from this."""
-    return {"PCUSUM": PCUSUM_DEFAULT.lam, "GLR": GLR_DEFAULT.lam}.get(name)
 
 
 class _Row:
