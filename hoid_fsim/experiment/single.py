@@ -12,6 +12,7 @@ import numpy as np
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
 from ..recording import write_columns
 from ..sim.loop import LoopResult, RunSpec, simulate
+from ..task.expect import change_times
 from ..task.scenario import Scenario
 
 RECORDING_COLUMNS = (
@@ -87,6 +88,7 @@ def run_scenario(
         "population": sub.variant if sub.id else "nominal",
         "run_in": scenario.run_in,
         "M": scenario.M_abs,
+        "changes": change_times(scenario),
         "duration": scenario.duration,
         "n_samples": int(lr.t.size),
         "window": [float(lr.t[w.start]), float(lr.t[w.stop - 1])],

@@ -115,14 +115,14 @@ class SimNode(Node):
     def events_at(self) -> dict[int, dict]:
         """Sample index -> event fields (ground truth of the scenario's changes)."""
         sc, out = self.sc, {}
-        if sc.ce is not None and sc.ce.time_varying:
-            ce = sc.ce
-            out[int(np.ceil(sc.M_abs / sc.dt - 1e-9))] = dict(
-                kind="change",
-                what="controlled_element",
-                t=sc.M_abs,
-                truth={"Kc1": ce.Kc1, "wc1": ce.wc1, "Kc2": ce.Kc2, "wc2": ce.wc2, "G": ce.G, "M": sc.M_abs},
-            )
+        if sc.ce is not None:
+            prev = (sc.ce.Kc1, sc.ce.wc1)
+            for M, tr in zip(sc.transitions_abs, sc.ce.transitions):
+                truth = {"Kc1": prev[0], "wc1": prev[1], "Kc2": tr.Kc, "wc2": tr.wc, "G": tr.G, "M": M}
+                out[int(np.ceil(M / sc.dt - 1e-9))] = dict(
+                    kind="change", what="controlled_element", t=M, truth=truth
+                )
+                prev = (tr.Kc, tr.wc)
         for ev in sc.events:
             out.setdefault(
                 int(np.ceil(ev.t / sc.dt - 1e-9)),

@@ -288,38 +288,39 @@ def truth_for(
     t: np.ndarray,
     rng: np.random.Generator,
     *,
-    states: tuple[int, int] = (1, 1),
-    M: float | None = None,
-    G: float | None = None,
+    initial: dict | None = None,
+    changes: tuple | list = (),
     adapt: bool = True,
     remnant: float | None = None,
     drift: bool = True,
-    target: dict | None = None,
-    scale: dict | None = None,
 ) -> tuple[dict, np.ndarray, float]:
     """Truth traces of one run.
 
     Returns ``(params, remnant_unit, remnant_fraction)`` where params has Ke, Kedot, wnm, zeta_nm
-    arrays over ``t`` and tau. ``states = (k1, k2)``: the behaviour before and after the transition
-    at ``M`` [s from the run start] with CE rate ``G``; ``target`` overrides the parameters after
-    the transition; with ``scale`` both states are state 1 with its gains multiplied by ``scale``
-    and by ``target`` (airframes).
+    arrays over ``t`` and tau. ``initial``: the parameters at the start (default: behaviour state
+    1); ``changes``: ``(M, G, params)`` for each change of the vehicle, at ``M`` [s from the run
+    start] with CE rate ``G`` (None: as fast as the pilot can), to ``params``. The pilot follows
+    each on its own sigmoid, ``lag`` after ``M`` at rate ``min(G, G_max)``, from where the one
+    before took it.
     """
     dt = float(t[1] - t[0])
     N = t.size
-    s1, s2 = subject.state(states[0]), subject.state(states[1])
-    if scale is not None:  # gains relative to state 1 (airframes): before and after the event
-        base = dict(s1)
-        s1 = {**base, **{k: base[k] * v for k, v in scale.items()}}
-        s2 = {**base, **{k: base[k] * v for k, v in (target or scale).items()}}
-    elif target is not None:
-        s2 = {**s1, **target}
-    if M is not None and adapt and s1 != s2:
-        Gp = min(G if G is not None else np.inf, subject.G_max)
-        w = expit(Gp * (t - (M + subject.lag)))
-    else:
-        w = np.zeros(N)
-    params = {k: s1[k] + (s2[k] - s1[k]) * w for k in s1}
+    s1 = subject.state(1) if initial is None else dict(initial)
+    steps = []
+    prev = s1
+    for M, G, after in changes:
+        if adapt and after != prev:
+            Gp = min(G if G is not None else np.inf, subject.G_max)
+            steps.append((prev, after, expit(Gp * (t - (M + subject.lag)))))
+            prev = after
+    params: dict[str, Any]
+    if not steps:
+        params = {k: np.full(N, float(s1[k])) for k in s1}
+    else:  # each change from the state before it: s1 + sum (s_j - s_(j-1)) w_j
+        a, b, w = steps[0]
+        params = {k: a[k] + (b[k] - a[k]) * w for k in s1}
+        for a, b, w in steps[1:]:
+            params = {k: params[k] + (b[k] - a[k]) * w for k in s1}
     # draw all random streams in a fixed order so every run is reproducible; the clean variant's
     # three come first, each further one only when its mechanism is on
     z_ke = ou(rng, N, dt, subject.drift_T)

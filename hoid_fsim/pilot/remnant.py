@@ -8,13 +8,15 @@ the response to the unit remnant alone. Given both (one calibration pass of the 
 observation noise (``truth.observe``) is scaled the same way on the error it sees:
 ``var(n) = fraction * var(e)``, with ``e = e_f + Kn e_n``.
 
-On a time-varying CE the fraction holds in each phase, not over the whole window: the remnant
+On a time-varying CE the fraction holds in each phase, not over the whole flight: the remnant
 gain is ``Kn(t) = Kn1 (1 - b(t)) + Kn2 b(t)`` with ``b`` the CE's own transition (0 on H_c1, 1 on
 H_c2). ``Kn1`` is solved on the window up to ``M - 10 s`` and ``Kn2`` on the window from
 ``M + 10 s`` (with ``Kn1``'s share of ``u`` counted as known), from the responses to ``(1 - b) r``
 and ``b r``: both exact by linearity. One gain for the whole window would give a TV run about
 three times the asked-for fraction before M, because H_c2 needs about five times the stick
-variance of H_c1.
+variance of H_c1. A long flight that switches between H_c1 and H_c2 several times has the same
+two gains, solved on every stretch of each CE at least 10 s from a transition
+(:func:`phase_samples`).
 """
 
 from __future__ import annotations
@@ -54,6 +56,18 @@ def phase_slices(M_abs: float, w: slice, dt: float) -> tuple[slice, slice] | Non
     g = int(round(PHASE_MARGIN / dt))
     A, B = slice(w.start, M - g), slice(M + g, w.stop)
     if min(A.stop - A.start, B.stop - B.start) < int(round(5.0 / dt)):
+        return None
+    return A, B
+
+
+def phase_samples(b, centres, w: slice, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A flight with several transitions between two CEs: its samples in ``w`` at least 10 s from
+    every transition centre [s from the run start], on H_c1 (``b`` < 0.5) and on H_c2 (None when
+    either has less than 5 s)."""
+    i = np.arange(w.start, w.stop)
+    far = np.all(np.abs(i[:, None] * dt - np.asarray(centres)[None, :]) >= PHASE_MARGIN, axis=1)
+    A, B = i[far & (b[i] < 0.5)], i[far & (b[i] >= 0.5)]
+    if min(A.size, B.size) < int(round(5.0 / dt)):
         return None
     return A, B
 

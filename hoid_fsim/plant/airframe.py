@@ -24,10 +24,14 @@ time ``t`` [s from the run start]:
   (the command is scaled: equivalent to a smaller Cm_delta_e while the surface is not saturated);
 - ``cg_shift``: point mass ``mass`` (index) moves ``value`` inches aft (and gets ``weight`` lb
   if given): a real aft CG shift, less static margin;
-- ``sas_off``: the stability augmentation disengages.
+- ``sas_off``: the stability augmentation disengages; ``sas_on``: it engages again.
 
-The simulated pilot adapts after the first event with its own lag, scaling its gains again by
-``pilot_Ke`` and ``pilot_Kedot`` (defaults 1.0 and 2.0: more lead) at the fastest rate it can.
+A flight may list several events, and a later one may undo an earlier one (SAS off at 45 s, on
+again at 150 s; effectiveness 0.5, then 1.0; a CG shift and its opposite). The simulated pilot
+adapts after each event that changes the vehicle, with its own lag and at the fastest rate it
+can: on a degraded vehicle it scales its gains again by ``pilot_Ke`` and ``pilot_Kedot``
+(defaults 1.0 and 2.0: more lead), on a restored one it goes back to its airframe gains
+(:func:`hoid_fsim.task.airframe.pilot_schedule`; an event may state its own scalings).
 """
 
 from __future__ import annotations
@@ -97,6 +101,8 @@ class AirframeEngine:
             self.eff = ev.value
         elif ev.kind == "sas_off":
             self.sas = False
+        elif ev.kind == "sas_on":
+            self.sas = self.spec.sas_kq != 0.0 or self.spec.sas_ktheta != 0.0
         elif ev.kind == "cg_shift":
             for fdm in self.fdms:
                 m = ev.mass if ev.mass >= 0 else _n_pointmasses(fdm) - 1

@@ -22,8 +22,9 @@ import numpy as np
 
 from ..pilot.model import PilotTruth, SimulatedPilot
 from ..pilot.population import Subject, behaviour_state_of, run_rng, stack_truth, truth_for
-from ..pilot.remnant import phase_slices, solve_remnant_gain, two_phase_gain
+from ..pilot.remnant import phase_samples, phase_slices, solve_remnant_gain, two_phase_gain
 from ..plant.native import NativeCE
+from ..task.airframe import pilot_schedule
 from ..task.scenario import Scenario
 
 Monitor = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]
@@ -99,37 +100,40 @@ def task_signals(specs: list[RunSpec], t: np.ndarray):
     return f, np.stack(Kc), np.stack(wc)
 
 
+def pilot_changes(subject: Subject, sc: Scenario) -> tuple[dict, list]:
+    """The simulated pilot's parameters at the start of a scenario and at each change of the
+    vehicle ``(M [s from run start], G, parameters)``, for :func:`truth_for`.
+
+    CE: the behaviour state that fits each CE in turn (:func:`behaviour_state_of`). Airframe:
+    state 1 with its gains scaled to the airframe, then scaled again after each event that
+    changes the pilot's behaviour (:func:`hoid_fsim.task.airframe.pilot_schedule`)."""
+    ce = sc.ce
+    if ce is not None:
+        states = [subject.state(behaviour_state_of(Kc, wc)) for Kc, wc in ce.states()]
+        return states[0], [(M, tr.G, st) for M, tr, st in zip(sc.transitions_abs, ce.transitions, states[1:])]
+    af = sc.airframe
+    base = subject.state(1)
+    scaled = lambda s: {**base, "Ke": base["Ke"] * (af.pilot_Ke0 * s["Ke"]),  # noqa: E731
+                        "Kedot": base["Kedot"] * (af.pilot_Kedot0 * s["Kedot"])}  # fmt: skip
+    initial = {**base, "Ke": base["Ke"] * af.pilot_Ke0, "Kedot": base["Kedot"] * af.pilot_Kedot0}
+    return initial, [(t, None, scaled(s)) for t, s in pilot_schedule(af, sc.events)]
+
+
 def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.ndarray]:
     """Ground-truth pilot traces for every run and the remnant fractions asked for."""
     items, fracs = [], []
     for s in specs:
         sc = s.scenario
-        ce = sc.ce
-        initial = None
-        if ce is not None:
-            k1 = behaviour_state_of(ce.Kc1, ce.wc1)
-            k2 = k1
-            if ce.time_varying and ce.Kc2 is not None and ce.wc2 is not None:
-                k2 = behaviour_state_of(ce.Kc2, ce.wc2)
-            G, target = ce.G, None
-        else:  # airframe: state 1 scaled to the airframe, then the event's scaling
-            k1 = k2 = 1
-            af = sc.airframe
-            G = None
-            target = {"Ke": af.pilot_Ke0 * af.pilot_Ke, "Kedot": af.pilot_Kedot0 * af.pilot_Kedot}
-            initial = {"Ke": af.pilot_Ke0, "Kedot": af.pilot_Kedot0}
+        initial, changes = pilot_changes(s.subject, sc)
         params, r, frac = truth_for(
             s.subject,
             t,
             run_rng(s.seed, s.subject.id, sc.name, s.rep),
-            states=(k1, k2),
-            M=sc.M_abs,
-            G=G,
+            initial=initial,
+            changes=changes,
             adapt=s.adapt and sc.pilot.get("adapt", True),
             remnant=s.remnant if s.remnant is not None else sc.pilot.get("remnant"),
             drift=s.drift,
-            target=target,
-            scale=initial,
         )
         items.append((params, r))
         fracs.append(frac)
@@ -184,8 +188,8 @@ def prepare(specs: list[RunSpec]) -> Prepared:
     truth, frac = pilot_truth(specs, t)
     i0 = specs[0].scenario.i_window
     w = slice(i0, min(N, i0 + specs[0].scenario.n_window))
-    if np.any(frac > 0):
-        truth.Kn, clipped = _calibrate_remnant(specs, truth, f, Kc, wc, frac, w, dt)
+    if np.any(frac > 0):  # on the whole flight after the run-in (a long one: every CE it flies)
+        truth.Kn, clipped = _calibrate_remnant(specs, truth, f, Kc, wc, frac, slice(i0, N), dt)
     else:
         clipped = np.zeros(n, dtype=bool)
     return Prepared(t, f, Kc, wc, truth, frac, clipped, w)
@@ -199,6 +203,16 @@ def transition_weight(specs: list[RunSpec], Kc: np.ndarray) -> np.ndarray:
         if ce is not None and ce.time_varying and ce.Kc2 is not None and ce.Kc2 != ce.Kc1:
             b[k] = np.clip((Kc[k] - ce.Kc1) / (ce.Kc2 - ce.Kc1), 0.0, 1.0)
     return b
+
+
+def _phases(sc: Scenario, b: np.ndarray, w: slice, dt: float):
+    """A TV run's two remnant phases in ``w`` (None: one gain), see :mod:`hoid_fsim.pilot.remnant`."""
+    centres = sc.transitions_abs
+    if len(centres) == 1:
+        return phase_slices(centres[0], w, dt)
+    if sc.ce is None or len(set(sc.ce.states())) > 2:  # more than two CEs: one gain
+        return None
+    return phase_samples(b, centres, w, dt)
 
 
 def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
@@ -232,7 +246,7 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
     Kn_t = np.repeat(Kn[:, None], N, axis=1)
     for j, k in enumerate(np.flatnonzero(tv)):
         uf, ua, ub = u_f[k], u_a[k], u3[2 * n + j]
-        phases = phase_slices(specs[k].scenario.M_abs, w, dt)
+        phases = _phases(specs[k].scenario, b[k], w, dt)
         if phases is None:  # one gain over the window: the response to r is u_a + u_b
             kn, c = solve_remnant_gain(r[k : k + 1, w], uf[None, w], (ua + ub)[None, w], frac[k : k + 1])
             Kn_t[k], clipped[k] = kn[0], c[0]
@@ -261,7 +275,8 @@ def simulate(
 
 def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
     """Bundle a finished loop's signals with the truth (shared by :func:`simulate` and the bus)."""
-    truth, w, N = p.truth, p.window, p.t.size
+    truth, N = p.truth, p.t.size
+    w = slice(p.window.start, N)  # the flight after the run-in, as the remnant gain was solved on
     rem = (truth.Kn if truth.Kn.ndim == 2 else truth.Kn[:, None]) * truth.remnant_unit
     # the remnant's share of what it is defined on: the stick's variance, or the error's
     ref = u if truth.observe is None else np.where(truth.observe[:, None], e, u)
@@ -270,7 +285,7 @@ def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
     phases = np.full((len(specs), 2), np.nan)
     b = transition_weight(specs, p.Kc)
     for k in np.flatnonzero(np.any(b > 0, axis=1)):
-        for j, ph in enumerate(phase_slices(specs[k].scenario.M_abs, w, float(p.t[1] - p.t[0])) or ()):
+        for j, ph in enumerate(_phases(specs[k].scenario, b[k], w, float(p.t[1] - p.t[0])) or ()):
             phases[k, j] = rem[k, ph].var() / ref[k, ph].var()
     signals = dict(
         e=e,

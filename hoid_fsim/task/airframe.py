@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 
 from ..validate import NUM, REQUIRED, all_of, finite, one_of, positive, take
 
-EVENT_KINDS = ("elevator_effectiveness", "cg_shift", "sas_off")
+EVENT_KINDS = ("elevator_effectiveness", "cg_shift", "sas_off", "sas_on")
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,8 @@ class Event:
     value: float = 0.0
     mass: int = -1
     weight: float | None = None
+    pilot_Ke: float | None = None  # the pilot's gain scalings after this event (None: see
+    pilot_Kedot: float | None = None  # pilot_schedule)
 
 
 _POSITIVE = ("speed_kts", "stick_gain")
@@ -68,10 +70,57 @@ def parse_airframe(table: dict, events: list, file: str, duration: float, error=
                 ),
                 "mass": (int, None, -1),
                 "weight": (NUM, all_of(finite, positive), None),
+                "pilot_Ke": (NUM, all_of(finite, positive), None),
+                "pilot_Kedot": (NUM, all_of(finite, positive), None),
             },
             where,
             file,
             error,
         )
-        out.append(Event(d["t"], d["kind"], d["value"], d["mass"], d["weight"]))
+        out.append(Event(**d))
     return spec, tuple(sorted(out, key=lambda e: e.t))
+
+
+def vehicle_states(spec: AirframeSpec, events) -> list[tuple]:
+    """The vehicle's configuration before the first event and after each (elevator
+    effectiveness, SAS engaged, the CG shifts per point mass): what tells a change from an event
+    that changes nothing (an effectiveness of 1.0 on an intact elevator, SAS off without SAS)."""
+    eff, sas = 1.0, spec.sas_kq != 0.0 or spec.sas_ktheta != 0.0
+    cg: dict = {}
+    out: list[tuple] = [(eff, sas, ())]
+    for ev in events:
+        if ev.kind == "elevator_effectiveness":
+            eff = ev.value
+        elif ev.kind == "sas_off":
+            sas = False
+        elif ev.kind == "sas_on":
+            sas = spec.sas_kq != 0.0 or spec.sas_ktheta != 0.0
+        elif ev.kind == "cg_shift":
+            shift, weight = cg.get(ev.mass, (0.0, None))
+            cg[ev.mass] = (shift + ev.value, ev.weight if ev.weight is not None else weight)
+        out.append((eff, sas, tuple(sorted((m, v) for m, v in cg.items() if v != (0.0, None)))))
+    return out
+
+
+def pilot_schedule(spec: AirframeSpec, events) -> list[tuple[float, dict]]:
+    """When the simulated pilot's behaviour changes, and to what: ``(t, {"Ke": s, "Kedot": s})``
+    with ``s`` the scaling of its airframe gains (``pilot_Ke0``, ``pilot_Kedot0``).
+
+    After an event that leaves the vehicle degraded (less elevator, SAS off where there is one,
+    the CG moved) the pilot flies with the airframe's ``pilot_Ke`` / ``pilot_Kedot``; after one
+    that restores it (``sas_on``, effectiveness back to 1.0, the CG shifted back) with 1.0 / 1.0.
+    An event's own ``pilot_Ke`` / ``pilot_Kedot`` override either. Only the events after which
+    the scaling differs from the one before are listed."""
+    states = vehicle_states(spec, events)
+    nominal = states[0]
+    cur = {"Ke": 1.0, "Kedot": 1.0}
+    out = []
+    for ev, st in zip(events, states[1:]):
+        degraded = st != nominal
+        own = {"Ke": ev.pilot_Ke, "Kedot": ev.pilot_Kedot}
+        dflt = {"Ke": spec.pilot_Ke, "Kedot": spec.pilot_Kedot} if degraded else {"Ke": 1.0, "Kedot": 1.0}
+        new = {k: dflt[k] if v is None else v for k, v in own.items()}
+        if new != cur:
+            out.append((float(ev.t), new))
+            cur = new
+    return out

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from ..params import ENGINES, ESTIMATORS, PARAMS
 from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 from ..validate import NUM, all_of, finite, in_range, nonneg, one_of, positive, take
+from .airframe import vehicle_states
 
 
 @dataclass(frozen=True)
@@ -76,18 +77,13 @@ SPEC = {
 
 
 def change_times(scenario) -> list[float]:
-    """When the scenario changes the vehicle [s from the run start]: the CE's transition M, or
-    each airframe event that changes something (an elevator effectiveness of 1.0 does not)."""
+    """When the scenario changes the vehicle [s from the run start]: each CE transition's centre,
+    or each airframe event after which the vehicle differs from before (an elevator
+    effectiveness of 1.0 on an intact elevator changes nothing; one after a loss restores it)."""
     if scenario.ce is not None:
-        return [scenario.M_abs] if scenario.ce.time_varying else []
-    out = []
-    for ev in scenario.events:
-        if ev.kind == "elevator_effectiveness" and ev.value >= 1.0:
-            continue
-        if ev.kind == "cg_shift" and ev.value == 0.0 and ev.weight is None:
-            continue
-        out.append(float(ev.t))
-    return out
+        return list(scenario.transitions_abs)
+    states = vehicle_states(scenario.airframe, scenario.events)
+    return [float(ev.t) for ev, a, b in zip(scenario.events, states, states[1:]) if a != b]
 
 
 def parse_expect(table, scenario, file: str, error=ValueError) -> Expectations:

@@ -22,6 +22,15 @@ A CE scenario (the paper's Table 2) looks like::
     G = 100.0        # [1/s] maximum rate of change of the sigmoid, Eq. (2)
     M = 40.96        # [s] from the start of the measurement window
 
+A flight with several transitions lists them instead of ``Kc2`` .. ``M``, each from the values
+before it, and may last longer than one window (``run.duration``; the forcing repeats)::
+
+    [[ce.transition]]
+    M = 60.0         # [s] from the start of the measurement window
+    Kc = 30.0
+    wc = 0.2
+    G = 100.0
+
 An airframe scenario has an ``[airframe]`` table and ``[[event]]`` tables instead of ``[ce]``
 (see :mod:`hoid_fsim.plant.airframe`).
 
@@ -75,6 +84,12 @@ _CE = {
     "G": (NUM, all_of(finite, positive), None),
     "M": (NUM, finite, None),
 }
+_TRANSITION = {
+    "M": (NUM, finite, REQUIRED),
+    "Kc": (NUM, all_of(finite, positive), REQUIRED),
+    "wc": (NUM, all_of(finite, nonneg), REQUIRED),
+    "G": (NUM, all_of(finite, positive), REQUIRED),
+}
 _PILOT = {
     "remnant": (NUM, lambda v: None if 0 <= v < 0.9 else "must be in [0, 0.9)", None),
     "adapt": (bool, None, True),
@@ -87,32 +102,56 @@ def _take(table: dict, spec: dict, where: str, file: str) -> dict:
 
 # ---------------------------------------------------------------- model
 @dataclass(frozen=True)
-class CESchedule:
-    """Controlled element H_c = Kc / (s^2 + wc s) with Kc, wc on the sigmoid of Eq. (2).
+class Transition:
+    """One change of the controlled element: to ``Kc``, ``wc`` on the sigmoid of Eq. (2) with
+    rate ``G`` [1/s] centred at ``M`` [s from the start of the measurement window]."""
 
-    ``M`` is measured from the start of the measurement window. Time-invariant when ``G`` is None.
+    M: float
+    Kc: float
+    wc: float
+    G: float
+
+
+@dataclass(frozen=True)
+class CESchedule:
+    """Controlled element H_c = Kc / (s^2 + wc s): ``Kc1``, ``wc1``, then each transition in turn.
+
+    The paper's runs have one transition (``Kc2``, ``wc2``, ``G``, ``M`` name it); a long flight
+    may list several, each a sigmoid from the previous values. Time-invariant without any.
     """
 
     Kc1: float
     wc1: float
-    Kc2: float | None = None
-    wc2: float | None = None
-    G: float | None = None
-    M: float | None = None
+    transitions: tuple[Transition, ...] = ()
 
     @property
     def time_varying(self) -> bool:
-        return self.G is not None
+        return bool(self.transitions)
+
+    def _first(self, key: str):
+        return getattr(self.transitions[0], key) if self.transitions else None
+
+    Kc2 = property(lambda self: self._first("Kc"), doc="Kc after the first transition (or None)")
+    wc2 = property(lambda self: self._first("wc"), doc="wc after the first transition (or None)")
+    G = property(lambda self: self._first("G"), doc="rate of the first transition (or None)")
+    M = property(lambda self: self._first("M"), doc="centre of the first transition (or None)")
 
     def at(self, t_m) -> tuple[np.ndarray, np.ndarray]:
         """(Kc, wc) at times ``t_m`` from the start of the measurement window."""
         t_m = np.asarray(t_m, dtype=float)
         if not self.time_varying:
             return np.full(t_m.shape, self.Kc1), np.full(t_m.shape, self.wc1)
-        return (
-            sigmoid(t_m, self.Kc1, self.Kc2, self.G, self.M),
-            sigmoid(t_m, self.wc1, self.wc2, self.G, self.M),
-        )
+        tr = self.transitions[0]
+        Kc = sigmoid(t_m, self.Kc1, tr.Kc, tr.G, tr.M)
+        wc = sigmoid(t_m, self.wc1, tr.wc, tr.G, tr.M)
+        for prev, tr in zip(self.transitions, self.transitions[1:]):  # each from the one before
+            Kc = Kc + sigmoid(t_m, 0.0, tr.Kc - prev.Kc, tr.G, tr.M)
+            wc = wc + sigmoid(t_m, 0.0, tr.wc - prev.wc, tr.G, tr.M)
+        return Kc, wc
+
+    def states(self) -> list[tuple[float, float]]:
+        """(Kc, wc) before the first transition and after each."""
+        return [(self.Kc1, self.wc1)] + [(tr.Kc, tr.wc) for tr in self.transitions]
 
 
 @dataclass(frozen=True)
@@ -155,12 +194,17 @@ class Scenario:
 
     @property
     def M_abs(self) -> float | None:
-        """Moment of transition M [s from run start], None for time-invariant CE."""
+        """Moment of the first transition M [s from run start], None for time-invariant CE."""
         if self.ce is not None and self.ce.time_varying and self.ce.M is not None:
             return self.run_in + self.ce.M
         if self.events:
             return float(self.events[0].t)
         return None
+
+    @property
+    def transitions_abs(self) -> list[float]:
+        """The centre of every CE transition [s from run start] (none for an airframe)."""
+        return [] if self.ce is None else [self.run_in + tr.M for tr in self.ce.transitions]
 
     @property
     def time_varying(self) -> bool:
@@ -183,6 +227,43 @@ class Scenario:
         return self.ce.at(self.t_m(t))
 
 
+def _parse_ce(table: dict, run: dict, duration: float, file: str) -> CESchedule:
+    """``[ce]``: one transition as ``Kc2``, ``wc2``, ``G``, ``M`` (the paper's runs), or any number
+    as ``[[ce.transition]]`` tables (``M``, ``Kc``, ``wc``, ``G`` each; a long flight)."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{file}: [ce] must be a table")
+    listed = table.get("transition")
+    c = _take({k: v for k, v in table.items() if k != "transition"}, _CE, "ce", file)
+    tv = [k for k in ("Kc2", "wc2", "G", "M") if c[k] is not None]
+    if tv and listed is not None:
+        raise ScenarioError(f"{file}: give ce.{tv[0]} or [[ce.transition]] tables, not both")
+    if tv and len(tv) < 4:
+        missing = sorted({"Kc2", "wc2", "G", "M"} - set(tv))
+        raise ScenarioError(f"{file}: a time-varying [ce] needs Kc2, wc2, G and M; missing ce.{missing[0]}")
+    if tv:
+        if not (0.0 < c["M"] < run["T_m"]):
+            raise ScenarioError(
+                f"{file}: ce.M = {c['M']} s must lie inside the measurement window (0, {run['T_m']})"
+            )
+        return CESchedule(c["Kc1"], c["wc1"], (Transition(c["M"], c["Kc2"], c["wc2"], c["G"]),))
+    if listed is None:
+        return CESchedule(c["Kc1"], c["wc1"])
+    if not isinstance(listed, list) or not listed:
+        raise ScenarioError(f"{file}: ce.transition must be a list of [[ce.transition]] tables")
+    end = duration - run["run_in"]
+    out: list[Transition] = []
+    for j, tab in enumerate(listed):
+        where = f"ce.transition[{j}]"
+        d = _take(tab, _TRANSITION, where, file)
+        if not 0.0 < d["M"] < end:
+            raise ScenarioError(f"{file}: {where}.M = {d['M']} s must lie inside the flight after the "
+                                f"run-in (0, {end}) s from the start of the measurement window")  # fmt: skip
+        if out and d["M"] <= out[-1].M:
+            raise ScenarioError(f"{file}: {where}.M = {d['M']} s must come after the transition before it")
+        out.append(Transition(d["M"], d["Kc"], d["wc"], d["G"]))
+    return CESchedule(c["Kc1"], c["wc1"], tuple(out))
+
+
 def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
     """Validate the parsed TOML ``data`` and build a :class:`Scenario`."""
     sections = {"run", "forcing", "ce", "airframe", "event", "pilot", "expect"}
@@ -203,18 +284,7 @@ def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
     if "ce" in data and "airframe" in data:
         raise ScenarioError(f"{file}: a scenario has either [ce] or [airframe], not both")
     if "ce" in data:
-        c = _take(data["ce"], _CE, "ce", file)
-        tv = [k for k in ("Kc2", "wc2", "G", "M") if c[k] is not None]
-        if tv and len(tv) < 4:
-            missing = sorted({"Kc2", "wc2", "G", "M"} - set(tv))
-            raise ScenarioError(
-                f"{file}: a time-varying [ce] needs Kc2, wc2, G and M; missing ce.{missing[0]}"
-            )
-        if tv and not (0.0 < c["M"] < run["T_m"]):
-            raise ScenarioError(
-                f"{file}: ce.M = {c['M']} s must lie inside the measurement window (0, {run['T_m']})"
-            )
-        ce = CESchedule(**c)
+        ce = _parse_ce(data["ce"], run, duration, file)
     elif "airframe" in data:
         if run["engine"] is not None:
             raise ScenarioError(f"{file}: an [airframe] scenario runs on its own engine; remove run.engine")
