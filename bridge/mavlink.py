@@ -25,9 +25,13 @@
   and, optionally, one DEBUG_FLOAT_ARRAY ``name="hoid_est"``, ``array_id=1`` with
   ``[Ke, Kedot, wnm, zeta_nm, tau, ok, alarms, cusum, stat, adapt]`` (NaN where unknown).
 
-Severities (MAV_SEVERITY): adaptation WARNING (4), stream_lost CRITICAL (2), stream_resumed
-INFO (6), estimator_health WARNING (4) / INFO (6) when it recovers; an alert's own ``severity``
-field (info / notice / warning / critical) decides.
+Severities (MAV_SEVERITY): adaptation WARNING (4) when raised and INFO (6) when settled,
+stream_lost CRITICAL (2), stream_resumed INFO (6), estimator_health WARNING (4) / INFO (6) when
+it recovers; an alert's own ``severity`` field (info / notice / warning / critical) decides.
+
+An adaptation alert (``hoid.alert`` v2) has an ``id`` and a ``state``: each (id, state) is sent
+once, however often it arrives (a monitor restarted, a message repeated by a router), and the
+text carries the id's number; ``HO_adapt`` counts the run's raised alerts.
 """
 
 from __future__ import annotations
@@ -131,16 +135,24 @@ class BridgeCore:
         self._id = 0
         self.run: str | None = None  # the run whose adaptation alerts are counted
         self.adaptations = 0
+        self.sent: set[tuple[str, str]] = set()  # (id, state) of this run's alerts sent
 
     def _run(self, msg: dict) -> None:
         run = msg.get("run")
         if run is not None and run != self.run:
             self.run, self.adaptations = run, 0
+            self.sent.clear()
 
     def on_alert(self, msg: dict) -> list[tuple[str, dict]]:
         self._run(msg)
         if msg.get("kind") == "adaptation":
-            self.adaptations += 1
+            key = (str(msg.get("id")), str(msg.get("state", "raised")))
+            if msg.get("id") is not None:
+                if key in self.sent:
+                    return []
+                self.sent.add(key)
+            if key[1] == "raised":
+                self.adaptations += 1
         sev = SEVERITY.get(str(msg.get("severity", "info")).lower(), SEVERITY["info"])
         text = f"{self.station}: {msg.get('text', msg.get('kind', 'alert'))}"
         self._id = self._id % 65535 + 1

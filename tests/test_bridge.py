@@ -113,6 +113,18 @@ def test_the_default_detector_and_the_adaptations_of_the_run_are_shown():
     assert v[b"HO_adapt"] == 0.0 and v[b"HO_stat"] != v[b"HO_stat"]
 
 
+def test_each_raised_and_settled_alert_is_sent_once_and_counted_once():
+    core = BridgeCore("s1")
+    raised = {"run": "r1", "kind": "adaptation", "state": "raised", "severity": "warning",
+              "text": "GLR adaptation t_d=60.00s alarm=66.00s", "id": "r1:GLR:1"}  # fmt: skip
+    settled = {**raised, "state": "settled", "severity": "info", "text": "GLR adaptation #1 settled"}
+    sent = [core.on_alert(m) for m in (raised, raised, settled, settled, {**raised, "id": "r1:GLR:2"})]
+    assert [len(x) > 0 for x in sent] == [True, False, True, False, True]
+    assert sent[0][0][1]["severity"] == 4 and sent[2][0][1]["severity"] == 6  # WARNING, INFO
+    assert core.values()["adapt"] == 2.0  # raised alerts of the run
+    assert core.on_alert({**raised, "run": "r2"})  # a new run: its own ids
+
+
 @pytest.fixture
 def hub():
     h = Hub()

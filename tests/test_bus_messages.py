@@ -266,9 +266,10 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
         np.testing.assert_array_equal(st.monitor.est.batch.w, paper_frequencies())
 
 
-def test_a_re_arming_detector_alerts_every_change_with_an_id():
-    """GLR re-arms: each of its detections is an adaptation alert with its own id and the
-    parameters before and after; a latching detector still alerts once."""
+def test_a_re_arming_detector_alerts_every_change_raised_then_settled():
+    """GLR re-arms: each of its detections is an adaptation alert with its own id, raised with
+    the parameters before and settled 10 s later with the parameters after; a latching detector
+    still alerts once. The status lists the flight's alerts in their latest state."""
     st = StationMonitor("s1", monitor_factory(28, detectors=["GLR", "CUSUM"]))
     rng = np.random.default_rng(5)
     n = 12000
@@ -282,8 +283,37 @@ def test_a_re_arming_detector_alerts_every_change_with_an_id():
     for i in range(n):
         alerts += [f for topic, f in st.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=i * 0.01)
                    if topic == "alert" and f["kind"] == "adaptation"]  # fmt: skip
-    glr = [a for a in alerts if a["detector"] == "GLR"]
+    glr = [a for a in alerts if a["detector"] == "GLR" and a["state"] == "raised"]
     assert len(glr) >= 2, [a["text"] for a in alerts]
     assert [a["id"] for a in glr] == [f"r1:GLR:{k}" for k in range(1, len(glr) + 1)]
-    assert all("before" in a and "after" in a for a in glr) and "(#2)" in glr[1]["text"]
-    assert len([a for a in alerts if a["detector"] == "CUSUM"]) <= 1
+    assert "(#2)" in glr[1]["text"]
+    settled = {a["id"]: a for a in alerts if a["state"] == "settled"}
+    assert all(a["id"] in settled for a in glr if a["t"] < n * 0.01 - 10.0)
+    for a in glr:
+        if a["id"] not in settled:  # raised in the run's last 10 s: stays raised
+            assert a["t"] >= n * 0.01 - 10.0
+            continue
+        s = settled[a["id"]]  # every raised alert settles once, 10 s after it was raised
+        assert s["t_settled"] == pytest.approx(a["t"] + 10.0, abs=0.011) and s["severity"] == "info"
+    # the first change (gain x3 at 40 s): the estimates' DC gain before and after it, as medians
+    first = settled[glr[0]["id"]]
+    assert first["after"]["Ke"] / first["before"]["Ke"] == pytest.approx(3.0, rel=0.1)
+    assert len([a for a in alerts if a["detector"] == "CUSUM" and a["state"] == "raised"]) <= 1
+    listed = st.status()["adaptations"]
+    assert [a["id"] for a in listed] == [a["id"] for a in alerts if a["state"] == "raised"]
+    assert all(a["state"] == "settled" for a in listed if a["t"] < n * 0.01 - 10.0)
+    msg = make("hoid.alert", 0, run="r1", **settled[glr[0]["id"]])
+    assert decode(encode(msg), "hoid.alert")["version"] == 2  # the v2 schema holds it
+
+
+def test_alert_versions_v1_is_still_read_and_an_unknown_one_is_refused_naming_both():
+    v1 = (b'{"schema":"hoid.alert","version":1,"seq":0,"stamp":1,"kind":"adaptation",'
+          b'"severity":"warning","text":"x"}')  # fmt: skip
+    assert decode(v1, "hoid.alert")["text"] == "x"
+    with pytest.raises(MessageError, match="version 3 not supported .this reader: 1, 2") as exc:
+        decode(v1.replace(b'"version":1', b'"version":3'), "hoid.alert")
+    assert exc.value.reason == "version"
+    with pytest.raises(MessageError, match="version 2 not supported .this reader: 1"):
+        decode(b'{"schema":"hoid.loop","version":2,"seq":0,"stamp":1,"t":0,"e":0,"u":0}')
+    with pytest.raises(MessageError, match="hoid.alert.state must be a string"):
+        decode(v1.replace(b'"text":"x"', b'"text":"x","state":3'), "hoid.alert")

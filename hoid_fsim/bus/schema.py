@@ -13,6 +13,10 @@ zenoh client); a reader gets ``None``. The zenoh encoding is ``application/json;
 :func:`decode` checks everything and raises :class:`MessageError` with a ``reason`` that the
 monitor counts: ``malformed`` (not a JSON object), ``schema`` (unknown schema name), ``version``,
 ``field`` (a missing or mistyped field), ``nonfinite`` (NaN / Inf / null where a number is needed).
+
+Versions: a schema's ``version`` changes when its meaning does (:data:`VERSIONS`); a reader
+accepts the versions in :data:`READS` and refuses any other with reason ``version`` and a
+message naming both, so an older reader refuses a newer message clearly instead of misreading it.
 """
 
 from __future__ import annotations
@@ -21,7 +25,12 @@ import json
 import math
 import time
 
-VERSION = 1
+VERSION = 1  # every schema's version but those in VERSIONS
+#: schemas at a later version. ``hoid.alert`` v2 adds the adaptation lifecycle: ``id``, ``state``
+#: (``raised`` / ``settled``), ``n``, ``before``, ``after``, ``t_settled``.
+VERSIONS = {"hoid.alert": 2}
+#: versions a reader accepts: an alert of v1 (no lifecycle fields) is still read
+READS = {"hoid.alert": (1, 2)}
 REASONS = ("malformed", "schema", "version", "field", "nonfinite")
 
 # field -> (kind, required). kind: "num" finite float, "num?" float or None (non-finite allowed),
@@ -66,6 +75,12 @@ SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "detector": ("any", False),
         "t_d": ("num?", False),
         "t_alarm": ("num?", False),
+        "id": ("str", False),
+        "state": ("str", False),
+        "n": ("int", False),
+        "before": ("obj", False),
+        "after": ("obj", False),
+        "t_settled": ("num?", False),
     },
     "hoid.event": {"kind": ("str", True), "t": ("num?", False)},
     "hoid.status": {},
@@ -111,7 +126,7 @@ def make(schema: str, seq: int, run: str = "", stamp: float | None = None, **fie
         raise ValueError(f"unknown schema {schema!r}")
     msg = {
         "schema": schema,
-        "version": VERSION,
+        "version": version_of(schema),
         "seq": int(seq),
         "stamp": time.time() if stamp is None else float(stamp),
         "run": run,
@@ -151,8 +166,13 @@ def encode(msg: dict) -> bytes:
         return json.dumps(_clean(msg), allow_nan=False, separators=(",", ":")).encode()
 
 
+def version_of(schema: str) -> int:
+    """The version this writer writes ``schema`` in."""
+    return VERSIONS.get(schema, VERSION)
+
+
 def encoding_for(schema: str) -> str:
-    return f"application/json;{schema}/{VERSION}"
+    return f"application/json;{schema}/{version_of(schema)}"
 
 
 def _bad_float(v) -> bool:
@@ -169,8 +189,10 @@ def check(msg, schema: str | None = None) -> dict:
     if schema is not None and name != schema:
         raise MessageError("schema", f"expected {schema!r} on this key, got {name!r}")
     v = msg.get("version")
-    if v != VERSION or isinstance(v, bool):
-        raise MessageError("version", f"{name} version {v!r} not supported (this reader: {VERSION})")
+    ok = READS.get(name, (VERSION,))
+    if isinstance(v, bool) or v not in ok:
+        raise MessageError("version", f"{name} version {v!r} not supported (this reader: "
+                                      f"{', '.join(map(str, ok))})")  # fmt: skip
     seq = msg.get("seq")
     if type(seq) is not int or seq < 0:
         raise MessageError("field", f"seq must be a non-negative integer, got {seq!r}")

@@ -89,6 +89,7 @@ class GlrConfig:
     L_min: float = 6.0  # [s] shortest test window: a change must persist (a lapse is shorter)
     L_max: float = 20.0  # [s] longest test window
     skip: float = 6.0  # [s] ignored at the start (the detection estimator's warm-up)
+    wait: float = 0.0  # [s] after an alarm before the new reference starts (the estimator settles)
     Tn: float = 60.0  # [s] time constant of the noise covariance
     n_init: int = 8  # block differences before the noise is trusted
     shrink: float = 0.5  # factor on the off-diagonal noise correlations
@@ -115,6 +116,7 @@ class GlrConfig:
             "L_min": nb(self.L_min),
             "L_max": nb(self.L_max),
             "n_skip": int(round(self.skip / dt)),
+            "wait": int(round(self.wait / self.block)),
             "rho": float(self.lam**B),
             "alpha": min(1.0, self.block / self.Tn),
         }
@@ -137,7 +139,7 @@ class GlrState:
         self.cfg, self.dt, self.n = cfg, dt, n
         b = cfg.blocks(dt)
         self.B, self.R, self.R_min = b["B"], b["R"], b["R_min"]
-        self.L_min, self.L_max, self.n_skip = b["L_min"], b["L_max"], b["n_skip"]
+        self.L_min, self.L_max, self.n_skip, self.wait = b["L_min"], b["L_max"], b["n_skip"], b["wait"]
         self.rho, self.alpha = b["rho"], b["alpha"]
         P = len(cfg.params)
         self.P = P
@@ -174,10 +176,11 @@ class GlrState:
         x = self.block_means(Yb)
         self.hist[:, self.k % self.W] = x
         # noise: covariance of successive differences, per pair of parameters with values in both
-        # blocks, frozen while evidence builds up
+        # blocks, frozen while evidence builds up and while the estimator follows a change
         d = x - self.prev
         ok = np.isfinite(d)
-        for j in np.flatnonzero(ok.any(axis=1) & (self.stat <= cfg.freeze)).tolist():
+        learn = ok.any(axis=1) & (self.stat <= cfg.freeze) & (self.k >= self.armed_at)
+        for j in np.flatnonzero(learn).tolist():
             m = ok[j]
             c = self.n_diff[j]
             dj = d[j]
@@ -259,7 +262,9 @@ class GlrState:
                 g,
             )
         )
-        self.armed_at[j] = self.k  # re-arm: a new reference from the next block on
+        # re-arm: a new reference from the next block on, or once the estimator has had ``wait``
+        # s to follow the change (a reference built while it still moves sees a second change)
+        self.armed_at[j] = self.k + self.wait
 
 
 def features(traces: dict, cfg: GlrConfig) -> np.ndarray:

@@ -36,6 +36,7 @@ from collections import deque
 
 from ..bus import keys
 from ..bus.schema import REASONS, MessageError, decode, encode, encoding_for
+from ..detect.lifecycle import AlertBook
 from ..ident.d2c import Status
 from ..monitor import Monitor
 from ..params import ESTIMATED
@@ -73,6 +74,8 @@ class StationMonitor:
         self.lost = False
         self.ended = False
         self.alerted: dict[str, int] = {}  # detector -> its detections alerted in this run
+        self.book: AlertBook | None = None  # the run's adaptation alerts, raised and settled
+        self.settle = 10.0  # [s] from raised to settled
         self.alerts: deque = deque(maxlen=50)
         self.bad_since: float | None = None  # sample time the estimate went unhealthy
         self.health_alerted = False
@@ -89,6 +92,7 @@ class StationMonitor:
         self.runs += 1
         self.freqs = freqs
         self.monitor = self.make_monitor(t, freqs=freqs)
+        self.book = AlertBook(run, self.monitor.dt, settle=self.settle)
         self.last_seq = None
         self.recent.clear()
         self.alerted.clear()
@@ -143,12 +147,14 @@ class StationMonitor:
             self._alert(out, "stream_resumed", "info", "loop stream resumed", t=None if bad else msg["t"])
         if bad:
             self.monitor.skip(1)
+            self._settled(out, msg.get("t"), None)
             return out
         self.accepted += 1
         self.last_t = msg["t"]
         m = self.monitor
         x = m.update(msg["e"], msg["u"])
         self._health(out, x, msg["t"])
+        self._settled(out, msg["t"], x)
         for d in m.detectors:
             # the first alarm on its sample; later ones of a re-arming detector within 0.1 s
             # (a detector's events list is not rebuilt on every sample)
@@ -174,18 +180,23 @@ class StationMonitor:
         return out
 
     def _adaptations(self, out, d, t: float) -> None:
-        """An ``adaptation`` alert for each detection of ``d`` not alerted yet: one for a
-        latching detector, one per change for a re-arming one (GLR). Each has an ``id``
-        (run:detector:n) and, where the detector knows them, the parameters before and after."""
+        """A raised ``adaptation`` alert for each detection of ``d`` not alerted yet: one for a
+        latching detector, one per change for a re-arming one (GLR); see
+        :class:`~hoid_fsim.detect.lifecycle.AlertBook`."""
         events = d.events
-        done = self.alerted.get(d.name, 0)
-        for n, ev in enumerate(events[done:], start=done + 1):
-            text = f"{d.name} adaptation t_d={ev.t_d:.2f}s alarm={ev.t_alarm:.2f}s"
-            extra = {"before": ev.before, "after": ev.after} if ev.before else {}
-            self._alert(out, "adaptation", "warning", text + (f" (#{n})" if n > 1 else ""), t=t,
-                        detector=d.name, t_d=ev.t_d, t_alarm=ev.t_alarm, id=f"{self.run}:{d.name}:{n}",
-                        **extra)  # fmt: skip
+        for ev in events[self.alerted.get(d.name, 0) :]:
+            a = self.book.raise_(d.name, ev, t)
+            self.alerts.append(a)
+            out.append(("alert", a))
         self.alerted[d.name] = len(events)
+
+    def _settled(self, out, t, x) -> None:
+        """The alerts that settle at this sample (``x`` None: a missing one)."""
+        if t is None or not isinstance(t, (int, float)):
+            return
+        for a in self.book.sample(float(t), x):
+            self.alerts.append(a)
+            out.append(("alert", a))
 
     def _health(self, out, x, t: float) -> None:
         """Estimator health: an alert when no usable estimate for ``health_after`` s (after the
@@ -285,6 +296,7 @@ class StationMonitor:
                 d.name: {"t_d": d.t_d, "t_alarm": d.t_alarm} for d in (m.detectors if m is not None else [])
             },
             alerts=list(self.alerts),
+            adaptations=list(self.book.alerts.values()) if self.book is not None else [],
         )
 
 

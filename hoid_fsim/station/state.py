@@ -43,7 +43,7 @@ class StationView:
             str, deque
         ] = {}  # name -> (t, a, b, c): band (center, delta, level), CUSUM (stat, h, alarm)
         self.det_kind: dict[str, str] = {}
-        self.alerts: deque = deque(maxlen=100)
+        self.alerts: deque = deque(maxlen=500)  # a flight of an hour: every change raised and settled
         self.events: deque = deque(maxlen=100)
         self.pushes: deque = deque(maxlen=100)
         self._n = n

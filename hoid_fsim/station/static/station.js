@@ -50,7 +50,7 @@
       }
     }
     S.alerts.push(...(f.alerts || [])); S.events.push(...(f.events || [])); S.pushes.push(...(f.pushes || []));
-    if (S.alerts.length > 100) S.alerts.splice(0, S.alerts.length - 100);
+    if (S.alerts.length > 500) S.alerts.splice(0, S.alerts.length - 500);
     if (f.now) S.now = f.now;
     const tmax = S.loop.t.length ? S.loop.t[S.loop.t.length - 1] : 0;
     trim(S.loop, tmax - HIST_S);
@@ -74,7 +74,7 @@
       };
       for (const ev of S.events) if (ev.kind === "change" && isFinite(ev.t)) line(ev.t, "#8b949e", [6, 4], "change", 0);
       for (const t of S.pushes) line(t, "#58a6ff", [], "push", 1);
-      for (const a of S.alerts) if (a.kind === "adaptation") {
+      for (const a of S.alerts) if (a.kind === "adaptation" && a.state !== "settled") {
         if (isFinite(a.t_d)) line(a.t_d, "#f85149", [2, 3], null);
         if (isFinite(a.t_alarm)) line(a.t_alarm, "#f85149", [], a.detector, 2);
       }
@@ -207,8 +207,13 @@
     const e = n.est || {};
     for (const k of EST) $(".est-" + k, S.el).textContent = fmt(e[k], k === "tau" ? 2 : 4);
     const st = $(".est-status", S.el); st.textContent = e.status || "–"; st.className = "est-status " + (e.status === "OK" ? "status-OK" : "status-bad");
-    const dets = Object.entries(n.det || {}).filter(([, d]) => d.alarm).map(([k, d]) => `${k} ${fmt(d.t_d, 1)}s`);
-    $(".detsum", S.el).textContent = dets.length ? dets.join(", ") : "none";
+    // every detection of the flight: the raised adaptation alerts (a re-arming detector has
+    // one per change), else the detectors' latched alarms (a monitor of schema v1)
+    const raised = S.alerts.filter(a => a.kind === "adaptation" && a.state !== "settled");
+    let dets = raised.map(a => `${a.detector} ${fmt(a.t_d, 1)}s`);
+    if (!dets.length) dets = Object.entries(n.det || {}).filter(([, d]) => d.alarm).map(([k, d]) => `${k} ${fmt(d.t_d, 1)}s`);
+    const shown = dets.length > 6 ? [`${dets.length} detections`, ...dets.slice(-5)] : dets;
+    $(".detsum", S.el).textContent = shown.length ? shown.join(", ") : "none";
     $(".dets", S.el).classList.toggle("alarm", dets.length > 0);
     const ul = $(".alerts", S.el);
     if (ul.childElementCount !== S.alerts.length) {

@@ -1,0 +1,138 @@
+"""Benchmark (not a test; prints figures): re-arming detectors over whole flights of an hour.
+
+Two questions of the detection issue (#16), on pilots the detector was not tuned on:
+
+- **False alarms per hour** of constant-dynamics flight: TI1, TI2 and ``c172-steady``, each
+  stretched to ``--hours`` (the forcing function repeats every 81.92 s);
+- **Every change once**: in ``ce-switch-1h`` (H_c1 <-> H_c2 every 90-120 s, fast and slow in
+  turn) and the airframe cycles (``c172-sas-cycle-1h``, ``-elevator-``, ``-cg-``), the share of
+  changes with a detection whose onset ``t_d`` lies within ``--within`` s after the change (the
+  issue's airframe rule, event < t_d < event + 15 s), the duplicates, the late onsets and the
+  false alarms (:func:`score`), and the median time from onset to alarm.
+
+Each flight is 8 subjects of the ``paper`` population of each seed, simulated once and cached
+(``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting).
+
+    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--glr min_change=0.1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+CONSTANT = ("ti1", "ti2", "c172-steady")
+CHANGING = ("ce-switch-1h", "c172-sas-cycle-1h", "c172-elevator-cycle-1h", "c172-cg-cycle-1h")
+
+
+def flight(args) -> Path:
+    """Simulate (or reuse) 8 subjects of one scenario and seed; returns the cached .npz."""
+    name, seed, hours, cache = args
+    path = Path(cache) / f"{name}-{seed}-{hours:g}h.npz"
+    if path.exists():
+        return path
+    from hoid_fsim.pilot.population import population
+    from hoid_fsim.sim.loop import RunSpec, simulate
+    from hoid_fsim.task.expect import change_times
+    from hoid_fsim.task.scenario import load_scenario
+
+    sc = load_scenario(name)
+    if name in CONSTANT:
+        sc = dataclasses.replace(sc, duration=3600.0 * hours)
+    specs = [RunSpec(sc, s, seed=seed) for s in population(seed)]
+    engine = "airframe" if sc.ce is None else "native"  # the CE is linear: native is exact
+    lr = simulate(specs, engine=engine)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, e=lr["e"], u=lr["u"], dt=sc.dt, changes=np.array(change_times(sc), float))
+    tmp.rename(path)
+    return path
+
+
+def detect(args):
+    """The GLR's events on one cached flight (all subjects)."""
+    path, overrides = args
+    warnings.simplefilter("ignore", RuntimeWarning)
+    from hoid_fsim.detect.glr import glr_run
+    from hoid_fsim.detect.registry import GLR_DEFAULT
+    from hoid_fsim.ident.replay import identify_arrays
+
+    z = np.load(path)
+    cfg = GLR_DEFAULT.with_(**overrides)
+    dt = float(z["dt"])
+    e, u = z["e"], z["u"]
+    t = np.arange(e.shape[1]) * dt
+    trs = [identify_arrays(t, e[k], u[k], nk=28, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
+    traces = {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
+    res = glr_run(traces, cfg, dt)
+    onsets = [np.array([ev.t_d for ev in evs]) for evs in res.events]
+    latency = [ev.t_alarm - ev.t_d for evs in res.events for ev in evs]
+    return path.name, z["changes"], e.shape[1] * dt, onsets, latency
+
+
+def score(changes, onsets, within: float) -> dict:
+    """Per flight, each detection by its onset ``t_d`` after the last change ``c`` before it:
+    the change's first with ``c < t_d <= c + within`` detects it (the airframe rule of the
+    issue, with ``within`` for its 15 s), a further one there is a duplicate, one with a later
+    onset is late, one before any change is false."""
+    c = np.asarray(changes)
+    hit: set = set()
+    dup = late = false = 0
+    for td in np.asarray(onsets):
+        j = int(np.searchsorted(c, td, side="left")) - 1  # the last change strictly before t_d
+        if j < 0:
+            false += 1
+        elif td > c[j] + within:
+            late += 1
+        elif j in hit:
+            dup += 1
+        else:
+            hit.add(j)
+    return {"changes": c.size, "hit": len(hit), "dup": dup, "late": late, "fa": false}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="301")
+    ap.add_argument("--scenarios", default=",".join(CONSTANT + CHANGING))
+    ap.add_argument("--hours", type=float, default=1.0, help="length of the constant flights")
+    ap.add_argument("--within", type=float, default=10.0, help="[s] a change is detected this soon")
+    ap.add_argument("--glr", action="append", default=[], metavar="KEY=VALUE", help="GLR setting")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cache", default="out/continuous-cache")
+    a = ap.parse_args()
+    overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.glr)}
+    seeds = [int(x) for x in a.seeds.split(",")]
+    names = a.scenarios.split(",")
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(a.jobs) as ex:
+        paths = list(ex.map(flight, [(n, s, a.hours, a.cache) for n in names for s in seeds]))
+        t_sim = time.perf_counter() - t0
+        res = list(ex.map(detect, [(p, overrides) for p in paths]))
+    print(f"seeds {a.seeds}, subjects 1-8, GLR {overrides or 'as registered'}; simulated in {t_sim:.0f} s, "
+          f"detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
+    print(f"{'flight':32s} {'hours':>6s} {'alarms/h':>9s} {'changes':>8s} {'detected':>9s} "
+          f"{'dup':>4s} {'late':>5s} {'false':>6s} {'alarm - onset p50':>18s}")  # fmt: skip
+    for name, changes, seconds, alarms, latency in res:
+        hours = alarms.__len__() * seconds / 3600.0
+        n_al = sum(x.size for x in alarms)
+        if changes.size == 0:
+            print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {'-':>8s}")
+            continue
+        s = [score(changes, x, a.within) for x in alarms]
+        tot = {k: sum(d[k] for d in s) for k in s[0]}
+        share = 100.0 * tot["hit"] / tot["changes"]
+        lat = f"{np.median(latency):.1f} s" if latency else "-"
+        print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {tot['changes']:8d} {share:8.1f}% "
+              f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {lat:>18s}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
