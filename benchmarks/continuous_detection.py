@@ -13,7 +13,7 @@ Two questions of the detection issue (#16), on pilots the detector was not tuned
 Each flight is 8 subjects of the ``paper`` population of each seed, simulated once and cached
 (``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting).
 
-    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--glr min_change=0.1]
+    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--glr h=30] [--rate 60]
 """
 
 from __future__ import annotations
@@ -33,8 +33,9 @@ CHANGING = ("ce-switch-1h", "c172-sas-cycle-1h", "c172-elevator-cycle-1h", "c172
 
 def flight(args) -> Path:
     """Simulate (or reuse) 8 subjects of one scenario and seed; returns the cached .npz."""
-    name, seed, hours, cache = args
-    path = Path(cache) / f"{name}-{seed}-{hours:g}h.npz"
+    name, seed, hours, cache, dt = args
+    rate = "" if dt is None else f"-{1.0 / dt:.0f}Hz"
+    path = Path(cache) / f"{name}-{seed}-{hours:g}h{rate}.npz"
     if path.exists():
         return path
     from hoid_fsim.pilot.population import population
@@ -45,6 +46,8 @@ def flight(args) -> Path:
     sc = load_scenario(name)
     if name in CONSTANT:
         sc = dataclasses.replace(sc, duration=3600.0 * hours)
+    if dt is not None:  # another sample rate: the same flight sampled at 1 / dt
+        sc = dataclasses.replace(sc, dt=dt)
     specs = [RunSpec(sc, s, seed=seed) for s in population(seed)]
     engine = "airframe" if sc.ce is None else "native"  # the CE is linear: native is exact
     lr = simulate(specs, engine=engine)
@@ -68,12 +71,40 @@ def detect(args):
     dt = float(z["dt"])
     e, u = z["e"], z["u"]
     t = np.arange(e.shape[1]) * dt
-    trs = [identify_arrays(t, e[k], u[k], nk=28, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
+    nk = int(round(0.27 / dt)) + 1  # the paper's nk = 28 at 100 Hz: a delay of 0.27 s
+    trs = [identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
     traces = {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
     res = glr_run(traces, cfg, dt)
     onsets = [np.array([ev.t_d for ev in evs]) for evs in res.events]
     latency = [ev.t_alarm - ev.t_d for evs in res.events for ev in evs]
     return path.name, z["changes"], e.shape[1] * dt, onsets, latency
+
+
+def peaks(args) -> np.ndarray:
+    """The GLR statistic's peak in each 10-minute segment of a cached no-change flight (the
+    detector never alarms: ``h`` infinite, so nothing re-arms)."""
+    path, overrides = args
+    warnings.simplefilter("ignore", RuntimeWarning)
+    from hoid_fsim.detect.glr import glr_run
+    from hoid_fsim.detect.registry import GLR_DEFAULT
+    from hoid_fsim.ident.replay import identify_arrays
+
+    z = np.load(path)
+    cfg = GLR_DEFAULT.with_(**{**overrides, "h": 1e300})
+    dt = float(z["dt"])
+    e, u = z["e"], z["u"]
+    t = np.arange(e.shape[1]) * dt
+    nk = int(round(0.27 / dt)) + 1
+    trs = [identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
+    st = glr_run({p: np.stack([tr[p] for tr in trs]) for p in cfg.params}, cfg, dt).stat
+    seg = int(round(600.0 / cfg.block))
+    m = st.shape[1] // seg
+    return st[:, : m * seg].reshape(st.shape[0], m, seg).max(axis=2).ravel()
+
+
+def threshold(pk: np.ndarray, per_hour: float) -> float:
+    """``h`` with ``per_hour`` alarms per hour: exceeded in that share of 10-minute segments."""
+    return float(np.quantile(pk, 1.0 - per_hour / 6.0))
 
 
 def score(changes, onsets, within: float) -> dict:
@@ -106,31 +137,65 @@ def main() -> int:
     ap.add_argument("--glr", action="append", default=[], metavar="KEY=VALUE", help="GLR setting")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cache", default="out/continuous-cache")
+    ap.add_argument("--rate", type=float, default=None, help="[Hz] sample rate (default the scenario's)")
+    ap.add_argument(
+        "--per-hour",
+        metavar="R,R,...",
+        help="false alarms per hour: set h for each on the training seeds' TI1 and TI2 flights, "
+        "then score --seeds with it (a trade-off table)",
+    )
+    ap.add_argument("--train-seeds", default="11,12", help="seeds --per-hour sets h on (default 11,12)")
     a = ap.parse_args()
     overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.glr)}
     seeds = [int(x) for x in a.seeds.split(",")]
     names = a.scenarios.split(",")
     t0 = time.perf_counter()
+    dt = None if a.rate is None else 1.0 / a.rate
+    if a.per_hour:
+        return trade_off(a, names, seeds, overrides, dt)
     with ProcessPoolExecutor(a.jobs) as ex:
-        paths = list(ex.map(flight, [(n, s, a.hours, a.cache) for n in names for s in seeds]))
+        paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         t_sim = time.perf_counter() - t0
         res = list(ex.map(detect, [(p, overrides) for p in paths]))
     print(f"seeds {a.seeds}, subjects 1-8, GLR {overrides or 'as registered'}; simulated in {t_sim:.0f} s, "
           f"detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
+    table(res, a.within)
+    return 0
+
+
+def table(res, within: float) -> None:
     print(f"{'flight':32s} {'hours':>6s} {'alarms/h':>9s} {'changes':>8s} {'detected':>9s} "
           f"{'dup':>4s} {'late':>5s} {'false':>6s} {'alarm - onset p50':>18s}")  # fmt: skip
     for name, changes, seconds, alarms, latency in res:
-        hours = alarms.__len__() * seconds / 3600.0
+        hours = len(alarms) * seconds / 3600.0
         n_al = sum(x.size for x in alarms)
         if changes.size == 0:
             print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {'-':>8s}")
             continue
-        s = [score(changes, x, a.within) for x in alarms]
+        s = [score(changes, x, within) for x in alarms]
         tot = {k: sum(d[k] for d in s) for k in s[0]}
         share = 100.0 * tot["hit"] / tot["changes"]
         lat = f"{np.median(latency):.1f} s" if latency else "-"
         print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {tot['changes']:8d} {share:8.1f}% "
               f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {lat:>18s}")  # fmt: skip
+
+
+def trade_off(a, names, seeds, overrides, dt) -> int:
+    """h for each false-alarm rate, set on the training seeds' TI flights, scored on ``seeds``."""
+    train = [int(x) for x in a.train_seeds.split(",")]
+    if set(train) & set(seeds):
+        raise SystemExit(
+            f"--train-seeds {a.train_seeds} and --seeds {a.seeds} overlap: report on unseen seeds"
+        )
+    with ProcessPoolExecutor(a.jobs) as ex:
+        tp = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in ("ti1", "ti2") for s in train]))
+        pk = np.concatenate(list(ex.map(peaks, [(p, overrides) for p in tp])))
+        paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
+        for r in (float(x) for x in a.per_hour.split(",")):
+            h = threshold(pk, r)
+            print(f"\n{r:g} false alarm(s) per hour on training seeds {a.train_seeds} ({pk.size} "
+                  f"ten-minute segments of TI1, TI2): h = {h:.1f}; scored on seeds {a.seeds}")  # fmt: skip
+            table(list(ex.map(detect, [(p, {**overrides, "h": h}) for p in paths])), a.within)
     return 0
 
 

@@ -7,6 +7,7 @@ import subprocess
 import tempfile
 import time
 
+import numpy as np
 import pytest
 from busutil import Hub, node, stop, under_signal_pressure
 
@@ -335,6 +336,76 @@ def test_mavproxy_shows_the_alert(tmp_path):
     td = summ["detections"]["CUSUM"]
     assert f"s1: CUSUM adaptation t_d={td:.2f}s" in out, out[-2000:]
     assert "Detected vehicle 1:191" in out
+
+
+def _two_change_alerts() -> list[dict]:
+    """The monitor's adaptation alerts (raised and settled) of a stream whose gain steps at 40 s
+    and back at 80 s, from a real StationMonitor with the re-arming GLR."""
+    from hoid_fsim.monitor import monitor_factory
+    from hoid_fsim.nodes.monitor import StationMonitor
+
+    st = StationMonitor("s1", monitor_factory(28, detectors=["GLR"]))
+    rng = np.random.default_rng(5)
+    n = 12000
+    e = rng.normal(size=n)
+    gain = np.where((np.arange(n) // 4000) % 2 == 0, 0.05, 0.15)
+    u = np.zeros(n)
+    for i in range(30, n):
+        u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + gain[i] * (e[i - 28] + 0.6 * e[i - 29])
+    u += 0.002 * rng.normal(size=n)
+    out = []
+    for i in range(n):
+        msg = make("hoid.loop", i, "flight", t=i * 0.01, e=float(e[i]), u=float(u[i]))
+        out += [f for topic, f in st.on_loop(encode(msg), now=i * 0.01) if topic == "alert"]
+    return out
+
+
+@pytest.mark.skipif(
+    shutil.which("mavproxy.py") is None,
+    reason="MAVProxy is not installed (pip install MAVProxy): the real ground-station test is skipped",
+)
+@pytest.mark.slow
+def test_mavproxy_shows_each_alert_of_a_flight_once(tmp_path, hub):
+    """Two changes of one flight, raised and settled: MAVProxy shows each id once in each state,
+    although the bus delivers every alert twice (as after a monitor restart)."""
+    alerts = _two_change_alerts()
+    raised = [a for a in alerts if a["state"] == "raised"]
+    settled = [a for a in alerts if a["state"] == "settled"]
+    assert len(raised) >= 2 and len(settled) >= 2
+    port = udp_port()
+    mp = subprocess.Popen(
+        ["mavproxy.py", f"--master=udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
+         f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    br = _bridge(hub, port)
+    s = open_session("client", connect=[hub.endpoint])
+    try:
+        assert _wait_token(s, "bridge")
+        time.sleep(2.0)  # MAVProxy up
+        pub = s.declare_publisher("hoid/s1/alert")
+        seq = 0
+        for _ in range(2):  # the whole flight's alerts, then all again 2.5 s later (MAVProxy
+            for a in alerts:  # itself hides a text repeated within 2 s)
+                pub.put(encode(make("hoid.alert", seq, "flight", **a)))
+                seq += 1
+                time.sleep(0.05)
+            time.sleep(2.5)
+    finally:
+        s.close()
+        br.terminate()
+        br.wait(10)
+        mp.terminate()
+        try:
+            out, _ = mp.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            mp.kill()
+            out, _ = mp.communicate()
+    for a in raised[:2] + settled[:2]:
+        # MAVProxy prints each STATUSTEXT once: "AP: s1: <text>" (long texts are chunked: check
+        # the first 40 characters, which one chunk holds)
+        head = f"s1: {a['text']}"[:40]
+        assert out.count(head) == 1, (head, out[-3000:])
 
 
 class Collector:

@@ -49,9 +49,11 @@ in part, and its noise scales are the training pilots'. This detector needs neit
 5. **Events and re-arming.** An alarm is an event: ``t_alarm`` (the end of the block), the onset
    ``t_d`` (the start of the best test window of any length from one block: the change-point
    estimate, which may be shorter than ``L_min``), and the parameters before (reference mean)
-   and after (mean from the onset on). The detector then forgets its reference and builds a new one
-   from the next blocks (``ref_min`` s of them), so the new behaviour becomes the baseline and
-   the next change can be detected. ``t_d`` / ``t_alarm`` are the first event (the paper's
+   and after (mean from the onset on). The detector then forgets its reference and, after ``wait``
+   s (one time constant of its 10 s-memory estimator, which is still following the change: a
+   reference built at once sees the rest of the same change as a second one), builds a new one
+   (``ref_min`` s of blocks), so the new behaviour becomes the baseline and the next change can
+   be detected; nothing is learned of the noise while it waits. ``t_d`` / ``t_alarm`` are the first event (the paper's
    per-run scoring); ``events`` lists them all.
 
 One implementation: :class:`GlrState` steps a batch of streams one block at a time; the
@@ -89,7 +91,7 @@ class GlrConfig:
     L_min: float = 6.0  # [s] shortest test window: a change must persist (a lapse is shorter)
     L_max: float = 20.0  # [s] longest test window
     skip: float = 6.0  # [s] ignored at the start (the detection estimator's warm-up)
-    wait: float = 0.0  # [s] after an alarm before the new reference starts (the estimator settles)
+    wait: float = 10.0  # [s] after an alarm before the new reference starts (the estimator settles)
     Tn: float = 60.0  # [s] time constant of the noise covariance
     n_init: int = 8  # block differences before the noise is trusted
     shrink: float = 0.5  # factor on the off-diagonal noise correlations
@@ -97,6 +99,7 @@ class GlrConfig:
     clip: float = 3.0  # [std] a block difference is clipped to this before it is learned
     freeze: float = 10.0  # the noise is not learned while the statistic is above this
     min_valid: float = 0.5  # share of valid samples a block needs
+    median: bool = False  # block medians instead of means (robust to an estimator's spikes)
     h: float = 40.0  # threshold on the statistic
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
 
@@ -165,9 +168,14 @@ class GlrState:
         """``(n, P)`` means of a block ``Yb`` (P, n, B); NaN where too few samples are valid."""
         ok = np.isfinite(Yb)
         cnt = ok.sum(axis=2)
-        s = np.where(ok, Yb, 0.0).sum(axis=2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            m = s / cnt
+        if self.cfg.median:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a block with no value
+                m = np.nanmedian(Yb, axis=2)
+        else:
+            s = np.where(ok, Yb, 0.0).sum(axis=2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                m = s / cnt
         return np.where(cnt >= self.cfg.min_valid * Yb.shape[2], m, np.nan).T
 
     def block(self, Yb: np.ndarray, i_end: int) -> None:
