@@ -164,8 +164,9 @@ def main() -> int:
 
 
 def table(res, within: float) -> None:
-    print(f"{'flight':32s} {'hours':>6s} {'alarms/h':>9s} {'changes':>8s} {'detected':>9s} "
-          f"{'dup':>4s} {'late':>5s} {'false':>6s} {'alarm - onset p50':>18s}")  # fmt: skip
+    w1, w3 = f"in {within:g} s", f"in {3 * within:g} s"
+    print(f"{'flight':32s} {'hours':>6s} {'alarms/h':>9s} {'changes':>8s} {w1:>9s} "
+          f"{'dup':>4s} {'late':>5s} {'false':>6s} {w3:>9s} {'alarm - onset p50':>18s}")  # fmt: skip
     for name, changes, seconds, alarms, latency in res:
         hours = len(alarms) * seconds / 3600.0
         n_al = sum(x.size for x in alarms)
@@ -175,9 +176,10 @@ def table(res, within: float) -> None:
         s = [score(changes, x, within) for x in alarms]
         tot = {k: sum(d[k] for d in s) for k in s[0]}
         share = 100.0 * tot["hit"] / tot["changes"]
+        slow = 100.0 * sum(score(changes, x, 3 * within)["hit"] for x in alarms) / tot["changes"]
         lat = f"{np.median(latency):.1f} s" if latency else "-"
         print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {tot['changes']:8d} {share:8.1f}% "
-              f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {lat:>18s}")  # fmt: skip
+              f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {slow:8.1f}% {lat:>18s}")  # fmt: skip
 
 
 def trade_off(a, names, seeds, overrides, dt) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -39,6 +40,28 @@ def test_a_run_folder_exports_every_column_and_the_summary(run_dir, tmp_path):
         np.testing.assert_array_equal(m["columns"][k], v)
     assert m["summary"]["scenario"] == "SHORT-TV" and m["summary"]["seed"] == 0
     assert m["hoid_fsim_export"] == 1
+
+
+@pytest.mark.skipif(
+    shutil.which("octave-cli") is None,
+    reason="GNU Octave is not installed (Debian: apt-get install --no-install-recommends octave): "
+    "the MAT file is read back with scipy only",
+)
+def test_gnu_octave_reads_the_exported_file(run_dir, tmp_path):
+    cols, summary, alerts = load_any(run_dir)
+    write_mat(tmp_path / "r.mat", cols, summary, alerts)
+    script = (
+        "s = load('r.mat'); c = s.columns; "
+        "printf('%d %.12g %.12g %s %d\\n', numel(c.e), c.e(end), c.u(100), "
+        "s.summary.scenario, s.summary.seed);"
+    )
+    r = subprocess.run(["octave-cli", "--no-gui", "--quiet", "--eval", script], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    n, e_end, u_100, name, seed = r.stdout.split()
+    assert int(n) == cols["e"].size and name == "SHORT-TV" and int(seed) == 0
+    assert float(e_end) == pytest.approx(cols["e"][-1], rel=1e-11)
+    assert float(u_100) == pytest.approx(cols["u"][99], rel=1e-11)
 
 
 def test_a_recorder_file_exports_its_alerts(tmp_path):
