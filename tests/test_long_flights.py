@@ -11,7 +11,7 @@ from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.airframe import pilot_schedule
 from hoid_fsim.task.expect import change_times
 from hoid_fsim.task.forcing import sigmoid
-from hoid_fsim.task.scenario import ScenarioError, load_scenario, parse_scenario
+from hoid_fsim.task.scenario import ScenarioError, load_scenario, parse_scenario, with_duration
 
 SWITCH = {
     "name": "SWITCH-TEST",
@@ -112,3 +112,18 @@ def test_a_short_sas_cycle_on_jsbsim_changes_the_pilot_twice():
     a, b, c = (np.median(kd[(t > x) & (t < x + 8)]) for x in (10.0, 30.0, 50.0))
     assert b == pytest.approx(2.0 * a, rel=0.15) and c == pytest.approx(a, rel=0.15)
     assert np.abs(lr["e"]).max() < 10.0
+
+
+def test_a_flight_cut_or_stretched_keeps_its_changes_inside_and_the_forcing_repeats():
+    sc = with_duration(load_scenario("ce-switch-1h"), 300.0)
+    assert sc.n_samples == 30000 and change_times(sc) == [65.0, 172.01, 274.93]
+    long = with_duration(load_scenario("ti1"), 600.0)
+    t = long.t[:9000]
+    np.testing.assert_allclose(long.forcing_at(t), long.forcing_at(t + 81.92), atol=1e-9)
+    af = with_duration(load_scenario("c172-sas-cycle-1h"), 200.0)
+    assert [ev.t for ev in af.events] == [60.0, 175.35]
+    for bad in (4.0, float("nan")):
+        with pytest.raises(ScenarioError, match="not longer than the run-in"):
+            with_duration(sc, bad)
+    with pytest.raises(ScenarioError, match="ends before the first"):
+        with_duration(load_scenario("c172-sas-off"), 30.0)

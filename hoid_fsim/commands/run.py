@@ -22,6 +22,13 @@ def add(sub) -> None:
     r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
     r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="fly S seconds instead of the scenario's run (longer: the forcing repeats every "
+        "81.92 s and the last dynamics go on; shorter: later changes are left out)",
+    )
     common.estimator_args(r)
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
     r.add_argument(
@@ -35,10 +42,12 @@ def add(sub) -> None:
 
 def main(a) -> int:
     from ..experiment.single import format_summary, run_scenario
-    from ..task.scenario import ScenarioError, load_scenario
+    from ..task.scenario import ScenarioError, load_scenario, with_duration
 
     try:
         sc = load_scenario(a.scenario)
+        if a.duration is not None:
+            sc = with_duration(sc, a.duration)
     except ScenarioError as exc:
         return common.err(str(exc))
     if sc.engine == "airframe" and a.engine not in (None, "airframe"):

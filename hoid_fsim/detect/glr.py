@@ -53,8 +53,8 @@ in part, and its noise scales are the training pilots'. This detector needs neit
    s (one time constant of its 10 s-memory estimator, which is still following the change: a
    reference built at once sees the rest of the same change as a second one), builds a new one
    (``ref_min`` s of blocks), so the new behaviour becomes the baseline and the next change can
-   be detected; nothing is learned of the noise while it waits. ``t_d`` / ``t_alarm`` are the first event (the paper's
-   per-run scoring); ``events`` lists them all.
+   be detected; nothing is learned of the noise while it waits. ``t_d`` / ``t_alarm`` are the
+   first event (the paper's per-run scoring); ``events`` lists them all.
 
 One implementation: :class:`GlrState` steps a batch of streams one block at a time; the
 per-sample :class:`GlrDetector` buffers a block and calls it with one stream, and

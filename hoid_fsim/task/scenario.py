@@ -40,6 +40,7 @@ Every key is checked: an unknown key, a wrong type or an impossible value raises
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -262,6 +263,24 @@ def _parse_ce(table: dict, run: dict, duration: float, file: str) -> CESchedule:
             raise ScenarioError(f"{file}: {where}.M = {d['M']} s must come after the transition before it")
         out.append(Transition(d["M"], d["Kc"], d["wc"], d["G"]))
     return CESchedule(c["Kc1"], c["wc1"], tuple(out))
+
+
+def with_duration(sc: Scenario, duration: float) -> Scenario:
+    """The scenario flown for ``duration`` s: longer (the forcing function repeats, the last
+    dynamics go on) or shorter (the changes after the end are left out)."""
+    from dataclasses import replace
+
+    if not (math.isfinite(duration) and duration > sc.run_in):
+        raise ScenarioError(
+            f"{sc.path}: a duration of {duration} s is not longer than the run-in ({sc.run_in} s)"
+        )
+    ce = sc.ce
+    if ce is not None:
+        ce = replace(ce, transitions=tuple(tr for tr in ce.transitions if sc.run_in + tr.M < duration))
+    events = tuple(ev for ev in sc.events if ev.t < duration)
+    if sc.airframe is not None and not events:
+        raise ScenarioError(f"{sc.path}: {duration} s ends before the first [[event]]")
+    return replace(sc, duration=float(duration), ce=ce, events=events)
 
 
 def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
