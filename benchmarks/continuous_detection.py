@@ -13,7 +13,8 @@ Two questions of the detection issue (#16), on pilots the detector was not tuned
 Each flight is 8 subjects of the ``paper`` population of each seed, simulated once and cached
 (``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting).
 
-    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--glr h=30] [--rate 60]
+    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--detect PCUSUM]
+                                              [--set h=30] [--rate 60] [--per-hour 0.5,1,2,5]
 """
 
 from __future__ import annotations
@@ -58,46 +59,64 @@ def flight(args) -> Path:
     return path
 
 
-def detect(args):
-    """The GLR's events on one cached flight (all subjects)."""
-    path, overrides = args
-    warnings.simplefilter("ignore", RuntimeWarning)
-    from hoid_fsim.detect.glr import glr_run
-    from hoid_fsim.detect.registry import GLR_DEFAULT
+def configured(name: str, overrides: dict):
+    """The registry's configuration of ``name`` with ``overrides``; PCUSUM re-arms (10 s after
+    each alarm unless ``rearm`` says otherwise), as a whole flight needs."""
+    from hoid_fsim.detect.registry import GLR_DEFAULT, PCUSUM_DEFAULT
+
+    if name == "GLR":
+        return GLR_DEFAULT.with_(**overrides)
+    if name == "PCUSUM":
+        return PCUSUM_DEFAULT.with_(**{"rearm": 10.0, **overrides})
+    raise SystemExit(f"--detect {name}: this benchmark runs GLR or PCUSUM (re-arming)")
+
+
+def run_detector(name: str, cfg, traces: dict, dt: float):
+    """(events per stream, statistic (n, T'), seconds per statistic sample)."""
+    if name == "GLR":
+        from hoid_fsim.detect.glr import glr_run
+
+        r = glr_run(traces, cfg, dt)
+        return r.events, r.stat, cfg.block
+    from hoid_fsim.detect.projcusum import projcusum_run
+
+    r = projcusum_run(traces, cfg, dt)
+    return r.events, r.stat, dt
+
+
+def estimates(path, cfg):
     from hoid_fsim.ident.replay import identify_arrays
 
     z = np.load(path)
-    cfg = GLR_DEFAULT.with_(**overrides)
     dt = float(z["dt"])
     e, u = z["e"], z["u"]
     t = np.arange(e.shape[1]) * dt
     nk = int(round(0.27 / dt)) + 1  # the paper's nk = 28 at 100 Hz: a delay of 0.27 s
     trs = [identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
-    traces = {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
-    res = glr_run(traces, cfg, dt)
-    onsets = [np.array([ev.t_d for ev in evs]) for evs in res.events]
-    latency = [ev.t_alarm - ev.t_d for evs in res.events for ev in evs]
-    return path.name, z["changes"], e.shape[1] * dt, onsets, latency
+    return z, dt, {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
+
+
+def detect(args):
+    """A detector's events on one cached flight (all subjects)."""
+    path, name, overrides = args
+    warnings.simplefilter("ignore", RuntimeWarning)
+    cfg = configured(name, overrides)
+    z, dt, traces = estimates(path, cfg)
+    events, _, _ = run_detector(name, cfg, traces, dt)
+    onsets = [np.array([ev.t_d for ev in evs]) for evs in events]
+    latency = [ev.t_alarm - ev.t_d for evs in events for ev in evs]
+    return path.name, z["changes"], z["e"].shape[1] * dt, onsets, latency
 
 
 def peaks(args) -> np.ndarray:
-    """The GLR statistic's peak in each 10-minute segment of a cached no-change flight (the
-    detector never alarms: ``h`` infinite, so nothing re-arms)."""
-    path, overrides = args
+    """The detector statistic's peak in each 10-minute segment of a cached no-change flight (it
+    never alarms: ``h`` infinite, so nothing re-arms)."""
+    path, name, overrides = args
     warnings.simplefilter("ignore", RuntimeWarning)
-    from hoid_fsim.detect.glr import glr_run
-    from hoid_fsim.detect.registry import GLR_DEFAULT
-    from hoid_fsim.ident.replay import identify_arrays
-
-    z = np.load(path)
-    cfg = GLR_DEFAULT.with_(**{**overrides, "h": 1e300})
-    dt = float(z["dt"])
-    e, u = z["e"], z["u"]
-    t = np.arange(e.shape[1]) * dt
-    nk = int(round(0.27 / dt)) + 1
-    trs = [identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
-    st = glr_run({p: np.stack([tr[p] for tr in trs]) for p in cfg.params}, cfg, dt).stat
-    seg = int(round(600.0 / cfg.block))
+    cfg = configured(name, {**overrides, "h": np.inf})
+    _, dt, traces = estimates(path, cfg)
+    _, st, step = run_detector(name, cfg, traces, dt)
+    seg = int(round(600.0 / step))
     m = st.shape[1] // seg
     return st[:, : m * seg].reshape(st.shape[0], m, seg).max(axis=2).ravel()
 
@@ -134,7 +153,8 @@ def main() -> int:
     ap.add_argument("--scenarios", default=",".join(CONSTANT + CHANGING))
     ap.add_argument("--hours", type=float, default=1.0, help="length of the constant flights")
     ap.add_argument("--within", type=float, default=10.0, help="[s] a change is detected this soon")
-    ap.add_argument("--glr", action="append", default=[], metavar="KEY=VALUE", help="GLR setting")
+    ap.add_argument("--detect", default="GLR", help="GLR, or PCUSUM made to re-arm (default GLR)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector setting")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cache", default="out/continuous-cache")
     ap.add_argument("--rate", type=float, default=None, help="[Hz] sample rate (default the scenario's)")
@@ -146,7 +166,7 @@ def main() -> int:
     )
     ap.add_argument("--train-seeds", default="11,12", help="seeds --per-hour sets h on (default 11,12)")
     a = ap.parse_args()
-    overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.glr)}
+    overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
     seeds = [int(x) for x in a.seeds.split(",")]
     names = a.scenarios.split(",")
     t0 = time.perf_counter()
@@ -156,9 +176,9 @@ def main() -> int:
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         t_sim = time.perf_counter() - t0
-        res = list(ex.map(detect, [(p, overrides) for p in paths]))
-    print(f"seeds {a.seeds}, subjects 1-8, GLR {overrides or 'as registered'}; simulated in {t_sim:.0f} s, "
-          f"detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
+        res = list(ex.map(detect, [(p, a.detect, overrides) for p in paths]))
+    print(f"seeds {a.seeds}, subjects 1-8, {a.detect} {overrides or 'as registered'}; simulated in "
+          f"{t_sim:.0f} s, detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
     table(res, a.within)
     return 0
 
@@ -191,13 +211,13 @@ def trade_off(a, names, seeds, overrides, dt) -> int:
         )
     with ProcessPoolExecutor(a.jobs) as ex:
         tp = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in ("ti1", "ti2") for s in train]))
-        pk = np.concatenate(list(ex.map(peaks, [(p, overrides) for p in tp])))
+        pk = np.concatenate(list(ex.map(peaks, [(p, a.detect, overrides) for p in tp])))
         paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         for r in (float(x) for x in a.per_hour.split(",")):
             h = threshold(pk, r)
             print(f"\n{r:g} false alarm(s) per hour on training seeds {a.train_seeds} ({pk.size} "
                   f"ten-minute segments of TI1, TI2): h = {h:.1f}; scored on seeds {a.seeds}")  # fmt: skip
-            table(list(ex.map(detect, [(p, {**overrides, "h": h}) for p in paths])), a.within)
+            table(list(ex.map(detect, [(p, a.detect, {**overrides, "h": h}) for p in paths])), a.within)
     return 0
 
 

@@ -50,7 +50,7 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, prange
@@ -61,15 +61,21 @@ from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
 
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
-# integer state per stream: i, i_alarm, i_onset, n_init_seen, last zeros (g+, g-, g2+, g2-)
-_I, _IA, _IO, _CNT, _LZP, _LZM, _LZP2, _LZM2 = range(8)
+# integer state per stream: i, i_alarm, i_onset, n_init_seen, last zeros (g+, g-, g2+, g2-),
+# events seen, the sample a re-armed baseline starts from
+_I, _IA, _IO, _CNT, _LZP, _LZM, _LZP2, _LZM2, _NEV, _HOLD = range(10)
+MAX_EVENTS = 1024  # per stream (a re-arming detector's detections kept)
 # float state: g+, g-, g2+, g2-, then P baseline means, then P sums (initial baseline)
 _GP, _GM, _GP2, _GM2 = range(4)
 
 
 @njit(cache=True)
-def _stream(k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, stat, o0):
-    """Stream ``k`` over ``T`` samples of ``Y`` (P, ...) from column ``i0``; stat out at ``o0``."""
+def _stream(
+    k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, wait, ist, fst, ring, ev, stat, o0
+):
+    """Stream ``k`` over ``T`` samples of ``Y`` (P, ...) from column ``i0``; stat out at ``o0``.
+    ``wait`` < 0: the first alarm latches; else each alarm is an event in ``ev`` and the detector
+    re-arms: new CUSUMs and a new baseline from ``wait`` samples after the alarm."""
     P = Y.shape[0]
     W = ring.shape[1]
     i = ist[k, _I]
@@ -84,7 +90,7 @@ def _stream(k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist,
                 s += w[p] * y
         ring[k, i % W] = s if ok else np.nan
         gp, gm = fst[k, _GP], fst[k, _GM]
-        if ok and i >= n_skip:
+        if ok and i >= n_skip and i >= ist[k, _HOLD]:
             cnt = ist[k, _CNT]
             if cnt < n_init:  # initial baseline: the plain mean
                 cnt += 1
@@ -118,11 +124,25 @@ def _stream(k, Y, i0, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist,
                 if gp < freeze and gm < freeze:  # learn the baseline only without evidence
                     for p in range(P):
                         fst[k, 4 + p] += alpha * (Y[p, i0 + j] - fst[k, 4 + p])
-                if ist[k, _IA] < 0 and (gp > h or gm > h):
+                if (ist[k, _IA] < 0 or wait >= 0) and (gp > h or gm > h):
                     up = gp > h
                     lz = min(ist[k, _LZP], ist[k, _LZP2]) if up else min(ist[k, _LZM], ist[k, _LZM2])
-                    ist[k, _IA] = i
-                    ist[k, _IO] = _onset(ring, k, i, lz + 1, mb, phi, 1.0 if up else -1.0)
+                    io = _onset(ring, k, i, lz + 1, mb, phi, 1.0 if up else -1.0)
+                    if ist[k, _IA] < 0:
+                        ist[k, _IA] = i
+                        ist[k, _IO] = io
+                    if wait >= 0:  # an event, then re-arm
+                        ne = ist[k, _NEV]
+                        if ne < ev.shape[1]:
+                            ev[k, ne, 0] = io
+                            ev[k, ne, 1] = i
+                        ist[k, _NEV] = ne + 1
+                        gp = gm = 0.0
+                        fst[k, _GP] = fst[k, _GM] = fst[k, _GP2] = fst[k, _GM2] = 0.0
+                        ist[k, _CNT] = 0
+                        for p in range(P):
+                            fst[k, 4 + P + p] = 0.0
+                        ist[k, _HOLD] = i + 1 + wait
         stat[o0 + j] = max(gp, gm)
         i += 1
     ist[k, _I] = i
@@ -149,7 +169,7 @@ def _onset(ring, k, i, i_zero, base, phi, sg):
 
 
 @njit(cache=True)
-def _step(Y, w, par, ipar, ist, fst, ring, stat):
+def _step(Y, w, par, ipar, ist, fst, ring, ev, stat):
     """One sample of stream 0 with the scalars packed (fewer arguments: a cheaper call)."""
     _stream(
         0,
@@ -165,21 +185,24 @@ def _step(Y, w, par, ipar, ist, fst, ring, stat):
         par[3],
         par[4],
         par[5],
+        ipar[2],
         ist,
         fst,
         ring,
+        ev,
         stat,
         0,
     )
 
 
 @njit(cache=True, parallel=True)
-def _batch(Y, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, stat):
+def _batch(Y, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, wait, ist, fst, ring, ev, stat):
     P, n, T = Y.shape
     Yf = Y.reshape(P, n * T)
     sf = stat.reshape(n * T)
     for k in prange(n):
-        _stream(k, Yf, k * T, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, ist, fst, ring, sf, k * T)
+        _stream(k, Yf, k * T, T, w, kk, h, alpha, n_skip, n_init, freeze, phi, kon, wait, ist, fst, ring, ev,
+                sf, k * T)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -196,6 +219,7 @@ class ProjCusumConfig:
     k_onset: float = np.inf  # slack of the parallel onset CUSUM (inf: only the decision CUSUM)
     phi: float = 0.5  # the onset is where the trace crossed this fraction of the change
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
+    rearm: float = -1.0  # [s] < 0: the first alarm latches; else re-arm this long after each alarm
 
     def with_(self, **kw) -> ProjCusumConfig:
         return ProjCusumConfig(**{**self.__dict__, **kw})
@@ -224,27 +248,46 @@ def _prep(cfg: ProjCusumConfig, dt: float):
         float(1.0 - np.exp(-dt / cfg.Tb)),
         int(round(cfg.skip / dt)),
         max(2, int(round(cfg.init / dt))),
+        int(round(cfg.rearm / dt)) if cfg.rearm >= 0 else -1,
     )
 
 
 def _new_state(n: int, P: int):
-    ist = np.zeros((n, 8), dtype=np.int64)
+    ist = np.zeros((n, 10), dtype=np.int64)
     ist[:, _IA] = ist[:, _IO] = -1
-    return ist, np.zeros((n, 4 + 2 * P)), np.full((n, RING), np.nan)
+    return (
+        ist,
+        np.zeros((n, 4 + 2 * P)),
+        np.full((n, RING), np.nan),
+        np.full((n, MAX_EVENTS, 2), -1, np.int64),
+    )
 
 
-#: The result of a batch run: the same fields as the log-Kedot CUSUM's (stat, i_onset, i_alarm,
-#: dt; ``t_d()`` and ``t_alarm()``).
-ProjCusumResult = CusumResult
+def _events(ist, ev, k: int, dt: float, t0: float = 0.0) -> list[DetectionEvent]:
+    if ist[k, _NEV] == 0:  # latching (or no alarm yet): the first alarm, if any
+        return latched(
+            t0 + ist[k, _IO] * dt if ist[k, _IA] >= 0 else None,
+            t0 + ist[k, _IA] * dt if ist[k, _IA] >= 0 else None,
+        )
+    m = min(int(ist[k, _NEV]), ev.shape[1])
+    return [DetectionEvent(t0 + int(ev[k, j, 0]) * dt, t0 + int(ev[k, j, 1]) * dt) for j in range(m)]
+
+
+@dataclass
+class ProjCusumResult(CusumResult):
+    """The result of a batch run: the log-Kedot CUSUM's fields (stat, i_onset, i_alarm, dt;
+    ``t_d()`` and ``t_alarm()``: the first detection) and, per stream, every event."""
+
+    events: list = field(default_factory=list)
 
 
 def projcusum_run(traces: dict, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) -> ProjCusumResult:
     """Run the detector over estimate traces (dict of (n, T) arrays by parameter name; they must
     come from an estimator with forgetting ``cfg.lam`` for the tuned numbers to hold)."""
-    w, alpha, n_skip, n_init = _prep(cfg, dt)
+    w, alpha, n_skip, n_init, wait = _prep(cfg, dt)
     Y = features(traces, cfg) if Y is None else np.ascontiguousarray(Y, dtype=float)
     P, n, T = Y.shape
-    ist, fst, ring = _new_state(n, P)
+    ist, fst, ring, ev = _new_state(n, P)
     stat = np.empty((n, T))
     _batch(
         Y,
@@ -257,12 +300,15 @@ def projcusum_run(traces: dict, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) 
         float(cfg.freeze),
         float(cfg.phi),
         float(cfg.k_onset),
+        wait,
         ist,
         fst,
         ring,
+        ev,
         stat,
     )
-    return ProjCusumResult(stat, ist[:, _IO].copy(), ist[:, _IA].copy(), dt)
+    events = [_events(ist, ev, k, dt) for k in range(n)]
+    return ProjCusumResult(stat, ist[:, _IO].copy(), ist[:, _IA].copy(), dt, events)
 
 
 def calibrate_h(
@@ -320,12 +366,12 @@ class ProjCusumDetector:
     ):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
         self.lam = cfg.lam
-        self.w, self.alpha, self.n_skip, self.n_init = _prep(cfg, dt)
-        self.ist, self.fst, self.ring = _new_state(1, len(cfg.params))
+        self.w, self.alpha, self.n_skip, self.n_init, wait = _prep(cfg, dt)
+        self.ist, self.fst, self.ring, self.ev = _new_state(1, len(cfg.params))
         self.Y = np.empty((len(cfg.params), 1))
         self.s = np.empty(1)
         self.par = np.array([cfg.k, cfg.h, self.alpha, cfg.freeze, cfg.phi, cfg.k_onset], float)
-        self.ipar = np.array([self.n_skip, self.n_init], np.int64)
+        self.ipar = np.array([self.n_skip, self.n_init, wait], np.int64)
         self._sc = [(p, float(sc)) for p, sc in zip(cfg.params, cfg.scales)]
         self.keep = keep
         self.stats: list[float] = []
@@ -335,7 +381,7 @@ class ProjCusumDetector:
         for j, (p, sc) in enumerate(self._sc):
             v = abs(float(getattr(est, p)))
             Y[j, 0] = math.log(v) / sc if 0.0 < v < math.inf else math.nan
-        _step(Y, self.w, self.par, self.ipar, self.ist, self.fst, self.ring, self.s)
+        _step(Y, self.w, self.par, self.ipar, self.ist, self.fst, self.ring, self.ev, self.s)
         s = float(self.s[0])
         if self.keep:
             self.stats.append(s)
@@ -351,7 +397,7 @@ class ProjCusumDetector:
 
     @property
     def events(self) -> list[DetectionEvent]:
-        return latched(self.t_d, self.t_alarm)
+        return _events(self.ist, self.ev, 0, self.dt, self.t0)
 
     def view(self, state) -> dict:
         return statistic_view(self, state, self.cfg.h)
