@@ -254,9 +254,10 @@ def report(a, sc, out, sim_stats, status, lst, mem, texts, codes, wall, changes)
           f"growth from the first mark to the last:")  # fmt: skip
     for p in procs:
         vals = []
+        live = [(ft, v[p]) for ft, v in mem if np.isfinite(v.get(p, np.nan))]  # while it ran
         for m in marks:
-            k = int(np.argmin([abs(ft - 60 * m) for ft, _ in mem]))
-            vals.append(mem[k][1].get(p, float("nan")))
+            k = int(np.argmin([abs(ft - 60 * m) for ft, _ in live])) if live else -1
+            vals.append(live[k][1] if live else float("nan"))
         g = 100.0 * (vals[-1] - vals[0]) / vals[0] if vals and vals[0] > 0 else float("nan")
         print(f"  {p:9s} " + " / ".join(f"{v:7.1f}" for v in vals) + f"   {g:+6.1f} %")
     # latency per 5-minute block

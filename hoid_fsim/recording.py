@@ -12,7 +12,8 @@ Two formats:
       {"rx": ..., "key": "hoid/s1/node/sim", "live": "put" | "delete"}     liveliness
 
   :func:`read_log` reads it back (a line cut by a crash is skipped and counted);
-  :func:`columns_from_log` gives the ``recording.csv`` columns of one run and
+  :func:`scan_log` streams it into typed columns per run (an hour's file in one pass, without a
+  dict per sample); :func:`columns_from_log` gives the ``recording.csv`` columns of one run and
   :func:`summary_from_log` its facts (events, alerts, pushes, detections).
 """
 
@@ -105,24 +106,32 @@ def write_columns(path: Path, columns: dict, fmt: str = "%.17g") -> None:
 
 
 # ---------------------------------------------------------------------- bus.jsonl
+def _lines(path: Path):
+    """``(entry or None)`` per line of a recorder file (None: unreadable)."""
+    from .bus.schema import loads
+
+    with open(path, "rb") as f:
+        for line in f:
+            try:
+                obj = loads(line)
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                yield None
+                continue
+            yield obj if isinstance(obj, dict) else None
+
+
 def read_log(path: str | Path) -> tuple[list[dict], int]:
     """All entries of a recorder file and the number of unreadable lines skipped (a line cut
-    by a crash, or damaged)."""
+    by a crash, or damaged). For columns and a summary use :func:`scan_log`, which streams."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no recorder file at {path}")
     entries, bad = [], 0
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for line in f:
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                bad += 1
-                continue
-            if isinstance(obj, dict):
-                entries.append(obj)
-            else:
-                bad += 1
+    for obj in _lines(path):
+        if obj is None:
+            bad += 1
+        else:
+            entries.append(obj)
     if entries and HEADER_KEY not in entries[0]:
         raise ValueError(f"{path}: not a hoid-fsim recorder file (no header line)")
     return entries, bad
@@ -132,79 +141,153 @@ def _topic(entry) -> str:
     return str(entry.get("key", "")).rsplit("/", 1)[-1]
 
 
-def messages(entries, topic: str, run: str | None = None) -> list[dict]:
-    out = [e["msg"] for e in entries if "msg" in e and _topic(e) == topic and isinstance(e["msg"], dict)]
-    return [m for m in out if run is None or m.get("run") == run]
+_LOOP = ("t", "e", "u", "ft", "y", "Kc", "wc")
+_PER_SAMPLE = ("stick", "display")  # a stick and a display message per sample: not needed here
 
 
-def last_run(entries) -> str | None:
-    runs = [m.get("run") for m in messages(entries, "loop")]
-    return runs[-1] if runs else None
+class LogScan:
+    """A recorder file in one pass, in little memory per sample: each run's loop samples and
+    estimates as typed columns, the header, events, alerts and liveliness entries as they are.
+    The estimates' detector views and the stick and display messages (the bulk of a long file)
+    are not kept."""
 
+    def __init__(self, entries=()):
+        from array import array
 
-def columns_from_log(entries, run: str | None = None) -> dict[str, np.ndarray]:
-    """The run's samples as ``recording.csv`` columns (the run's own sample grid: seq = i;
-    NaN where a sample never arrived), with truth and estimate columns when present."""
-    run = run if run is not None else last_run(entries)
-    loop = {m["seq"]: m for m in messages(entries, "loop", run) if isinstance(m.get("seq"), int)}
-    if not loop:
-        raise ValueError("no loop samples in this recording")
-    N = max(loop) + 1
-    start = next((m for m in messages(entries, "event", run) if m.get("kind") == "start"), None)
-    dt = float(start["dt"]) if start else None
-    cols: dict[str, np.ndarray] = {}
-    for k in ("t", "e", "u", "ft", "y", "Kc", "wc"):
-        cols[k] = np.full(N, np.nan)
-    for _, name in TRUTH_COLUMNS:
-        cols[name] = np.full(N, np.nan)
-    cols["button"] = np.full(N, np.nan)
-    for i, m in loop.items():
-        for k in ("t", "e", "u", "ft", "y", "Kc", "wc"):
-            v = m.get(k)
-            cols[k][i] = np.nan if v is None else v
-        cols["button"][i] = float(bool(m.get("button", False)))
-        tr = m.get("truth") or {}
-        for k, name in TRUTH_COLUMNS:
-            if tr.get(k) is not None:
-                cols[name][i] = tr[k]
-    if dt is not None:  # the grid itself, also where samples are missing
-        cols["t"] = np.arange(N) * dt
-    est = {m["sample"]: m for m in messages(entries, "estimate", run) if isinstance(m.get("sample"), int)}
-    if est:
-        for k in ESTIMATED:
-            cols[f"{k}_est"] = np.full(N, np.nan)
-        cols["status_est"] = np.full(N, np.nan)
-        for i, m in est.items():
-            if i >= N:
-                continue
+        self._array = array
+        self.other: list[dict] = []
+        self.bad = 0
+        self.loop: dict[str | None, dict] = {}  # run -> column -> array('d'), and "seq"
+        self.est: dict[str | None, dict] = {}
+        self.last: str | None = None  # the run of the last loop sample
+        self.counts: dict[str, int] = {}  # per-sample topics not kept (stick, display)
+        for e in entries:
+            self.add(e)
+
+    def _cols(self, table: dict, run: str | None, names) -> dict:
+        if run not in table:
+            table[run] = {k: self._array("d") for k in names}
+            table[run]["seq"] = self._array("q")
+        return table[run]
+
+    def add(self, entry) -> None:
+        if entry is None:
+            self.bad += 1
+            return
+        m = entry.get("msg")
+        topic = _topic(entry)
+        if isinstance(m, dict) and topic == "loop" and isinstance(m.get("seq"), int):
+            run = m.get("run")
+            c = self._cols(self.loop, run, (*_LOOP, "button", *(n for _, n in TRUTH_COLUMNS)))
+            c["seq"].append(m["seq"])
+            for k in _LOOP:
+                v = m.get(k)
+                c[k].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
+            c["button"].append(float(bool(m.get("button", False))))
+            tr = m.get("truth") or {}
+            for k, name in TRUTH_COLUMNS:
+                v = tr.get(k) if isinstance(tr, dict) else None
+                c[name].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
+            self.last = run
+        elif isinstance(m, dict) and topic == "estimate" and isinstance(m.get("sample"), int):
+            c = self._cols(self.est, m.get("run"), (*ESTIMATED, "status"))
+            c["seq"].append(m["sample"])
             for k in ESTIMATED:
                 v = m.get(k)
-                cols[f"{k}_est"][i] = np.nan if v is None else v
+                c[k].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
             st = m.get("status")
-            cols["status_est"][i] = Status[str(st)].value if st in Status.__members__ else np.nan
+            c["status"].append(Status[str(st)].value if st in Status.__members__ else math.nan)
+        elif topic in _PER_SAMPLE:  # the pilot's and display's per-sample traffic: counted only
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+        else:
+            self.other.append(entry)
+
+    @property
+    def station(self) -> str | None:
+        return self.other[0].get("station") if self.other and HEADER_KEY in self.other[0] else None
+
+    def messages(self, topic: str, run: str | None = None) -> list[dict]:
+        out = [
+            e["msg"] for e in self.other if "msg" in e and _topic(e) == topic and isinstance(e["msg"], dict)
+        ]
+        return [m for m in out if run is None or m.get("run") == run]
+
+
+def scan_log(path: str | Path) -> LogScan:
+    """:class:`LogScan` of a recorder file (``bad`` counts the unreadable lines skipped)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no recorder file at {path}")
+    scan = LogScan()
+    first = True
+    for obj in _lines(path):
+        if first and obj is not None and HEADER_KEY not in obj:
+            raise ValueError(f"{path}: not a hoid-fsim recorder file (no header line)")
+        first = first and obj is None
+        scan.add(obj)
+    return scan
+
+
+def _scan(log) -> LogScan:
+    return log if isinstance(log, LogScan) else LogScan(log)
+
+
+def _grid(c: dict, N: int | None = None):
+    """A run's columns on its own sample grid (seq = i; the last copy of a repeated seq)."""
+    seq = np.frombuffer(c["seq"], dtype=np.int64)
+    N = int(seq.max()) + 1 if N is None else N
+    last = np.unique(seq[::-1], return_index=True)[1]  # the last occurrence of each seq
+    idx = seq.size - 1 - last
+    keep = seq[idx] < N
+    out = {}
+    for k, v in c.items():
+        if k == "seq":
+            continue
+        col = np.full(N, np.nan)
+        col[seq[idx][keep]] = np.frombuffer(v, dtype=float)[idx][keep]
+        out[k] = col
+    return out, N
+
+
+def columns_from_log(log, run: str | None = None) -> dict[str, np.ndarray]:
+    """The run's samples as ``recording.csv`` columns (the run's own sample grid: seq = i;
+    NaN where a sample never arrived), with truth and estimate columns when present. ``log``: a
+    :class:`LogScan` or the entries of :func:`read_log`."""
+    sc = _scan(log)
+    run = run if run is not None else sc.last
+    if run not in sc.loop or not len(sc.loop[run]["seq"]):
+        raise ValueError("no loop samples in this recording")
+    cols, N = _grid(sc.loop[run])
+    start = next((m for m in sc.messages("event", run) if m.get("kind") == "start"), None)
+    if start and isinstance(start.get("dt"), (int, float)):  # the grid itself, also where missing
+        cols["t"] = np.arange(N) * float(start["dt"])
+    if run in sc.est and len(sc.est[run]["seq"]):
+        est, _ = _grid(sc.est[run], N)
+        for k in ESTIMATED:
+            cols[f"{k}_est"] = est[k]
+        cols["status_est"] = est["status"]
     if all(np.all(np.isnan(cols[name])) for _, name in TRUTH_COLUMNS):
         for _, name in TRUTH_COLUMNS:
             del cols[name]
     return cols
 
 
-def summary_from_log(entries, run: str | None = None) -> dict:
+def summary_from_log(log, run: str | None = None) -> dict:
     """Run facts from the recording: scenario (start event), events, alerts, detections."""
-    run = run if run is not None else last_run(entries)
-    ev = messages(entries, "event", run)
+    sc = _scan(log)
+    run = run if run is not None else sc.last
+    ev = sc.messages("event", run)
     start = next((m for m in ev if m.get("kind") == "start"), {})
     end = next((m for m in ev if m.get("kind") == "end"), {})
-    alerts = messages(entries, "alert", run)
-    adapt = [a for a in alerts if a.get("kind") == "adaptation"]
-    loop = sorted(
-        (
-            m
-            for m in messages(entries, "loop", run)
-            if isinstance(m.get("seq"), int) and isinstance(m.get("t"), (int, float))
-        ),
-        key=lambda m: m["seq"],
-    )
-    pushes = push_times([m["t"] for m in loop], [float(bool(m.get("button"))) for m in loop])
+    alerts = sc.messages("alert", run)
+    adapt = [a for a in alerts if a.get("kind") == "adaptation" and a.get("state", "raised") == "raised"]
+    pushes: list[float] = []
+    if run in sc.loop:
+        c = sc.loop[run]
+        seq, t = np.frombuffer(c["seq"], dtype=np.int64), np.frombuffer(c["t"], dtype=float)
+        ok = np.isfinite(t)
+        order = np.argsort(seq[ok], kind="stable")
+        pushes = push_times(t[ok][order], np.frombuffer(c["button"], dtype=float)[ok][order])
     return {
         "run": run,
         "scenario": start.get("scenario"),
@@ -214,10 +297,12 @@ def summary_from_log(entries, run: str | None = None) -> dict:
         "end": {k: end.get(k) for k in ("reason", "samples")} if end else None,
         "events": [{k: v for k, v in m.items() if k not in ("schema", "version", "run")} for m in ev],
         "pushes": pushes,
-        "detections": {a["detector"]: a.get("t_d") for a in adapt},
-        "alarms": {a["detector"]: a.get("t_alarm") for a in adapt},
+        # the first detection of each detector (the paper's per-run scoring; all are in alerts)
+        "detections": {a["detector"]: a.get("t_d") for a in reversed(adapt)},
+        "alarms": {a["detector"]: a.get("t_alarm") for a in reversed(adapt)},
         "alerts": [
-            {k: a.get(k) for k in ("kind", "severity", "text", "t", "detector", "stamp")} for a in alerts
+            {k: a.get(k) for k in ("kind", "severity", "text", "t", "detector", "stamp", "id", "state")}
+            for a in alerts
         ],
     }
 
@@ -253,15 +338,15 @@ def load_any(path: str | Path) -> tuple[dict[str, np.ndarray], dict, list[dict]]
         raise RecordingError(f"no recording at {p}")
     if p.suffix == ".jsonl":
         try:
-            entries, bad = read_log(p)
+            scan = scan_log(p)
         except ValueError as exc:
             raise RecordingError(str(exc)) from None
         try:
-            cols = columns_from_log(entries)
+            cols = columns_from_log(scan)
         except ValueError as exc:
             raise RecordingError(f"{p}: {exc}") from None
-        summary = summary_from_log(entries)
-        summary["skipped_lines"] = bad
+        summary = summary_from_log(scan)
+        summary["skipped_lines"] = scan.bad
         return cols, summary, summary.get("alerts", [])
     cols, _ = read_recording(p)
     sj = p.with_name("summary.json")

@@ -82,6 +82,48 @@ def test_a_recorder_file_exports_its_alerts(tmp_path):
     assert a["kind"] == "adaptation" and a["detector"] == "CUSUM"
 
 
+def test_a_recorder_file_is_scanned_in_one_pass(tmp_path):
+    """Columns on the run's grid (a repeated seq: its last copy; a missing one: NaN), the per-sample
+    stick and display traffic counted but not kept, the first raised detection of each detector."""
+    from hoid_fsim.recording import scan_log
+
+    rec = tmp_path / "bus.jsonl"
+    lines = [{"hoid_recording": 1, "station": "s3", "started": 0.0}]
+    for i in (0, 1, 1, 3):  # seq 1 twice (its second copy counts), seq 2 never arrived
+        msg = {"schema": "hoid.loop", "seq": i, "run": "r1", "t": i * 0.01, "e": float(i), "u": 0.5,
+               "truth": {"Ke": 0.09}}  # fmt: skip
+        lines.append({"rx": i, "key": "hoid/s3/loop", "msg": msg})
+        lines.append({"rx": i, "key": "hoid/s3/stick", "msg": {"schema": "hoid.stick", "u": 0.5}})
+    lines[5]["msg"] = {**lines[5]["msg"], "e": 7.0}
+    est = {"schema": "hoid.estimate", "run": "r1", "sample": 3, "t": 0.03, "status": "OK", "Ke": 0.1,
+           "Kedot": None, "wnm": 11.0, "zeta_nm": 0.3, "tau": 0.27,
+           "detectors": {"GLR": {"stat": 1.0}}}  # fmt: skip
+    lines.append({"rx": 5, "key": "hoid/s3/estimate", "msg": est})
+    for n, td in ((1, 0.01), (2, 0.02)):
+        a = {
+            "run": "r1",
+            "kind": "adaptation",
+            "state": "raised",
+            "detector": "GLR",
+            "t_d": td,
+            "id": f"r1:GLR:{n}",
+        }
+        lines.append({"rx": 6, "key": "hoid/s3/alert", "msg": a})
+        lines.append({"rx": 7, "key": "hoid/s3/alert", "msg": {**a, "state": "settled", "t_d": 99.0}})
+    rec.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    scan = scan_log(rec)
+    assert scan.station == "s3" and scan.counts == {"stick": 4} and scan.bad == 0
+    cols, summary, alerts = load_any(rec)
+    np.testing.assert_array_equal(cols["e"], [0.0, 7.0, np.nan, 3.0])
+    np.testing.assert_array_equal(cols["Ke_true"], [0.09, 0.09, np.nan, 0.09])
+    np.testing.assert_array_equal(cols["Ke_est"], [np.nan, np.nan, np.nan, 0.1])
+    assert np.isnan(cols["Kedot_est"][3]) and cols["status_est"][3] == 0
+    assert summary["detections"] == {"GLR": 0.01} and len(alerts) == 4
+    with pytest.raises(RecordingError, match="not a hoid-fsim recorder file"):
+        (tmp_path / "x.jsonl").write_text(json.dumps({"rx": 1}) + "\n")
+        load_any(tmp_path / "x.jsonl")
+
+
 def test_names_and_values_become_matlab_friendly():
     out = to_matlab({"e": [1.0, 2.0]}, {"MA-Kedot": None, "1st": True, "mix": [1, "a"], "v": [1, 2]}, [])
     s = out["summary"]

@@ -138,10 +138,10 @@ def make(schema: str, seq: int, run: str = "", stamp: float | None = None, **fie
 try:  # a fast, strict JSON library when installed (a dependency; json is the fallback)
     import orjson
 except ImportError:  # pragma: no cover
-    orjson = None
+    orjson = None  # type: ignore[assignment]
 
 
-def _loads(payload):
+def loads(payload):
     """JSON -> Python. orjson first; what it refuses (NaN / Infinity tokens, integers beyond 64
     bits, nesting deeper than 1024, ...) goes to the standard parser, which decides exactly as
     before (so every rejection reason stays the same)."""
@@ -236,7 +236,7 @@ def check(msg, schema: str | None = None) -> dict:
 def decode(payload: bytes | str, schema: str | None = None) -> dict:
     """Bytes from the bus -> a checked message dict (see :func:`check`)."""
     try:
-        msg = _loads(payload)
+        msg = loads(payload)
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise MessageError("malformed", f"not JSON ({exc.__class__.__name__}: {str(exc)[:60]})") from None
     return check(msg, schema)

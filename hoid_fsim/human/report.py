@@ -66,12 +66,12 @@ def load_run(
     path: str | Path, detect: list[str] | None = None, nk: int = NK, lam: float = LAMBDA
 ) -> RecordedRun:
     """One recorded run (the last run of the file)."""
-    from ..recording import columns_from_log, push_times, read_log, summary_from_log
+    from ..recording import columns_from_log, push_times, scan_log, summary_from_log
 
     path = Path(path)
-    entries, _ = read_log(path)
-    cols = columns_from_log(entries)
-    summ = summary_from_log(entries)
+    scan = scan_log(path)
+    cols = columns_from_log(scan)
+    summ = summary_from_log(scan)
     start = next((e for e in summ["events"] if e.get("kind") == "start"), None)
     if start is None:
         raise ValueError(f"{path}: no start event (was the recorder started after the sim?)")
@@ -97,7 +97,7 @@ def load_run(
     else:
         det, alarm = summ["detections"], summ["alarms"]
     shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
-    station = entries[0].get("station") if entries else None
+    station = scan.station
     return RecordedRun(
         path=str(path),
         run=summ["run"],

@@ -219,8 +219,8 @@ def run_recorder(a) -> int:
         except ValueError as exc:
             _log("recorder", f"no recording.csv written: {exc}")
 
-    # the guard allows 15 s: the export of a long run takes a few seconds
-    with run_node("recorder", node.stop, node.close, export_csv, s.close, guard=15.0):
+    # the guard allows 120 s: the export streams the file, about 10 s per hour of flight
+    with run_node("recorder", node.stop, node.close, export_csv, s.close, guard=120.0):
         while not node.stop.wait(0.2):
             if a.exit_on_end and node.ended.is_set():
                 time.sleep(a.drain)  # the monitor's last estimates and alerts
@@ -230,12 +230,12 @@ def run_recorder(a) -> int:
 
 def export(out: Path) -> dict:
     """``bus.jsonl`` in ``out`` -> ``recording.csv`` and ``summary.json`` (as ``hoid-fsim run``)."""
-    from ..recording import columns_from_log, read_log, summary_from_log, write_columns
+    from ..recording import columns_from_log, scan_log, summary_from_log, write_columns
 
-    entries, bad = read_log(out / "bus.jsonl")
-    cols = columns_from_log(entries)
+    scan = scan_log(out / "bus.jsonl")
+    cols = columns_from_log(scan)
     write_columns(out / "recording.csv", cols)
-    summ = summary_from_log(entries)
-    summ["skipped_lines"] = bad
+    summ = summary_from_log(scan)
+    summ["skipped_lines"] = scan.bad
     (out / "summary.json").write_text(json.dumps(summ, indent=2, default=str) + "\n")
     return summ

@@ -83,6 +83,8 @@ class Stack:
     def shutdown(
         self, order=("sim", "pilot", "monitor", "bridge", "station", "recorder", "hub"), timeout: float = 10.0
     ) -> dict[str, int | None]:
+        """SIGTERM each node in ``order``, SIGKILL one still running ``timeout`` s later (the
+        recorder gets 120 s: it writes recording.csv from its file, about 10 s per hour)."""
         codes = {}
         for name in order:
             p = self.procs.get(name)
@@ -91,7 +93,7 @@ class Stack:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
                 try:
-                    p.wait(timeout)
+                    p.wait(max(timeout, 120.0) if name == "recorder" else timeout)
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
