@@ -246,9 +246,9 @@ def report(a, sc, out, sim_stats, status, lst, mem, texts, codes, wall, changes)
           f"({sorted({t.split(': ', 1)[-1][:30] for s, t in texts if 'adaptation' not in t})})")  # fmt: skip
     # memory
     minutes = sc.duration / 60.0
-    marks = (
-        [5, 30, 60] if minutes >= 60 else [round(minutes / 12, 1), round(minutes / 2, 1), round(minutes, 1)]
-    )
+    # after a 5 min warm-up (shorter flights: a twelfth), at half time and at the end
+    warm = 5.0 if minutes >= 10 else round(minutes / 12, 1)
+    marks = [5, 30, 60] if minutes >= 60 else [warm, round(minutes / 2, 1), round(minutes, 1)]
     procs = list(mem[-1][1]) if mem else []
     print(f"resident memory [MB] at {' / '.join(f'{m:g} min' for m in marks)} of flight; "
           f"growth from the first mark to the last:")  # fmt: skip
