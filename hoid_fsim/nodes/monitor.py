@@ -73,8 +73,7 @@ class StationMonitor:
         self.recent: deque = deque(maxlen=256)
         self.lost = False
         self.ended = False
-        self.alerted: dict[str, int] = {}  # detector -> its detections alerted in this run
-        self.book: AlertBook | None = None  # the run's adaptation alerts, raised and settled
+        self.book = AlertBook("", 0.01)  # the run's adaptation alerts, raised and settled
         self.settle = 10.0  # [s] from raised to settled
         self.alerts: deque = deque(maxlen=50)
         self.bad_since: float | None = None  # sample time the estimate went unhealthy
@@ -95,7 +94,6 @@ class StationMonitor:
         self.book = AlertBook(run, self.monitor.dt, settle=self.settle)
         self.last_seq = None
         self.recent.clear()
-        self.alerted.clear()
         self.ended = False
         self.bad_since, self.health_alerted, self.seen_ok = None, False, False
 
@@ -158,7 +156,7 @@ class StationMonitor:
         for d in m.detectors:
             # the first alarm on its sample; later ones of a re-arming detector within 0.1 s
             # (a detector's events list is not rebuilt on every sample)
-            if d.t_alarm is not None and (d.name not in self.alerted or seq % 10 == 0):
+            if d.t_alarm is not None and (d.name not in self.book.count or seq % 10 == 0):
                 self._adaptations(out, d, msg["t"])
         if seq % self.estimate_every == 0:
             out.append(
@@ -183,12 +181,10 @@ class StationMonitor:
         """A raised ``adaptation`` alert for each detection of ``d`` not alerted yet: one for a
         latching detector, one per change for a re-arming one (GLR); see
         :class:`~hoid_fsim.detect.lifecycle.AlertBook`."""
-        events = d.events
-        for ev in events[self.alerted.get(d.name, 0) :]:
+        for ev in d.events[self.book.count.get(d.name, 0) :]:
             a = self.book.raise_(d.name, ev, t)
             self.alerts.append(a)
             out.append(("alert", a))
-        self.alerted[d.name] = len(events)
 
     def _settled(self, out, t, x) -> None:
         """The alerts that settle at this sample (``x`` None: a missing one)."""
@@ -296,7 +292,7 @@ class StationMonitor:
                 d.name: {"t_d": d.t_d, "t_alarm": d.t_alarm} for d in (m.detectors if m is not None else [])
             },
             alerts=list(self.alerts),
-            adaptations=list(self.book.alerts.values()) if self.book is not None else [],
+            adaptations=list(self.book.alerts.values()),
         )
 
 
