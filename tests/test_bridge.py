@@ -278,7 +278,7 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     assert {"HEARTBEAT", "STATUSTEXT", "NAMED_VALUE_FLOAT"} <= types
     hb = next(m for _, m in got if m.get_type() == "HEARTBEAT")
     assert hb.get_srcComponent() == 191 and hb.type == 18
-    texts = [m.text for _, m in got if m.get_type() == "STATUSTEXT"]
+    texts = _joined([m for _, m in got if m.get_type() == "STATUSTEXT"])
     for det, td in summ["detections"].items():
         assert td is not None
         assert any(t.startswith(f"s1: {det} adaptation t_d={td:.2f}s") for t in texts), (det, texts)
@@ -289,7 +289,8 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     log = mavutil.mavlink_connection(str(tlog))
     logged = []
     while (m := log.recv_match(type="STATUSTEXT")) is not None:
-        logged.append(m.text)
+        logged.append(m)
+    logged = _joined(logged)
     bus_alerts = [f"s1: {a['text']}" for a in summ["alerts"]]
     assert bus_alerts and logged == bus_alerts
     assert texts == logged  # and every one arrived as a datagram
@@ -336,6 +337,22 @@ def test_mavproxy_shows_the_alert(tmp_path):
     td = summ["detections"]["CUSUM"]
     assert f"s1: CUSUM adaptation t_d={td:.2f}s" in out, out[-2000:]
     assert "Detected vehicle 1:191" in out
+
+
+def _joined(msgs) -> list[str]:
+    """STATUSTEXT messages -> texts, a long one's chunks (same non-zero id, chunk_seq 0, 1, ...)
+    joined as a ground station does."""
+    out: list[str] = []
+    parts: dict[int, list] = {}
+    for m in msgs:
+        if not m.id:
+            out.append(m.text)
+            continue
+        parts.setdefault(m.id, []).append(m)
+        if len(m.text) < 50:  # the shorter (or empty) chunk ends the text
+            ch = sorted(parts.pop(m.id), key=lambda c: c.chunk_seq)
+            out.append("".join(c.text for c in ch))
+    return out
 
 
 def _two_change_alerts() -> list[dict]:
