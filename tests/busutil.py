@@ -116,6 +116,20 @@ def status(session, station="s1", timeout=2.0):
     return None
 
 
+def gain_steps(n: int = 12000, seed: int = 5):
+    """``(e, u)`` at 100 Hz of an ARX(2,2) stream (delay 28 samples) whose gain is x3 from 40 s
+    and back at 80 s: two changes a re-arming detector alerts."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    e = rng.normal(size=n)
+    gain = np.where((np.arange(n) // 4000) % 2 == 0, 0.05, 0.15)
+    u = np.zeros(n)
+    for i in range(30, n):
+        u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + gain[i] * (e[i - 28] + 0.6 * e[i - 29])
+    return e, u + 0.002 * rng.normal(size=n)
+
+
 def short_scenario(name: str = "SHORT-TV", tv: bool = True, T_m: float = 6.0, M: float = 3.0) -> str:
     """A short scenario for bus tests (1 s run-in): TV12F-like with the change at window time
     ``M``, or TI1-like (``tv=False``)."""

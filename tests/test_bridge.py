@@ -7,9 +7,8 @@ import subprocess
 import tempfile
 import time
 
-import numpy as np
 import pytest
-from busutil import Hub, node, stop, under_signal_pressure
+from busutil import Hub, gain_steps, node, stop, under_signal_pressure
 
 from hoid_fsim.bridge.mavlink import VALUE_NAMES, BridgeCore, chunks, passphrase_key, read_key_file
 from hoid_fsim.bridge.node import BridgeNode, mavlink2
@@ -296,6 +295,25 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
     assert texts == logged  # and every one arrived as a datagram
 
 
+def _mavproxy(port: int, tmp_path):
+    """A headless MAVProxy listening on ``port`` (its console on the returned process's stdout)."""
+    return subprocess.Popen(
+        ["mavproxy.py", f"--master=udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
+         f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+    )  # fmt: skip
+
+
+def _mavproxy_output(mp) -> str:
+    """Stop MAVProxy; everything it printed."""
+    mp.terminate()
+    try:
+        return mp.communicate(timeout=10)[0]
+    except subprocess.TimeoutExpired:
+        mp.kill()
+        return mp.communicate()[0]
+
+
 @pytest.mark.skipif(
     shutil.which("mavproxy.py") is None,
     reason="MAVProxy is not installed (pip install MAVProxy): the real ground-station test is skipped",
@@ -303,20 +321,7 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
 @pytest.mark.slow
 def test_mavproxy_shows_the_alert(tmp_path):
     port = udp_port()
-    mp = subprocess.Popen(
-        [
-            "mavproxy.py",
-            f"--master=udpin:127.0.0.1:{port}",
-            "--daemon",
-            "--non-interactive",
-            f"--state-basedir={tmp_path}",
-            f"--logfile={tmp_path / 'mav.tlog'}",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        cwd=tmp_path,
-    )
+    mp = _mavproxy(port, tmp_path)
     try:
         time.sleep(2.0)
         summ = run_stack(
@@ -328,12 +333,7 @@ def test_mavproxy_shows_the_alert(tmp_path):
         )
         time.sleep(1.5)
     finally:
-        mp.terminate()
-        try:
-            out, _ = mp.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            out, _ = mp.communicate()
+        out = _mavproxy_output(mp)
     td = summ["detections"]["CUSUM"]
     assert f"s1: CUSUM adaptation t_d={td:.2f}s" in out, out[-2000:]
     assert "Detected vehicle 1:191" in out
@@ -362,14 +362,8 @@ def _two_change_alerts() -> list[dict]:
     from hoid_fsim.nodes.monitor import StationMonitor
 
     st = StationMonitor("s1", monitor_factory(28, detectors=["GLR"]))
-    rng = np.random.default_rng(5)
-    n = 12000
-    e = rng.normal(size=n)
-    gain = np.where((np.arange(n) // 4000) % 2 == 0, 0.05, 0.15)
-    u = np.zeros(n)
-    for i in range(30, n):
-        u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + gain[i] * (e[i - 28] + 0.6 * e[i - 29])
-    u += 0.002 * rng.normal(size=n)
+    e, u = gain_steps()
+    n = e.size
     out = []
     for i in range(n):
         msg = make("hoid.loop", i, "flight", t=i * 0.01, e=float(e[i]), u=float(u[i]))
@@ -390,11 +384,7 @@ def test_mavproxy_shows_each_alert_of_a_flight_once(tmp_path, hub):
     settled = [a for a in alerts if a["state"] == "settled"]
     assert len(raised) >= 2 and len(settled) >= 2
     port = udp_port()
-    mp = subprocess.Popen(
-        ["mavproxy.py", f"--master=udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
-         f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
-    )  # fmt: skip
+    mp = _mavproxy(port, tmp_path)
     br = _bridge(hub, port)
     s = open_session("client", connect=[hub.endpoint])
     try:
@@ -412,12 +402,7 @@ def test_mavproxy_shows_each_alert_of_a_flight_once(tmp_path, hub):
         s.close()
         br.terminate()
         br.wait(10)
-        mp.terminate()
-        try:
-            out, _ = mp.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            out, _ = mp.communicate()
+        out = _mavproxy_output(mp)
     for a in raised[:2] + settled[:2]:
         # MAVProxy prints each STATUSTEXT once: "AP: s1: <text>" (long texts are chunked: check
         # the first 40 characters, which one chunk holds)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from busutil import gain_steps
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -271,14 +272,8 @@ def test_a_re_arming_detector_alerts_every_change_raised_then_settled():
     the parameters before and settled 10 s later with the parameters after; a latching detector
     still alerts once. The status lists the flight's alerts in their latest state."""
     st = StationMonitor("s1", monitor_factory(28, detectors=["GLR", "CUSUM"]))
-    rng = np.random.default_rng(5)
-    n = 12000
-    e = rng.normal(size=n)
-    gain = np.where((np.arange(n) // 4000) % 2 == 0, 0.05, 0.15)  # changes at 40 s and 80 s
-    u = np.zeros(n)
-    for i in range(30, n):
-        u[i] = 1.5 * u[i - 1] - 0.6 * u[i - 2] + gain[i] * (e[i - 28] + 0.6 * e[i - 29])
-    u += 0.002 * rng.normal(size=n)
+    e, u = gain_steps()  # the gain x3 at 40 s, back at 80 s
+    n = e.size
     alerts = []
     for i in range(n):
         alerts += [f for topic, f in st.on_loop(loop_msg(i, float(e[i]), float(u[i])), now=i * 0.01)
