@@ -1,15 +1,23 @@
 """Benchmark of the bus monitor (prints figures; not a test).
 
     python benchmarks/bench_bus.py [--stations 50,100,200,300] [--seconds 10] [--estimate-every 1]
-                                   [--detect CUSUM,MA-Kedot]
+                                   [--detect CUSUM,MA-Kedot] [--modes per-sample,batch]
+                                   [--per-message 1,10]
+
+``--modes``: the monitor per sample (today's default) and / or ``--batch`` (every station's
+pending samples in one compiled call per tick); ``--per-message``: samples per loop message
+(1: ``hoid.loop``, one message per sample; k > 1: ``hoid.loops`` with k samples, sent every k
+ticks). Every combination runs, each mode with each station count, in this one run.
 
 Real processes on 127.0.0.1: a hub, one ``hoid-fsim monitor``, and a load generator publishing
 N stations' ``hoid/bK/loop`` at 100 Hz each (real e, u from a simulated TV12F run, so the
 estimator and detectors do their normal work). For each N it reports
 
 - the sample -> estimate latency of station b0 over the bus (p50 / p99): from the moment the
-  generator was due to publish a sample (its schedule, so a late generator counts against us)
-  to the moment this process receives the monitor's estimate of that sample;
+  generator was due to publish the message carrying a sample (its schedule, so a late
+  generator counts against us; with k samples per message, the last one's tick, so the k - 1
+  ticks a sample waits in the sender are not counted) to the moment this process receives the
+  monitor's estimate of that sample;
 - whether the monitor kept up: every sample of every station estimated by the end, with the
   final backlog, and the monitor process's CPU use (cores);
 - the in-process cost of the same work (``StationMonitor.on_loop`` on the same payloads) in
@@ -50,34 +58,57 @@ def payload(seq, e, u, run="bench", stamp=0.0):
     ).encode()
 
 
-def generator(endpoint, n_stations, seconds):
-    """Child process: N stations at 100 Hz; prints its start time and what it sent."""
+def payloads(i, k, e, u, run="bench"):
+    """A ``hoid.loops`` message of samples i .. i+k-1 (e, u: those samples)."""
+    seqs = list(range(i, i + k))
+    return (
+        f'{{"schema":"hoid.loops","version":1,"seq":{i // k},"stamp":0.0,"run":"{run}",'
+        f'"seqs":{json.dumps(seqs)},"t":{json.dumps([q * 0.01 for q in seqs])},'
+        f'"e":{json.dumps([float(x) for x in e])},"u":{json.dumps([float(x) for x in u])}}}'
+    ).encode()
+
+
+def generator(endpoint, n_stations, seconds, per_message=1):
+    """Child process: N stations at 100 Hz, ``per_message`` samples per message; prints its start
+    time and what it sent."""
     import zenoh
 
     from hoid_fsim.bus.session import open_session
 
     e, u = signals()
+    k_m = per_message
+    topic = "loop" if k_m == 1 else "loops"
     s = open_session("client", connect=[endpoint])
     pubs = [
-        s.declare_publisher(f"hoid/b{k}/loop", congestion_control=zenoh.CongestionControl.BLOCK)
+        s.declare_publisher(f"hoid/b{k}/{topic}", congestion_control=zenoh.CongestionControl.BLOCK)
         for k in range(n_stations)
     ]
+    n = int(seconds * 100) // k_m * k_m
+    # every message made before the clock starts (the generator's own cost stays small)
+    msgs = []
+    for i in range(0, n, k_m):
+        row = []
+        for k in range(n_stations):
+            idx = [(q % e.size + 37 * k) % e.size for q in range(i, i + k_m)]
+            if k_m == 1:
+                row.append(payload(i, float(e[idx[0]]), float(u[idx[0]])))
+            else:
+                row.append(payloads(i, k_m, e[idx], u[idx]))
+        msgs.append(row)
     time.sleep(1.0)
-    n = int(seconds * 100)
     t0 = time.time() + 0.2
     print(json.dumps({"t0": t0}), flush=True)
     late = 0
-    for i in range(n):
-        due = t0 + i * 0.01
+    for m, row in enumerate(msgs):
+        due = t0 + (m * k_m + k_m - 1) * 0.01  # when the message's last sample is there
         left = due - time.time()
         if left > 0:
             time.sleep(left)
         elif left < -0.01:
             late += 1
-        j = i % e.size
-        for k, p in enumerate(pubs):
-            p.put(payload(i, float(e[(j + 37 * k) % e.size]), float(u[(j + 37 * k) % e.size]), stamp=due))
-    print(json.dumps({"sent": n, "late_ticks": late}), flush=True)
+        for p, body in zip(pubs, row):
+            p.put(body)
+    print(json.dumps({"sent": n, "late_ticks": late * k_m}), flush=True)
     time.sleep(0.5)
     s.close()
 
@@ -112,6 +143,30 @@ def in_process_cost(n=8000, estimate_every=1, names=("CUSUM", "MA-Kedot")):
     return per, per_monitor
 
 
+def batched_cost(n_st=100, n=2000, k_m=10, estimate_every=1, names=("CUSUM", "MA-Kedot")):
+    """In-process cost per sample of the batched path (StationBank.feed + flush), ``n_st``
+    stations, ``k_m`` samples per message, one flush per tick of ``k_m`` samples."""
+    from hoid_fsim.monitor import monitor_factory
+    from hoid_fsim.nodes.monitor import StationBank
+
+    e, u = signals(n)
+    factory = monitor_factory(28, detectors=names, keep=False)
+    msgs = [
+        payloads(i, k_m, e[i : i + k_m], u[i : i + k_m]) if k_m > 1 else payload(i, float(e[i]), float(u[i]))
+        for i in range(0, n, k_m)
+    ]
+    bank = StationBank(factory, estimate_every=estimate_every)
+    bank.warm_up()
+    for k in range(n_st):
+        bank.station(f"b{k}")
+    t = time.perf_counter()
+    for m in msgs:
+        for k in range(n_st):
+            bank.feed(f"b{k}", m, 0.0)
+        bank.flush()
+    return (time.perf_counter() - t) / (n * n_st)
+
+
 def main():
     from busutil import Hub, node, status, stop
 
@@ -126,12 +181,14 @@ def main():
     ap.add_argument(
         "--pin", action="store_true", help="monitor alone on CPU 1; hub, generator and this process on CPU 0"
     )
+    ap.add_argument("--modes", default="per-sample,batch", help="monitor modes to compare")
+    ap.add_argument("--per-message", default="1,10", help="samples per loop message (1: hoid.loop)")
     ap.add_argument("--role", default="main")
     ap.add_argument("--endpoint")
     ap.add_argument("--n", type=int)
     a = ap.parse_args()
     if a.role == "generator":
-        return generator(a.endpoint, a.n, a.seconds)
+        return generator(a.endpoint, a.n, a.seconds, int(a.per_message))
 
     if a.pin:
         os.sched_setaffinity(0, {0})  # children inherit: the hub and the generator
@@ -142,8 +199,17 @@ def main():
         f"estimator, {' + '.join(names)}, estimate message), Monitor.update alone "
         f"{per_monitor * 1e6:.1f} us -> {1 / (per * 100):.0f} stations at 100 Hz per core"
     )
+    ks = [int(x) for x in a.per_message.split(",")]
+    for k_m in ks:
+        b = batched_cost(k_m=k_m, estimate_every=a.estimate_every, names=names)
+        print(
+            f"in-process: StationBank (100 stations, {k_m} sample(s) per message, a flush per "
+            f"{k_m} tick(s)) {b * 1e6:.1f} us/sample -> {1 / (b * 100):.0f} stations at 100 Hz "
+            f"per core ({per / b:.1f}x the per-sample path)"
+        )
     rows = []
-    for n_st in [int(x) for x in a.stations.split(",")]:
+    combos = [(m, k) for m in a.modes.split(",") for k in ks if not (m == "per-sample" and k > 1)]
+    for (mode, k_m), n_st in [(c, int(x)) for c in combos for x in a.stations.split(",")]:
         hub = Hub()
         args = [
             "monitor",
@@ -153,6 +219,7 @@ def main():
             str(a.estimate_every),
             "--detect",
             ",".join(names),
+            *(["--batch"] if mode == "batch" else []),
         ]
         if a.pin:  # every thread of the monitor on CPU 1 from its start
             mon = subprocess.Popen(
@@ -189,6 +256,8 @@ def main():
                 str(n_st),
                 "--seconds",
                 str(a.seconds),
+                "--per-message",
+                str(k_m),
             ],
             stdout=subprocess.PIPE,
             text=True,
@@ -216,7 +285,7 @@ def main():
         accepted = sum(x["accepted"] for x in sts if x)
         sub.undeclare()
         with lock:
-            d = np.array([lat[k] - (t0 + k * 0.01) for k in sorted(lat)]) * 1e3
+            d = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in sorted(lat)]) * 1e3
         s.close()
         stop(mon)
         hub.stop()
@@ -227,19 +296,26 @@ def main():
             and accepted == n * len(sts)
             and sent["late_ticks"] < 0.05 * n
         )
-        rows.append((n_st, d, backlog_s, cores, ok, sent["late_ticks"], n))
+        rows.append((mode, k_m, n_st, d, backlog_s, cores, ok, sent["late_ticks"], n))
         print(
-            f"{n_st:4d} stations x 100 Hz: latency p50 {np.percentile(d, 50):7.2f} ms  p99 "
+            f"{mode:10s} {k_m:2d}/msg {n_st:4d} stations x 100 Hz: latency p50 "
+            f"{np.percentile(d, 50):7.2f} ms  p99 "
             f"{np.percentile(d, 99):8.2f} ms  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
             f"  | monitor {cores:4.2f} cores | generator late ticks {sent['late_ticks']}/{n}"
             f"  -> {'keeps up' if ok else 'FALLS BEHIND'}",
             flush=True,
         )
-    best = max((r[0] for r in rows if r[4]), default=0)
-    print(
-        f"most stations sustained: {best} (estimates every {a.estimate_every} sample(s)); "
-        f"in-process cost alone would allow {1 / (per * 100):.0f} per core"
-    )
+    for mode, k_m in combos:
+        best = max((r[2] for r in rows if r[0] == mode and r[1] == k_m and r[6]), default=0)
+        print(
+            f"{mode}, {k_m} sample(s) per message: most stations sustained {best} (estimates every "
+            f"{a.estimate_every} sample(s))"
+        )
+
+
+def _due(sample: int, k_m: int) -> int:
+    """The tick at which the message carrying ``sample`` was due."""
+    return sample // k_m * k_m + k_m - 1
 
 
 if __name__ == "__main__":

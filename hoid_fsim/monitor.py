@@ -122,6 +122,11 @@ class Monitor:
         for _ in range(int(k)):
             self._advance(row, x)
 
+    @property
+    def rejected(self) -> dict:
+        """The estimator's rejected samples by reason."""
+        return self.est.rejected
+
     def views(self) -> dict[str, DetectorView]:
         """Each detector's view after the last sample (what the bus publishes)."""
         return {d.name: d.view(st) for d, st in zip(self.detectors, self.det_states)}
@@ -184,6 +189,30 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     return out
 
 
+class MonitorFactory:
+    """Builds monitors with fixed settings: ``make(t0=0.0, dt=None, freqs=None) -> Monitor``
+    (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which the IV
+    estimator uses). The settings stay readable (the batched monitor,
+    :class:`hoid_fsim.bank.MonitorBank`, builds its shared state from them)."""
+
+    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator):
+        self.nk, self.lam, self.detectors, self.dt = nk, lam, detectors, dt
+        self.keep, self.reference, self.estimator = keep, reference, estimator
+
+    def __call__(self, t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
+        return Monitor(
+            nk=self.nk,
+            lam=self.lam,
+            dt=self.dt if dt_ is None else dt_,
+            detectors=self.detectors,
+            keep=self.keep,
+            t0=t0,
+            reference=self.reference,
+            estimator=self.estimator,
+            freqs=freqs,
+        )
+
+
 def monitor_factory(
     nk=NK,
     lam: float = LAMBDA,
@@ -192,33 +221,18 @@ def monitor_factory(
     keep: bool = True,
     reference: dict | None = None,
     estimator: str = "rls",
-):
-    """The one way to build monitors: ``make(t0=0.0, dt=None, freqs=None) -> Monitor`` with these
-    settings (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which
-    the IV estimator uses). ``detectors``: names from :mod:`hoid_fsim.detect.registry`, checked
-    now, so that a bad name fails before any run starts, as does a bad ``estimator``;
-    ``keep=False`` for a long-running bus monitor (no traces)."""
+) -> MonitorFactory:
+    """The one way to build monitors: a :class:`MonitorFactory` with these settings.
+    ``detectors``: names from :mod:`hoid_fsim.detect.registry`, checked now, so that a bad name
+    fails before any run starts, as does a bad ``estimator``; ``keep=False`` for a long-running
+    bus monitor (no traces)."""
     from .detect.names import check_names
     from .ident.select import batch_class
 
     nk = parse_nk(nk)
     names = check_names(detectors)
     batch_class(estimator)  # a ValueError naming the choices
-
-    def make(t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
-        return Monitor(
-            nk=nk,
-            lam=lam,
-            dt=dt if dt_ is None else dt_,
-            detectors=names,
-            keep=keep,
-            t0=t0,
-            reference=reference,
-            estimator=estimator,
-            freqs=freqs,
-        )
-
-    return make
+    return MonitorFactory(nk, lam, tuple(names), dt, keep, reference, estimator)
 
 
 def detection_events(d: Detector) -> list[dict]:

@@ -50,11 +50,13 @@ def _put(pub, msg):
 
 
 @pytest.mark.slow
-def test_monitor_survives_bad_input_and_counts_it(hub):
+@pytest.mark.parametrize("mode", ["per-sample", "batch"])
+def test_monitor_survives_bad_input_and_counts_it(hub, mode):
     """Malformed, wrong schema / version, NaN, duplicates, out of order, a gap and a flood."""
     import zenoh
 
-    mon = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot")
+    batch = ["--batch"] if mode == "batch" else []
+    mon = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot", *batch)
     s = open_session("client", connect=[hub.endpoint])
     lst = Listener(hub.endpoint, "hoid/fz/estimate")
     try:

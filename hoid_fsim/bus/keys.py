@@ -6,6 +6,7 @@ key                             producer   payload schema
 ``hoid/S/stick``                pilot      ``hoid.stick``: u, button [, ref, truth, source, presses]
 ``hoid/S/display``              sim        ``hoid.display``: i, t, e
 ``hoid/S/loop``                 sim        ``hoid.loop``: t, e, u, ft, y, Kc, wc, button
+``hoid/S/loops``                sim        ``hoid.loops``: seqs, t, e, u (several samples)
 ``hoid/S/estimate``             monitor    ``hoid.estimate``: sample, t, status, Ke, ...
 ``hoid/S/alert``                monitor    ``hoid.alert``: kind, severity, text, ...
 ``hoid/S/event``                sim        ``hoid.event``: kind (start/change/end), truth
@@ -21,7 +22,7 @@ import re
 ROOT = "hoid"
 STATION_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 ANY_STATION = "_all"  # the station part of a token of a node that serves every station
-TOPICS = ("stick", "display", "loop", "estimate", "alert", "event")
+TOPICS = ("stick", "display", "loop", "loops", "estimate", "alert", "event")
 
 
 def check_station(station: str) -> str:

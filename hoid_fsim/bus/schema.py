@@ -34,7 +34,7 @@ READS = {"hoid.alert": (1, 2)}
 REASONS = ("malformed", "schema", "version", "field", "nonfinite")
 
 # field -> (kind, required). kind: "num" finite float, "num?" float or None (non-finite allowed),
-# "int" non-negative int, "bool", "str", "obj" (dict), "any"
+# "int" non-negative int, "bool", "str", "obj" (dict), "list", "any"
 SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
     "hoid.stick": {
         "u": ("num", True),
@@ -55,6 +55,14 @@ SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "wc": ("num?", False),
         "button": ("bool", False),
         "truth": ("obj", False),
+    },
+    # several loop samples in one message (hoid/S/loops), each with its own sequence number: a
+    # sim may send these instead of one hoid.loop per sample (the monitor reads both)
+    "hoid.loops": {
+        "seqs": ("list", True),
+        "t": ("list", True),
+        "e": ("list", True),
+        "u": ("list", True),
     },
     "hoid.estimate": {
         "sample": ("int", True),
@@ -85,6 +93,7 @@ SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
     "hoid.event": {"kind": ("str", True), "t": ("num?", False)},
     "hoid.status": {},
 }
+MAX_LIST = 10_000  # entries of a list field
 SEVERITIES = ("info", "notice", "warning", "critical")
 
 
@@ -227,6 +236,9 @@ def check(msg, schema: str | None = None) -> dict:
         elif kind == "str":
             if not isinstance(x, str):
                 raise MessageError("field", f"{name}.{f} must be a string, got {x!r}")
+        elif kind == "list":
+            if not isinstance(x, list) or len(x) > MAX_LIST:
+                raise MessageError("field", f"{name}.{f} must be a list of at most {MAX_LIST}")
         elif kind == "obj":
             if not isinstance(x, dict):
                 raise MessageError("field", f"{name}.{f} must be an object, got {x!r}")

@@ -108,6 +108,12 @@ def add(sub) -> None:
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
     mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
+    mo.add_argument(
+        "--batch",
+        action="store_true",
+        help="advance every station's pending samples in one compiled call per tick (many "
+        "stations; the same messages; the paper's RLS with a fixed --nk only)",
+    )
     mo.set_defaults(func=main)
 
     rc = sub.add_parser("recorder", help="node: every key of a station to OUT/bus.jsonl")

@@ -102,6 +102,16 @@ def _band_batch(x, ref, mode, ns, delta, n_dT, dt, ring, ist, fst, center, level
         _band_stream(k, xf, rf, k * T, T, mode, ns, delta, n_dT, dt, ring, ist, fst, cf, lf, k * T)
 
 
+@njit(cache=True)
+def band_ragged(slot, off, cnt, x, mode, ns, delta, n_dT, dt, ring, ist, fst, center, level):
+    """Blocks of several streams' samples in one call (the batched monitor; MA only: TICA's
+    reference is indexed by the stream's own clock): block ``b`` is stream ``slot[b]``'s
+    ``x[off[b]:off[b]+cnt[b]]``; the numbers of the per-sample detector."""
+    for b in range(slot.shape[0]):
+        o = off[b]
+        _band_stream(slot[b], x, x, o, cnt[b], mode, ns, delta, n_dT, dt, ring, ist, fst, center, level, o)
+
+
 def _state(n, ns):
     ist = np.zeros((n, 6), dtype=np.int64)
     ist[:, 1:4] = -1

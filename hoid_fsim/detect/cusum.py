@@ -143,6 +143,19 @@ def _cusum_batch(X, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst
         )
 
 
+@njit(cache=True)
+def cusum_ragged(slot, off, cnt, X, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst, ring, stat):
+    """Blocks of several streams in one call (the batched monitor): block ``b`` is stream
+    ``slot[b]``'s samples ``X[:, off[b]:off[b]+cnt[b]]``, its statistic to the same entries of
+    ``stat``; the numbers of the per-sample detector."""
+    P = X.shape[0]
+    for b in range(slot.shape[0]):
+        _cusum_stream(
+            slot[b], X, off[b], cnt[b], P, kk, h, alpha, n_skip, n_init, freeze, scale, signs, ist, fst,
+            ring, stat, off[b]
+        )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class CusumConfig:
     params: tuple = ("Kedot",)

@@ -67,7 +67,33 @@ class AlertBook:
 
     def sample(self, t: float, x) -> list[dict]:
         """Record one estimate (None: a missing sample); returns the alerts settled now."""
-        v = self._values(x)
+        return self._record(t, self._values(x))
+
+    def samples(self, t, X) -> list[tuple[int, dict]]:
+        """Record estimates in order: times ``t`` (m,) and their parameters ``X`` (m, 4), NaN
+        where an estimate is not usable; returns the alerts settled, each with the index of the
+        sample it settled at. The same as ``sample`` called for each, but with no alert open
+        the samples go into the ring in one step."""
+        out: list[tuple[int, dict]] = []
+        m = len(t)
+        i = 0
+        while i < m and self._open:
+            out.extend((i, a) for a in self._record(float(t[i]), [float(v) for v in X[i]]))
+            i += 1
+        if i < m:
+            n = self._t.size
+            t, X = np.asarray(t[i:], float)[-n:], np.asarray(X[i:], float)[-n:]
+            self._k += m - i - t.size  # samples older than the ring: written over at once
+            j0 = self._k % n
+            if j0 + t.size <= n:
+                self._x[j0 : j0 + t.size], self._t[j0 : j0 + t.size] = X, t
+            else:
+                j = (j0 + np.arange(t.size)) % n
+                self._x[j], self._t[j] = X, t
+            self._k += t.size
+        return out
+
+    def _record(self, t: float, v: list[float]) -> list[dict]:
         j = self._k % self._t.size
         self._x[j], self._t[j] = v, t
         self._k += 1

@@ -202,3 +202,12 @@ def rls_run(e, u, cfg, nk, theta, P, he, hu, ist, fst, out):
     uf = u.reshape(n * T)
     for k in prange(n):
         _run_stream(k, ef, uf, k * T, T, cfg, nk, theta, P, he, hu, ist, fst, flat, k * T)
+
+
+@njit(cache=True)
+def rls_ragged(slot, off, cnt, e, u, cfg, nk, theta, P, he, hu, ist, fst, out):
+    """A block of samples for each of several streams, in one call (the batched monitor): block
+    ``b`` is stream ``slot[b]``'s samples ``e[off[b]:off[b]+cnt[b]]``, its estimates to the same
+    rows of ``out``. The numbers are those of ``cnt[b]`` successive :func:`rls_update` calls."""
+    for b in range(slot.shape[0]):
+        _run_stream(slot[b], e, u, off[b], cnt[b], cfg, nk, theta, P, he, hu, ist, fst, out, off[b])

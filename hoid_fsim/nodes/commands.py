@@ -198,9 +198,21 @@ def run_monitor(a) -> int:
     names = parse_names(a.detect) if a.detect else []
     factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator)
     s = _session(a)
-    node = MonitorNode(s, factory, stations=a.stations, timeout=a.timeout, estimate_every=a.estimate_every)
-    _log("monitor", f"serving hoid/{a.stations}/loop with {', '.join(names) or 'no detectors'}")
-    with run_node("monitor", node.stop, node.close, s.close, report=lambda: json.dumps(node.node_status())):
+    out = _session(a)  # estimates and alerts go out on their own session (see MonitorNode)
+    node = MonitorNode(
+        s,
+        factory,
+        stations=a.stations,
+        timeout=a.timeout,
+        estimate_every=a.estimate_every,
+        batch=a.batch,
+        out_session=out,
+    )
+    mode = "batched" if a.batch else "per sample"
+    _log("monitor", f"serving hoid/{a.stations}/loop(s) with {', '.join(names) or 'no detectors'} ({mode})")
+    with run_node(
+        "monitor", node.stop, node.close, out.close, s.close, report=lambda: json.dumps(node.node_status())
+    ):
         node.serve()
     return 0
 

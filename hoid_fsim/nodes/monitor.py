@@ -29,20 +29,25 @@ flood              samples wait in a bounded FIFO (``max_queue``); when it is fu
 from __future__ import annotations
 
 import json
+import math
 import queue
 import threading
 import time
 from collections import deque
 
+import numpy as np
+
 from ..bus import keys
 from ..bus.schema import REASONS, MessageError, decode, encode, encoding_for
 from ..detect.lifecycle import AlertBook
 from ..ident.d2c import Status
+from ..ident.rls import F_KD, F_KE, F_STATUS, F_TAU, F_WNM, F_ZETA
 from ..monitor import Monitor
 from ..params import ESTIMATED
 from .base import Outlet, undeclare
 
 HEALTHY = (Status.OK, Status.IDLE)
+_STATUS_NAMES = {s.value: s.name for s in Status}
 
 
 class StationMonitor:
@@ -82,9 +87,12 @@ class StationMonitor:
 
     # ------------------------------------------------------------------ helpers
     def _alert(self, out, kind, severity, text, **fields):
-        a = dict(kind=kind, severity=severity, text=text, **fields)
-        self.alerts.append(a)
-        out.append(("alert", a))
+        out.append(("alert", dict(kind=kind, severity=severity, text=text, **fields)))
+
+    def _emitted(self, out: list) -> list:
+        """``out`` as published: its alerts kept in the recent-alert list, in order."""
+        self.alerts.extend(f for topic, f in out if topic == "alert")
+        return out
 
     def _new_run(self, run: str, t: float, freqs=None) -> None:
         self.run = run
@@ -98,42 +106,69 @@ class StationMonitor:
         self.bad_since, self.health_alerted, self.seen_ok = None, False, False
 
     # ------------------------------------------------------------------ input
-    def on_loop(self, payload: bytes, now: float) -> list[tuple[str, dict]]:
-        """One ``hoid/S/loop`` payload -> messages to publish ``[(topic, fields)]``."""
-        out: list[tuple[str, dict]] = []
-        self.received += 1
+    def samples(self, payload: bytes) -> list[tuple]:
+        """The samples of one ``hoid/S/loop`` (``hoid.loop``: one) or ``hoid/S/loops``
+        (``hoid.loops``: several) payload as ``(run, seq, t, e, u, bad)``; a rejected payload
+        gives none and is counted by reason. ``bad``: a sample whose numbers are not finite
+        (counted ``nonfinite``; it stands for a missing sample)."""
         try:
-            msg = decode(payload, "hoid.loop")
+            msg = decode(payload)
         except MessageError as exc:
+            self.received += 1
             if exc.reason != "nonfinite":
                 self.rejected[exc.reason] += 1
-                return out
+                return []
             msg = _loose(payload)  # a NaN sample still has a valid envelope: a missing sample
             if msg is None:
                 self.rejected["malformed"] += 1
-                return out
+                return []
             self.rejected["nonfinite"] += 1
-            bad = True
-        else:
-            bad = False
-        run, seq = msg.get("run", ""), msg["seq"]
+            return [(msg.get("run", ""), msg["seq"], msg.get("t"), None, None, True)]
+        name = msg["schema"]
+        if name == "hoid.loop":
+            self.received += 1
+            return [(msg.get("run", ""), msg["seq"], msg["t"], msg["e"], msg["u"], False)]
+        if name != "hoid.loops":
+            self.received += 1
+            self.rejected["schema"] += 1
+            return []
+        try:
+            rows = unpack_loops(msg)
+        except MessageError as exc:
+            self.received += 1
+            self.rejected[exc.reason] += 1
+            return []
+        self.received += len(rows)
+        run = msg.get("run", "")
+        out = []
+        for seq, t, e, u in rows:
+            bad = not (_num(t) and _num(e) and _num(u))
+            if bad:
+                self.rejected["nonfinite"] += 1
+            out.append((run, seq, t if _num(t) else None, e, u, bad))
+        return out
+
+    def admit(self, run: str, seq: int, t, bad: bool, now: float, out: list) -> bool:
+        """Sequencing of one sample: False if it is dropped (counted); otherwise the missing
+        samples before it have been given to the monitor (or the monitor restarted) and the
+        sample is the next one. A new ``run`` starts a fresh monitor."""
         if run != self.run:
             if bad:  # a rejected sample never starts a run (nor resets one)
-                return out
-            self._new_run(run, float(msg["t"]))
+                return False
+            self._new_run(run, float(t))
         if self.last_seq is not None:
             if seq <= self.last_seq:
                 self.rejected["duplicate" if seq in self.recent else "out_of_order"] += 1
-                return out
+                return False
             gap = seq - self.last_seq - 1
             if gap > 0:
                 self.missing += gap
                 self.gaps += 1
                 if gap > self.max_gap:  # too long to bridge: start the estimator again
                     self.restarts += 1
+                    m = self.monitor
                     self.monitor = self.make_monitor(
-                        float(msg["t"]) if not bad else self.monitor.t0 + seq * self.monitor.dt,
-                        freqs=self.freqs,
+                        float(t) if not bad else m.t0 + seq * m.dt, freqs=self.freqs
                     )
                 else:
                     self.monitor.skip(gap)
@@ -142,62 +177,127 @@ class StationMonitor:
         self.last_rx = now
         if self.lost:
             self.lost = False
-            self._alert(out, "stream_resumed", "info", "loop stream resumed", t=None if bad else msg["t"])
-        if bad:
-            self.monitor.skip(1)
-            self._settled(out, msg.get("t"), None)
-            return out
-        self.accepted += 1
-        self.last_t = msg["t"]
-        m = self.monitor
-        x = m.update(msg["e"], msg["u"])
-        self._health(out, x, msg["t"])
-        self._settled(out, msg["t"], x)
-        for d in m.detectors:
-            # the first alarm on its sample; later ones of a re-arming detector within 0.1 s
-            # (a detector's events list is not rebuilt on every sample)
-            if d.t_alarm is not None and (d.name not in self.book.count or seq % 10 == 0):
-                self._adaptations(out, d, msg["t"])
-        if seq % self.estimate_every == 0:
-            out.append(
-                (
-                    "estimate",
-                    dict(
-                        sample=seq,
-                        t=msg["t"],
-                        status=x.status.name,
-                        Ke=_fin(x.Ke),
-                        Kedot=_fin(x.Kedot),
-                        wnm=_fin(x.wnm),
-                        zeta_nm=_fin(x.zeta_nm),
-                        tau=_fin(x.tau),
-                        detectors={name: _clean(v) for name, v in m.views().items()},
-                    ),
-                )
-            )
-        return out
+            self._alert(out, "stream_resumed", "info", "loop stream resumed", t=None if bad else t)
+        return True
 
-    def _adaptations(self, out, d, t: float) -> None:
-        """A raised ``adaptation`` alert for each detection of ``d`` not alerted yet: one for a
-        latching detector, one per change for a re-arming one (GLR); see
+    def needs_fresh(self, run: str, seq: int, bad: bool) -> bool:
+        """Whether this sample will start a fresh monitor (a new run, or a gap too long)."""
+        if run != self.run:
+            return not bad
+        return self.last_seq is not None and seq - self.last_seq - 1 > self.max_gap
+
+    def on_loop(self, payload: bytes, now: float) -> list[tuple[str, dict]]:
+        """One ``hoid/S/loop`` (or ``loops``) payload -> messages to publish ``[(topic, fields)]``."""
+        out: list[tuple[str, dict]] = []
+        for run, seq, t, e, u, bad in self.samples(payload):
+            if not self.admit(run, seq, t, bad, now, out):
+                continue
+            m = self.monitor
+            if bad:
+                m.skip(1)
+                self._settled(out, t, None)
+                continue
+            self.accepted += 1
+            self.last_t = t
+            x = m.update(e, u)
+            self._health(out, x.status, t)
+            self._settled(out, t, x)
+            for d in m.detectors:
+                # the first alarm on its sample; later ones of a re-arming detector within 0.1 s
+                # (a detector's events list is not rebuilt on every sample)
+                if d.t_alarm is not None and (d.name not in self.book.count or seq % 10 == 0):
+                    self._raise(out, d.name, d.events, t)
+            if seq % self.estimate_every == 0:
+                est = _estimate(seq, t, x.status.name, x.Ke, x.Kedot, x.wnm, x.zeta_nm, x.tau, m.views())
+                out.append(("estimate", est))
+        return self._emitted(out)
+
+    def post(self, q: Queued, blk) -> list[tuple[str, dict]]:
+        """The messages of a block of samples the batched monitor has just advanced (the same
+        as :meth:`on_loop` would have given sample by sample). ``q``: the samples admitted
+        since the last flush (:class:`Queued`); ``blk``: their :class:`~hoid_fsim.bank.Block`."""
+        tagged: list[tuple[int, int, tuple[str, dict]]] = [(j, 0, m) for j, m in q.early]
+        rows = blk.rows
+        n = len(q.seq)
+        plain = q.n_bad == 0 and n == rows.shape[0]  # no gap, no bad sample: op j is row j
+        good = range(n) if plain else [j for j, b in enumerate(q.bad) if not b]
+        if plain and blk.healthy and not self.health_alerted and self.bad_since is None:
+            self.seen_ok = True
+        elif good:
+            self._health_block(rows[[q.row[j] for j in good], F_STATUS], [q.t[j] for j in good], good, tagged)
+        # the alert book: every sample with a time, an alert raised at the sample it is seen
+        if plain:
+            booked, X, ts = good, blk.params, q.t
+        else:
+            booked = [j for j in range(n) if not q.bad[j] or _num(q.t[j])]
+            X = blk.params[[q.row[j] for j in booked]]
+            ts = [float(q.t[j]) for j in booked]
+        row_op = {q.row[j]: j for j in good} if (blk.events or blk.views) and not plain else None
+        at = sorted(
+            (((r if row_op is None else row_op[r]), name, evs) for r, name, evs in blk.events),
+            key=lambda a: a[0],
+        )  # stable: detector order
+        pos = None if plain else {j: i for i, j in enumerate(booked)}
+        i = 0
+        for j, name, evs in [*at, (None, None, None)]:
+            end = len(booked) if j is None else (j if pos is None else pos[j]) + 1
+            for k, a in self.book.samples(ts[i:end], X[i:end]):
+                tagged.append((booked[i + k], 2, ("alert", a)))
+            i = end
+            if j is not None:
+                h: list = []
+                self._raise(h, name, evs, q.t[j])
+                tagged.extend((j, 3, m) for m in h)
+        for r, views in blk.views.items():
+            j = r if row_op is None else row_op[r]
+            v = rows[r].tolist()
+            status = _STATUS_NAMES[int(v[F_STATUS])]
+            est = _estimate(q.seq[j], q.t[j], status, v[F_KE], v[F_KD], v[F_WNM], v[F_ZETA], v[F_TAU], views)
+            tagged.append((j, 4, ("estimate", est)))
+        tagged.sort(key=lambda x: (x[0], x[1]))
+        return self._emitted([m for _, _, m in tagged])
+
+    def _health_block(self, codes, ts: list, js, tagged: list) -> None:
+        """:meth:`_health` over a block of accepted samples (status ``codes``, times ``ts``, op
+        indices ``js``), the same alerts at the same samples: only the samples where the
+        health can change are looked at one by one (the first of each run of usable or unusable
+        estimates, and the one where the unusable run reaches ``health_after``)."""
+        ok = (codes == Status.OK.value) | (codes == Status.IDLE.value)
+        n = len(ts)
+        if not self.seen_ok and not ok.any():
+            return
+        edges = [0, *(np.flatnonzero(ok[1:] != ok[:-1]) + 1).tolist(), n]
+        for a, b in zip(edges[:-1], edges[1:]):
+            look = [a]
+            if not ok[a] and self.seen_ok and not self.health_alerted:
+                start = a + 1 if self.bad_since is None else a
+                bad_since = ts[a] if self.bad_since is None else self.bad_since
+                late = np.flatnonzero(np.asarray(ts[start:b], float) - bad_since >= self.health_after)
+                if late.size:
+                    look.append(start + int(late[0]))
+            for r in dict.fromkeys(look):
+                h: list = []
+                self._health(h, Status(int(codes[r])), ts[r])
+                tagged.extend((js[r], 1, m) for m in h)
+
+    def _raise(self, out, name: str, events, t: float) -> None:
+        """A raised ``adaptation`` alert for each detection of ``name`` not alerted yet: one for
+        a latching detector, one per change for a re-arming one (GLR); see
         :class:`~hoid_fsim.detect.lifecycle.AlertBook`."""
-        for ev in d.events[self.book.count.get(d.name, 0) :]:
-            a = self.book.raise_(d.name, ev, t)
-            self.alerts.append(a)
-            out.append(("alert", a))
+        for ev in events[self.book.count.get(name, 0) :]:
+            out.append(("alert", self.book.raise_(name, ev, t)))
 
     def _settled(self, out, t, x) -> None:
         """The alerts that settle at this sample (``x`` None: a missing one)."""
-        if t is None or not isinstance(t, (int, float)):
+        if not _num(t):
             return
         for a in self.book.sample(float(t), x):
-            self.alerts.append(a)
             out.append(("alert", a))
 
-    def _health(self, out, x, t: float) -> None:
+    def _health(self, out, status: Status, t: float) -> None:
         """Estimator health: an alert when no usable estimate for ``health_after`` s (after the
         first one), another when it recovers."""
-        if x.status in HEALTHY:
+        if status in HEALTHY:
             self.seen_ok = True
             self.bad_since = None
             if self.health_alerted:
@@ -214,9 +314,9 @@ class StationMonitor:
                 out,
                 "estimator_health",
                 "warning",
-                f"no usable estimate for {t - self.bad_since:.1f}s ({x.status.name})",
+                f"no usable estimate for {t - self.bad_since:.1f}s ({status.name})",
                 t=t,
-                status=x.status.name,
+                status=status.name,
             )
 
     def on_event(self, msg: dict) -> list:
@@ -240,7 +340,7 @@ class StationMonitor:
                 t=self.last_t,
                 reason=f"{name} left",
             )
-        return out
+        return self._emitted(out)
 
     def watchdog(self, now: float) -> list:
         """A ``stream_lost`` alert when no sample for ``timeout`` s (of a run not ended)."""
@@ -258,7 +358,7 @@ class StationMonitor:
                 t=self.last_t,
                 reason="timeout",
             )
-        return out
+        return self._emitted(out)
 
     def status(self) -> dict:
         m = self.monitor
@@ -268,7 +368,7 @@ class StationMonitor:
             est = {
                 "samples": m.i,
                 "status": x.status.name if x is not None else None,
-                "rejected": dict(m.est.rejected),
+                "rejected": dict(m.rejected),
                 "nk": m.nk,
                 "healthy": not self.health_alerted,
                 "last": None if x is None else {k: getattr(x, k) for k in ESTIMATED},
@@ -294,6 +394,47 @@ class StationMonitor:
             alerts=list(self.alerts),
             adaptations=list(self.book.alerts.values()),
         )
+
+
+def _estimate(seq: int, t: float, status: str, Ke, Kedot, wnm, zeta_nm, tau, views: dict) -> dict:
+    """The fields of one ``hoid.estimate`` message."""
+    return dict(
+        sample=seq,
+        t=t,
+        status=status,
+        Ke=_fin(Ke),
+        Kedot=_fin(Kedot),
+        wnm=_fin(wnm),
+        zeta_nm=_fin(zeta_nm),
+        tau=_fin(tau),
+        detectors={name: _clean(v) for name, v in views.items()},
+    )
+
+
+def _num(x) -> bool:
+    """A number (the sample times the alert book takes)."""
+    return isinstance(x, (int, float))
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x - x == 0
+
+
+def unpack_loops(msg: dict) -> list[tuple[int, object, object, object]]:
+    """The samples ``(seq, t, e, u)`` of a checked ``hoid.loops`` message; a MessageError
+    (``field``) when its lists differ in length or hold something other than numbers (a
+    ``null`` is a non-finite number: that sample is rejected, the others are not)."""
+    seqs, t, e, u = msg["seqs"], msg["t"], msg["e"], msg["u"]
+    if not (len(seqs) == len(t) == len(e) == len(u)):
+        raise MessageError("field", "hoid.loops: seqs, t, e and u must have the same length")
+    for q in seqs:
+        if type(q) is not int or q < 0:
+            raise MessageError("field", f"hoid.loops: a seq must be a non-negative integer, got {q!r}")
+    for name, xs in (("t", t), ("e", e), ("u", u)):
+        for x in xs:
+            if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float))):
+                raise MessageError("field", f"hoid.loops.{name} must hold numbers or null, got {x!r}")
+    return list(zip(seqs, t, e, u))
 
 
 def _frequencies(w) -> list[float] | None:
@@ -330,6 +471,147 @@ def _loose(payload: bytes) -> dict | None:
     return msg
 
 
+class Queued:
+    """The samples one station admitted since the batched monitor's last flush, as parallel
+    lists: ``bad`` (a rejected sample standing for a missing one), ``row`` (its row in the
+    bank's block), ``seq``, ``t``; ``early``: messages from admitting them ``[(index, msg)]``."""
+
+    __slots__ = ("bad", "row", "seq", "t", "early", "n_bad")
+
+    def __init__(self):
+        self.bad: list[bool] = []
+        self.row: list[int] = []
+        self.seq: list[int] = []
+        self.t: list = []
+        self.early: list = []
+        self.n_bad = 0
+
+    def add(self, bad: bool, row: int, seq: int, t) -> None:
+        self.bad.append(bad)
+        self.row.append(row)
+        self.seq.append(seq)
+        self.t.append(t)
+        self.n_bad += bad
+
+    def extend(self, row0: int, seqs: list[int], ts: list[float]) -> None:
+        n = len(seqs)
+        self.bad.extend([False] * n)
+        self.row.extend(range(row0, row0 + n))
+        self.seq.extend(seqs)
+        self.t.extend(ts)
+
+
+class StationBank:
+    """Many stations' :class:`StationMonitor` sequencing with their numerics batched
+    (:class:`~hoid_fsim.bank.MonitorBank`; no I/O): :meth:`feed` admits each sample as it
+    arrives (every check and rejection as in :meth:`StationMonitor.on_loop`), :meth:`flush`
+    advances every station's queued samples in one compiled call and returns the messages, the
+    same as the per-sample path would have given. Anything that starts a fresh monitor (a new
+    run, a gap too long, a run's start event) flushes first, so each block belongs to one run."""
+
+    def __init__(self, make_monitor, timeout=1.0, max_gap=500, health_after=2.0, estimate_every=1):
+        from ..bank import MonitorBank
+
+        self.bank = MonitorBank(make_monitor, every=estimate_every)
+        self.kw = dict(
+            timeout=timeout, max_gap=max_gap, health_after=health_after, estimate_every=estimate_every
+        )
+        self.stations: dict[str, StationMonitor] = {}
+        self._q: dict[str, Queued] = {}  # station -> the samples it admitted since the flush
+
+    def station(self, name: str) -> StationMonitor:
+        st = self.stations.get(name)
+        if st is None:
+            slot = self.bank.open()
+            st = StationMonitor(name, lambda t0, freqs=None: self.bank.reset(slot, t0), **self.kw)
+            self.stations[name] = st
+        return st
+
+    @staticmethod
+    def _fast(self: StationMonitor, payload: bytes, now: float, q: Queued) -> bool:
+        """The batched monitor's common case in one step: a ``hoid.loops`` message of finite
+        samples that continue this run's stream with no gap (what :meth:`admit` would do for
+        each of them, and then queue them on the station's bank slot). False, with nothing changed, for
+        any other payload: it then goes sample by sample."""
+        if b'"hoid.loops"' not in payload[:40] or self.lost or self.last_seq is None:
+            return False
+        try:
+            msg = decode(payload)
+            seqs, t, e, u = msg["seqs"], msg["t"], msg["e"], msg["u"]
+        except (MessageError, KeyError):
+            return False
+        n = len(seqs)
+        if (
+            msg.get("run", "") != self.run
+            or n == 0
+            or not (n == len(t) == len(e) == len(u))
+            or seqs != list(range(self.last_seq + 1, self.last_seq + 1 + n))
+            or {*map(type, t), *map(type, e), *map(type, u)} != {float}
+            or not math.isfinite(sum(t) + sum(e) + sum(u))  # NaN or Inf anywhere (or huge: slow path)
+        ):
+            return False
+        self.received += n
+        self.accepted += n
+        self.last_seq, self.last_t, self.last_rx = seqs[-1], t[-1], now
+        self.recent.extend(seqs)
+        slot = self.monitor
+        r0 = len(slot.seq)
+        q.extend(r0, seqs, t)
+        slot.e.extend(e)
+        slot.u.extend(u)
+        slot.seq.extend(seqs)
+        return True
+
+    def warm_up(self) -> None:
+        """Compile (or load) the batched kernels on a slot of no station."""
+        slot = self.bank.open()
+        for i in range(64):
+            slot.push(i, 0.01 * (i % 7), 0.001 * (i % 5))
+        slot.skip(2)
+        self.bank.run()
+        self.bank.close(slot)
+
+    def feed(self, name: str, payload: bytes, now: float) -> list[tuple[str, list]]:
+        """Admit one payload's samples; returns messages only if a flush was needed first."""
+        st = self.station(name)
+        flushed: list[tuple[str, list]] = []
+        q = self._q.get(name)
+        if q is None:
+            q = self._q[name] = Queued()
+        if self._fast(st, payload, now, q):
+            return flushed
+        for run, seq, t, e, u, bad in st.samples(payload):
+            if st.needs_fresh(run, seq, bad) and q.seq:
+                flushed += self.flush()
+                q = self._q[name] = Queued()
+            early: list = []
+            if not st.admit(run, seq, t, bad, now, early):
+                continue
+            slot = st.monitor
+            q.early.extend((len(q.seq), m) for m in early)
+            q.add(bad, len(slot.seq), seq, t)
+            if bad:
+                slot.skip(1)
+            else:
+                st.accepted += 1
+                st.last_t = t
+                slot.push(seq, e, u)
+        return flushed
+
+    def flush(self) -> list[tuple[str, list]]:
+        """Advance every queued sample; the messages of each station ``[(station, out)]``."""
+        if not self._q:
+            return []
+        blocks = self.bank.run()
+        out = []
+        for name, q in self._q.items():
+            if q.seq:
+                st = self.stations[name]
+                out.append((name, st.post(q, blocks[st.monitor.k])))
+        self._q = {}
+        return out
+
+
 class MonitorNode:
     """Serves every station on the bus (``hoid/<pattern>/loop``) from one process."""
 
@@ -344,13 +626,22 @@ class MonitorNode:
         max_stations: int = 1024,
         max_queue: int = 100_000,
         estimate_every: int = 1,
+        batch: bool = False,
+        out_session=None,
     ):
+        """``batch``: a :class:`StationBank` advances every station's samples of a tick in one
+        compiled call (the same messages as per sample). ``out_session``: a second session to
+        publish estimates and alerts on (measured: a session that both receives thousands of
+        samples a second and publishes thousands of messages spends about a core in zenoh's own
+        threads; two sessions, a few percent); default the one session."""
         import zenoh
 
         self.session, self.make_monitor = session, make_monitor
+        self.out_session = out_session if out_session is not None else session
         self.timeout, self.max_stations, self.max_queue = timeout, max_stations, max_queue
         self.estimate_every = estimate_every
-        self.stations: dict[str, StationMonitor] = {}
+        self.bank = StationBank(make_monitor, timeout, estimate_every=estimate_every) if batch else None
+        self.stations: dict[str, StationMonitor] = self.bank.stations if self.bank else {}
         self.pubs: dict[tuple[str, str], Outlet] = {}  # (station, topic) -> its publisher
         self.unroutable = 0
         self.over_limit = 0
@@ -365,9 +656,11 @@ class MonitorNode:
         # samples wait in zenoh's own FIFO (no Python callback per sample, no GIL ping-pong);
         # when it is full the hub feels the back-pressure
         self._loop_sub = session.declare_subscriber(f"{pat}/loop", zenoh.handlers.FifoChannel(max_queue))
+        self._loops_sub = session.declare_subscriber(f"{pat}/loops", zenoh.handlers.FifoChannel(max_queue))
         self._event_sub = session.declare_subscriber(f"{pat}/event", zenoh.handlers.FifoChannel(1024))
         self._subs = [
             self._loop_sub,
+            self._loops_sub,
             self._event_sub,
             session.liveliness().declare_subscriber(f"{pat}/node/*", self._on_token, history=True),
             session.declare_queryable(f"{pat}/monitor/status", self._on_query),
@@ -384,6 +677,8 @@ class MonitorNode:
         for i in range(64):
             m.update(0.01 * (i % 7), 0.001 * (i % 5))
         m.skip(2)
+        if self.bank is not None:
+            self.bank.warm_up()
 
     # -------------------------------------------------------------- zenoh threads
     def _on_token(self, sample) -> None:
@@ -418,6 +713,8 @@ class MonitorNode:
             if len(self.stations) >= self.max_stations:
                 self.over_limit += 1
                 return None
+            if self.bank is not None:
+                return self.bank.station(name)
             st = StationMonitor(name, self.make_monitor, self.timeout, estimate_every=self.estimate_every)
             self.stations[name] = st
         return st
@@ -436,7 +733,7 @@ class MonitorNode:
             out = self.pubs.get((station, topic))
             if out is None:
                 out = self.pubs[(station, topic)] = Outlet(
-                    self.session, keys.key(station, topic), f"hoid.{topic}"
+                    self.out_session, keys.key(station, topic), f"hoid.{topic}"
                 )
             out.run = (st.run if st else "") or ""
             out.put(**fields)
@@ -451,37 +748,64 @@ class MonitorNode:
                 return
             if len(self._key_station) < 65536:  # a key seen once is parsed once
                 self._key_station[key_expr] = station
+        flushed: list = []
         with self._lock:
             st = self.station(station) if topic != "left" else self.stations.get(station)
             if st is None:
                 return
-            if topic == "loop":
+            if topic == "loop" and self.bank is not None:
+                flushed = self.bank.feed(station, payload, now)
+                out = []
+            elif topic == "loop":
                 out = st.on_loop(payload, now)
-            elif topic == "event":
-                try:
-                    out = st.on_event(decode(payload, "hoid.event"))
-                except MessageError:
-                    out = []
-            else:  # "left"
-                out = st.node_left(payload.decode(), now)
+            else:
+                if self.bank is not None:  # what came before it is advanced first
+                    flushed = self.bank.flush()
+                if topic == "event":
+                    try:
+                        out = st.on_event(decode(payload, "hoid.event"))
+                    except MessageError:
+                        out = []
+                else:  # "left"
+                    out = st.node_left(payload.decode(), now)
             self.processed += 1
+        for s, o in flushed:
+            if o:
+                self._publish(s, o)
         if out:
             self._publish(station, out)
+
+    def flush(self) -> None:
+        """The batched monitor: advance every pending sample and publish."""
+        if self.bank is None:
+            return
+        with self._lock:
+            flushed = self.bank.flush()
+        for s, o in flushed:
+            if o:
+                self._publish(s, o)
 
     def serve(self, until=None, tick: float = 0.1) -> None:
         """Process messages until :attr:`stop` (or ``until()`` is true); the watchdog runs every
         ``tick`` seconds."""
-        loop_sub, event_sub, ctl = self._loop_sub, self._event_sub, self._q
+        loop_subs, event_sub, ctl = (self._loop_sub, self._loops_sub), self._event_sub, self._q
         mono = time.monotonic
         next_tick = mono() + tick
+        limit = 2000 if self.bank is None else 50_000
         while not self.stop.is_set() and not (until and until()):
             n = 0
-            while n < 2000:
-                sample = loop_sub.try_recv()
-                if sample is None:
-                    break
-                self.handle("loop", str(sample.key_expr), sample.payload.to_bytes(), mono())
-                n += 1
+            # per sample: at most 2000 before the events and the watchdog get their turn;
+            # batched: what is pending, for up to 50 ms: a light monitor flushes as soon as its
+            # queue is empty, a loaded one advances longer blocks (the per-block cost amortised)
+            until_t = mono() + 0.05
+            for loop_sub in loop_subs:
+                while n < limit and (self.bank is None or n % 64 or mono() < until_t):
+                    sample = loop_sub.try_recv()
+                    if sample is None:
+                        break
+                    self.handle("loop", str(sample.key_expr), sample.payload.to_bytes(), mono())
+                    n += 1
+            self.flush()
             while (sample := event_sub.try_recv()) is not None:
                 self.handle("event", str(sample.key_expr), sample.payload.to_bytes(), mono())
                 n += 1
@@ -491,6 +815,7 @@ class MonitorNode:
             now = mono()
             if now >= next_tick:
                 next_tick = now + tick
+                self.flush()
                 with self._lock:
                     due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
                 for s, out in due:

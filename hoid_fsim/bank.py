@@ -1,0 +1,366 @@
+"""The numerics of many monitors at once: every station's estimator and detectors in shared
+arrays, advanced by one compiled call per tick (the batched bus monitor; no I/O).
+
+A :class:`~hoid_fsim.monitor.Monitor` advances one stream one sample at a time: each sample
+costs a few Python calls into the compiled kernels, and at hundreds of stations those calls,
+not the arithmetic, are the ceiling. A :class:`MonitorBank` keeps the state of every stream in
+rows of shared arrays (one slot per station), queues each station's samples as they arrive, and
+:meth:`MonitorBank.run` advances every queued block through the same per-stream kernels
+(:func:`~hoid_fsim.ident.rls.rls_ragged`, :func:`~hoid_fsim.detect.cusum.cusum_ragged`,
+:func:`~hoid_fsim.detect.band.band_ragged`). The numbers are those of a ``Monitor`` fed the same
+samples, bit for bit (``tests/test_bank.py``).
+
+What it runs: the paper's RLS with a fixed ``nk`` (one shared estimator per forgetting factor:
+the monitor's and each detector's own, e.g. GLR's slower one). CUSUM and the MA band detectors
+run in the compiled call; any other detector (PCUSUM, GLR, TICA) runs per sample on the block's
+estimates in Python, which is correct and slower. The IV estimator and the delay bank
+(``nk = "auto"``) are refused: use the per-sample monitor for them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .detect.band import MODE_MA, BandDetector, band_ragged
+from .detect.cusum import CusumDetector, cusum_ragged
+from .detect.event import DetectionEvent, latched
+from .detect.registry import make_detector
+from .ident.d2c import Status
+from .ident.estimator import BatchEstimator, Estimate
+from .ident.rls import F_KD, F_STATUS, NF, rls_ragged
+from .monitor import MonitorFactory
+
+_NAN_ROW = np.full(NF, np.nan)
+_NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arrived (Monitor.skip)
+_REJECTED = (Status.REJECTED_NONFINITE, Status.REJECTED_RANGE)
+
+
+class _Shared:
+    """Arrays with one row per slot, each row started from a fresh one-stream state."""
+
+    def __init__(self, fresh: list[np.ndarray], n: int):
+        self.fresh = fresh  # arrays of leading size 1
+        self.arrays = [np.repeat(a, n, axis=0) for a in fresh]
+
+    def grow(self, n: int) -> None:
+        new = [np.repeat(a, n, axis=0) for a in self.fresh]
+        for a, old in zip(new, self.arrays):
+            a[: old.shape[0]] = old
+        self.arrays = new
+
+    def reset(self, k: int) -> None:
+        for a, f in zip(self.arrays, self.fresh):
+            a[k] = f[0]
+
+
+class _Estimators(_Shared):
+    """The RLS of every slot for one forgetting factor."""
+
+    def __init__(self, nk: int, lam: float, dt: float, n: int):
+        self.proto = BatchEstimator(1, nk=nk, lam=lam, dt=dt)
+        p = self.proto
+        super().__init__([p.nk, p.theta, p.P, p.he, p.hu, p.ist, p.fst], n)
+
+    def run(self, slot, off, cnt, e, u) -> np.ndarray:
+        out = np.empty((e.size, NF))
+        nk, theta, P, he, hu, ist, fst = self.arrays
+        rls_ragged(slot, off, cnt, e, u, self.proto.cfg, nk, theta, P, he, hu, ist, fst, out)
+        return out
+
+
+class _FastCusum(_Shared):
+    kind = "cusum"
+
+    def __init__(self, d: CusumDetector, n: int):
+        self.d = d
+        super().__init__([d.ist, d.fst, d.ring], n)
+        c = d.cfg
+        self.args = (
+            float(c.k),
+            float(c.h),
+            d.alpha,
+            d.n_skip,
+            d.n_init,
+            float(c.freeze),
+            float(c.scale),
+            d.signs,
+        )
+        self.h = float(c.h)
+
+    def run(self, slot, off, cnt, rows_by_lam):
+        c = self.d.cfg
+        rows = rows_by_lam[self.d.lam]
+        cols = [F_KD if p == "Kedot" else _FIELD[p] for p in c.params]
+        X = np.empty((len(cols), rows.shape[0]))
+        for j, col in enumerate(cols):
+            v = rows[:, col]
+            X[j] = _log(v) if c.log else v
+        stat = np.empty(rows.shape[0])
+        ist, fst, ring = self.arrays
+        cusum_ragged(slot, off, cnt, X, *self.args, ist, fst, ring, stat)
+        return stat
+
+    def clocks(self, slot):  # (sample count, alarm index, onset index) per slot
+        return self.arrays[0][slot, :3]
+
+    def view(self, out, r, alarm, t_alarm, t_d):
+        return {"alarm": alarm, "t_alarm": t_alarm, "t_d": t_d, "stat": float(out[r]), "h": self.h}
+
+
+class _FastBand(_Shared):
+    kind = "band"
+
+    def __init__(self, d: BandDetector, n: int):
+        self.d = d
+        super().__init__([d.ring, d.ist, d.fst], n)
+
+    def run(self, slot, off, cnt, rows_by_lam):
+        d = self.d
+        x = np.ascontiguousarray(rows_by_lam[d.lam][:, _FIELD[d.param]])
+        center = np.empty(x.size)
+        level = np.empty(x.size, dtype=np.int8)
+        ring, ist, fst = self.arrays
+        band_ragged(slot, off, cnt, x, d.mode, d.ns, d.delta, d.n_dT, d.dt, ring, ist, fst, center, level)
+        return center, level
+
+    def clocks(self, slot):
+        return self.arrays[1][slot][:, [0, 3, 2]]
+
+    def view(self, out, r, alarm, t_alarm, t_d):
+        center, level = out
+        lev = int(level[r])
+        return {
+            "alarm": alarm,
+            "t_alarm": t_alarm,
+            "t_d": t_d,
+            "center": float(center[r]),
+            "delta": self.d.delta,
+            "level": 2 if lev == 2 else (1 if lev >= 1 else 0),
+        }
+
+
+_FIELD = {"Ke": 0, "Kedot": 1, "wnm": 2, "zeta_nm": 3}
+
+
+def _log(v: np.ndarray) -> np.ndarray:
+    """log(v) where v > 0, else NaN: CusumDetector's transform."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(v > 0, np.log(np.where(v > 0, v, 1.0)), np.nan)
+
+
+@dataclass
+class DetectorSummary:
+    """A detector's first detection (what a station's status reports)."""
+
+    name: str
+    t_d: float | None = None
+    t_alarm: float | None = None
+
+
+@dataclass
+class Block:
+    """What one run of the bank gave one slot: its estimate rows (missing samples as
+    :meth:`Monitor.skip` writes them), the detector views at rows whose ``seq`` is a multiple of
+    the bank's ``every``, and the detections first seen at a row ``[(row, name, [events])]``."""
+
+    rows: np.ndarray
+    params: np.ndarray  # (R, 4) Ke, Kedot, wnm, zeta_nm where the status is OK, else NaN
+    healthy: bool  # every row OK or IDLE
+    views: dict[int, dict] = field(default_factory=dict)
+    events: list[tuple[int, str, list[DetectionEvent]]] = field(default_factory=list)
+
+
+class BankSlot:
+    """One station's monitor inside a bank; what a station's status and sequencing read (the
+    same names as :class:`~hoid_fsim.monitor.Monitor`)."""
+
+    def __init__(self, bank: MonitorBank, k: int):
+        self.bank, self.k = bank, k
+        self.dt = bank.dt
+        self.nk = bank.nk
+        self.t0 = 0.0
+        self.i = 0  # samples advanced (the detectors' clock)
+        self.last_row: np.ndarray | None = None
+        self.rejected = {s.name: 0 for s in _REJECTED}
+        self.detectors = [DetectorSummary(n) for n in bank.names]
+        self.slow: dict[str, object] = {}  # name -> per-sample detector (not in the compiled call)
+        self.seen: dict[str, int] = {}  # per-sample detector -> events reported
+        self.e: list[float] = []
+        self.u: list[float] = []
+        self.seq: list[int] = []  # -1: a missing sample
+
+    @property
+    def last(self) -> Estimate | None:
+        """The last estimate (as :attr:`Monitor.last`)."""
+        return None if self.last_row is None else Estimate.from_row(self.last_row)
+
+    def push(self, seq: int, e: float, u: float) -> None:
+        self.e.append(e)
+        self.u.append(u)
+        self.seq.append(seq)
+
+    def skip(self, k: int = 1) -> None:
+        """``k`` samples that never arrived (or were rejected), as :meth:`Monitor.skip`."""
+        self.e.extend([np.nan] * k)
+        self.u.extend([np.nan] * k)
+        self.seq.extend([-1] * k)
+
+
+class MonitorBank:
+    """Monitors of many stations in shared arrays (see the module docstring)."""
+
+    def __init__(self, factory: MonitorFactory, every: int = 1, capacity: int = 16):
+        if factory.estimator != "rls" or factory.nk == "auto":
+            raise ValueError(
+                "the batched monitor runs the paper's RLS with a fixed --nk; run the per-sample "
+                "monitor (without --batch) for --estimator iv or --nk auto"
+            )
+        self.factory, self.every = factory, max(1, int(every))
+        self.nk, self.dt, self.lam = int(factory.nk), float(factory.dt), float(factory.lam)
+        self.names = list(factory.detectors)
+        self.cap = max(1, int(capacity))
+        protos = [make_detector(n, self.dt, factory.reference, keep=False) for n in self.names]
+        self.lams = sorted({self.lam, *(self.lam if d.lam is None else d.lam for d in protos)})
+        self.est = {lam: _Estimators(self.nk, lam, self.dt, self.cap) for lam in self.lams}
+        self.fast: dict[str, _FastCusum | _FastBand] = {}
+        for d in protos:
+            d.lam = self.lam if d.lam is None else d.lam
+            if isinstance(d, CusumDetector):
+                self.fast[d.name] = _FastCusum(d, self.cap)
+            elif isinstance(d, BandDetector) and d.mode == MODE_MA:
+                self.fast[d.name] = _FastBand(d, self.cap)
+        self.slots: list[BankSlot | None] = []
+        self.free: list[int] = []
+
+    # ---------------------------------------------------------------- slots
+    def _groups(self):
+        return [*self.est.values(), *self.fast.values()]
+
+    def open(self, t0: float = 0.0) -> BankSlot:
+        """A slot for a new station (its monitor fresh, its clock at ``t0``)."""
+        if self.free:
+            k = self.free.pop()
+        else:
+            k = len(self.slots)
+            self.slots.append(None)
+            if k >= self.cap:
+                self.cap *= 2
+                for g in self._groups():
+                    g.grow(self.cap)
+        s = BankSlot(self, k)
+        self.slots[k] = s
+        return self.reset(s, t0)
+
+    def reset(self, s: BankSlot, t0: float = 0.0) -> BankSlot:
+        """A fresh monitor in slot ``s`` (a new run, or a restart after a long gap); a queued
+        block is dropped."""
+        for g in self._groups():
+            g.reset(s.k)
+        s.t0, s.i, s.last_row = float(t0), 0, None
+        s.rejected = {r.name: 0 for r in _REJECTED}
+        s.detectors = [DetectorSummary(n) for n in self.names]
+        s.slow = {
+            n: make_detector(n, self.dt, self.factory.reference, t0=s.t0, keep=False)
+            for n in self.names
+            if n not in self.fast
+        }
+        s.seen = {n: 0 for n in s.slow}
+        s.e, s.u, s.seq = [], [], []
+        return s
+
+    def close(self, s: BankSlot) -> None:
+        self.slots[s.k] = None
+        self.free.append(s.k)
+
+    # ---------------------------------------------------------------- the tick
+    def run(self) -> dict[int, Block]:
+        """Advance every slot through its queued samples; returns the blocks by slot index."""
+        todo = [s for s in self.slots if s is not None and s.seq]
+        if not todo:
+            return {}
+        cnt = np.array([len(s.seq) for s in todo], dtype=np.int64)
+        off = np.zeros(cnt.size, dtype=np.int64)
+        np.cumsum(cnt[:-1], out=off[1:])
+        slot = np.array([s.k for s in todo], dtype=np.int64)
+        e = np.array([x for s in todo for x in s.e], dtype=float)
+        u = np.array([x for s in todo for x in s.u], dtype=float)
+        seq = np.array([x for s in todo for x in s.seq], dtype=np.int64)
+        missing = seq < 0
+        any_missing = bool(missing.any())
+        before = {name: g.clocks(slot) for name, g in self.fast.items()}
+        rows = {}
+        for lam, g in self.est.items():
+            r = g.run(slot, off, cnt, e, u)
+            if any_missing:
+                r[missing] = _NAN_ROW
+            rows[lam] = r
+        outs = {name: g.run(slot, off, cnt, rows) for name, g in self.fast.items()}
+        after = {name: g.clocks(slot) for name, g in self.fast.items()}
+        own = rows[self.lam]
+        status = own[:, F_STATUS]
+        params = np.where((status == 0)[:, None], own[:, :4], np.nan)
+        sick = ((status != Status.OK.value) & (status != Status.IDLE.value)).astype(np.int64)
+        n_sick = np.add.reduceat(sick, off).tolist()
+        rej = (status == _REJECTED[0].value) | (status == _REJECTED[1].value)
+        rej_at = set(np.flatnonzero(rej).tolist()) if rej.any() else ()
+        want = np.flatnonzero(~missing & (seq % self.every == 0)).tolist()
+        w = 0
+        offs, cnts = off.tolist(), cnt.tolist()
+        blocks = {}
+        for b, s in enumerate(todo):
+            o, n = offs[b], cnts[b]
+            blk = Block(own[o : o + n], params[o : o + n], n_sick[b] == 0)
+            if rej_at:
+                for why in _REJECTED:
+                    c = int(np.count_nonzero(status[o : o + n] == why.value))
+                    if c:
+                        s.rejected[why.name] += c
+            while w < len(want) and want[w] < o + n:
+                blk.views[want[w] - o] = {}
+                w += 1
+            for j, name in enumerate(self.names):
+                if name in self.fast:
+                    self._fast_detector(s, j, name, before[name], after[name], b, outs[name], o, blk)
+                else:
+                    self._slow_detector(s, j, name, rows, o, n, seq[o : o + n], blk)
+            s.i += n
+            s.last_row = own[o + n - 1].copy()
+            s.e, s.u, s.seq = [], [], []
+            blocks[s.k] = blk
+        return blocks
+
+    def _fast_detector(self, s, j, name, before, after, b, out, o, blk) -> None:
+        g = self.fast[name]
+        i0, alarm0 = int(before[b, 0]), int(before[b, 1])
+        i_alarm, i_on = int(after[b, 1]), int(after[b, 2])
+        if i_alarm < 0 and not blk.views:
+            return
+        t_alarm = s.t0 + i_alarm * self.dt if i_alarm >= 0 else None
+        t_d = s.t0 + i_on * self.dt if i_alarm >= 0 else None
+        if i_alarm >= 0 and alarm0 < 0:
+            blk.events.append((i_alarm - i0, name, latched(t_d, t_alarm)))
+            s.detectors[j] = DetectorSummary(name, t_d, t_alarm)
+        for r, v in blk.views.items():
+            seen = i_alarm >= 0 and i_alarm <= i0 + r
+            v[name] = g.view(out, o + r, seen, t_alarm if seen else None, t_d if seen else None)
+
+    def _slow_detector(self, s, j, name, rows, o, n, sq, blk) -> None:
+        """A detector with no compiled batch form: per sample, as the Monitor runs it, with the
+        same rule for when its new detections are looked at (its first alarm at once, later ones
+        of a re-arming detector within 10 samples)."""
+        d = s.slow[name]
+        src = rows[self.lam if d.lam is None else d.lam]
+        for r in range(n):
+            x = Estimate.from_row(src[o + r])
+            state = d.update(s.t0 + (s.i + r) * self.dt, x)
+            q = int(sq[r])
+            if q >= 0 and d.t_alarm is not None and (s.seen[name] == 0 or q % 10 == 0):
+                evs = d.events
+                if len(evs) > s.seen[name]:
+                    blk.events.append((r, name, evs[s.seen[name] :]))
+                    s.seen[name] = len(evs)
+            if r in blk.views:
+                blk.views[r][name] = d.view(state)
+        s.detectors[j] = DetectorSummary(name, d.t_d, d.t_alarm)

@@ -1,0 +1,196 @@
+"""The batched monitor (hoid_fsim.bank, nodes.monitor.StationBank) against the per-sample one:
+the same payloads, with every kind of fault, give the same messages, bit for bit."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from busutil import gain_steps
+
+from hoid_fsim.bank import MonitorBank
+from hoid_fsim.monitor import monitor_factory
+from hoid_fsim.nodes.monitor import StationBank, StationMonitor
+
+
+def loop(seq, t, e, u, run="r1"):
+    return json.dumps(
+        {"schema": "hoid.loop", "version": 1, "seq": seq, "stamp": 1.0, "run": run, "t": t, "e": e, "u": u}
+    ).encode()
+
+
+def loops(seqs, ts, es, us, run="r1"):
+    return json.dumps(
+        {"schema": "hoid.loops", "version": 1, "seq": 0, "stamp": 1.0, "run": run,
+         "seqs": seqs, "t": ts, "e": es, "u": us}
+    ).encode()  # fmt: skip
+
+
+def faulty_stream(n, seed, start=0):
+    """Payloads of one station: a gain-step stream with NaN samples, short and long gaps,
+    duplicates, out-of-order samples, garbage, a second run and batched messages."""
+    rng = np.random.default_rng(seed)
+    e, u = gain_steps(n, seed=seed)
+    out, run, i = [], "r1", 0
+    while i < n:
+        t = round(start + i * 0.01, 10)
+        r = rng.random()
+        if i == n - 1500:  # a gap too long: the estimator restarts
+            i += 600
+            continue
+        if r < 0.004:  # a short gap
+            i += int(rng.integers(1, 40))
+            continue
+        if r < 0.008:
+            out.append(loop(i, t, None, float(u[i]), run))  # NaN e (null)
+        elif r < 0.010:
+            out.append(b'{"schema": "hoid.loop", "version": 1, "seq": 1, "e": [')  # garbage
+        elif r < 0.013 and i > 5:
+            out.append(loop(i - 3, t, float(e[i]), float(u[i]), run))  # old or duplicate
+        elif r < 0.03:  # several samples in one message, one of them NaN
+            k = int(rng.integers(2, 12))
+            idx = [j for j in range(i, min(i + k, n))]
+            es = [None if rng.random() < 0.1 else float(e[j]) for j in idx]
+            out.append(
+                loops(idx, [round(start + j * 0.01, 10) for j in idx], es, [float(u[j]) for j in idx], run)
+            )
+            i += len(idx)
+            continue
+        else:
+            out.append(loop(i, t, float(e[i]), float(u[i]), run))
+        if i >= n // 2 and run == "r1":  # a new run from the same station
+            run = "r2"
+        i += 1
+    return out
+
+
+@pytest.mark.parametrize(
+    "names,every",
+    [(("CUSUM", "MA-Kedot"), 1), (("GLR", "MA-Ke", "CUSUM"), 10), (("PCUSUM", "MA-Kedot"), 3)],
+)
+def test_batched_monitor_gives_the_per_sample_messages(names, every):
+    fac = monitor_factory(28, detectors=names, keep=False)
+    streams = {f"s{k}": faulty_stream(12000, seed=k, start=100.0 * k) for k in range(3)}
+    ref = {}
+    for name, payloads in streams.items():
+        st = StationMonitor(name, fac, estimate_every=every)
+        ref[name] = [m for i, p in enumerate(payloads) for m in st.on_loop(p, now=i * 0.01)]
+        ref[name + ":status"] = st.status()
+    bank = StationBank(fac, estimate_every=every)
+    got: dict = {name: [] for name in streams}
+    rng = np.random.default_rng(0)
+    pos = {name: 0 for name in streams}
+    while any(pos[s] < len(streams[s]) for s in streams):  # ticks of random size, stations interleaved
+        for name, payloads in streams.items():
+            k = int(rng.integers(0, 30))
+            for p in payloads[pos[name] : pos[name] + k]:
+                for s, out in bank.feed(name, p, now=pos[name] * 0.01):
+                    got[s] += out
+                pos[name] += 1
+        for s, out in bank.flush():
+            got[s] += out
+    for name in streams:
+        for topic in ("estimate", "alert"):
+            a = [f for t, f in ref[name] if t == topic]
+            b = [f for t, f in got[name] if t == topic]
+            assert len(a) == len(b), (name, topic)
+            assert a == b, (name, topic)
+        kinds = {f["kind"] for t, f in ref[name] if t == "alert"}
+        assert "adaptation" in kinds  # the comparison covered detections
+        sa, sb = ref[name + ":status"], bank.stations[name].status()
+        assert json.dumps(sa, sort_keys=True) == json.dumps(sb, sort_keys=True)  # NaN == NaN here
+    assert sum(sa["rejected"].values()) > 0 and sa["restarts"] >= 1 and sa["runs"] == 2
+
+
+def test_slots_are_reused_and_grow():
+    fac = monitor_factory(28, detectors=("CUSUM",), keep=False)
+    bank = MonitorBank(fac, capacity=2)
+    slots = [bank.open() for _ in range(5)]
+    assert bank.cap >= 5 and len({s.k for s in slots}) == 5
+    e, u = gain_steps(500, seed=1)
+    for s in slots:
+        for a, b in zip(e, u):
+            s.push(0, float(a), float(b))
+    blocks = bank.run()
+    rows = [blocks[s.k].rows for s in slots]
+    for r in rows[1:]:
+        np.testing.assert_array_equal(r, rows[0])  # same data, same numbers in every slot
+    bank.close(slots[2])
+    again = bank.open()
+    assert again.k == slots[2].k and again.i == 0  # a reused slot starts fresh
+    for a, b in zip(e, u):
+        again.push(0, float(a), float(b))
+    np.testing.assert_array_equal(bank.run()[again.k].rows, rows[0])
+
+
+def test_the_bank_refuses_what_it_cannot_batch():
+    with pytest.raises(ValueError, match="fixed --nk"):
+        MonitorBank(monitor_factory("auto", detectors=("CUSUM",)))
+    with pytest.raises(ValueError, match="estimator iv"):
+        MonitorBank(monitor_factory(28, detectors=("CUSUM",), estimator="iv"))
+
+
+def test_a_malformed_batch_is_rejected_whole_and_a_null_sample_alone():
+    st = StationMonitor("x", monitor_factory(28, detectors=("CUSUM",), keep=False))
+    st.on_loop(loops([0, 1], [0.0], [0.1, 0.2], [0.0, 0.0]), 0.0)  # lengths differ
+    st.on_loop(loops([0, "a"], [0.0, 0.01], [0.1, 0.2], [0.0, 0.0]), 0.0)
+    st.on_loop(loops([0, 1], [0.0, 0.01], [0.1, "x"], [0.0, 0.0]), 0.0)
+    assert st.rejected["field"] == 3 and st.accepted == 0
+    st.on_loop(loops([0, 1, 2], [0.0, 0.01, 0.02], [0.1, None, 0.3], [0.0, 0.0, 0.1]), 0.0)
+    assert st.accepted == 2 and st.rejected["nonfinite"] == 1 and st.monitor.i == 3
+
+
+@pytest.mark.bus
+def test_batched_monitor_node_on_a_real_bus():
+    """``hoid-fsim monitor --batch`` on a real hub: one station sends hoid.loop, another
+    hoid.loops; each station's estimates are the per-sample monitor's."""
+    import zenoh
+    from busutil import Hub, Listener, node, status, stop
+
+    from hoid_fsim.bus.session import open_session
+
+    hub = Hub()
+    mon = node(
+        "monitor", "--connect", hub.endpoint, "--detect", "CUSUM,MA-Kedot", "--batch", "--estimate-every", "5"
+    )
+    lst = Listener(hub.endpoint, "hoid/*/estimate")
+    s = open_session("client", connect=[hub.endpoint])
+    try:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not [
+            r for r in s.liveliness().get("hoid/*/node/monitor", timeout=0.5) if r.ok
+        ]:
+            time.sleep(0.1)
+        e, u = gain_steps(3000, seed=3)
+        one = s.declare_publisher("hoid/one/loop", congestion_control=zenoh.CongestionControl.BLOCK)
+        many = s.declare_publisher("hoid/many/loops", congestion_control=zenoh.CongestionControl.BLOCK)
+        payloads = [loop(i, i * 0.01, float(e[i]), float(u[i])) for i in range(3000)]
+        for i in range(0, 3000, 10):
+            for p in payloads[i : i + 10]:
+                one.put(p)
+            idx = list(range(i, i + 10))
+            many.put(
+                loops(idx, [j * 0.01 for j in idx], [float(e[j]) for j in idx], [float(u[j]) for j in idx])
+            )
+            time.sleep(0.002)
+        for st_name in ("one", "many"):
+            assert lst.wait(lambda: (status(s, st_name) or {}).get("last_seq") == 2999, 30), st_name
+        ref = StationMonitor(
+            "ref", monitor_factory(28, detectors=("CUSUM", "MA-Kedot"), keep=False), estimate_every=5
+        )
+        want = [f for p in payloads for t, f in ref.on_loop(p, 0.0) if t == "estimate"]
+        assert lst.wait(lambda: len(lst.messages("estimate")) >= 2 * len(want), 20)
+        for st_name in ("one", "many"):
+            got = [m for _, k, m in lst.items if k == f"hoid/{st_name}/estimate"]
+            strip = [
+                {k: v for k, v in m.items() if k not in ("schema", "version", "seq", "stamp", "run")}
+                for m in got
+            ]
+            assert strip == json.loads(json.dumps(want)), st_name
+    finally:
+        lst.close()
+        s.close()
+        stop(mon)
+        hub.stop()
