@@ -109,6 +109,12 @@ def add(sub) -> None:
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
     mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
     mo.add_argument(
+        "--group",
+        help="share the stations with the other monitors of this group (any host of the mesh): "
+        "rendezvous hashing over their liveliness tokens; a monitor that leaves is taken over",
+    )
+    mo.add_argument("--member", help="this monitor's name in its group (default HOST-PID)")
+    mo.add_argument(
         "--batch",
         action="store_true",
         help="advance every station's pending samples in one compiled call per tick (many "

@@ -207,9 +207,15 @@ def run_monitor(a) -> int:
         estimate_every=a.estimate_every,
         batch=a.batch,
         out_session=out,
+        group=a.group,
+        member=a.member,
     )
     mode = "batched" if a.batch else "per sample"
-    _log("monitor", f"serving hoid/{a.stations}/loop(s) with {', '.join(names) or 'no detectors'} ({mode})")
+    group = f"; group {a.group} as {node.member}" if a.group else ""
+    _log(
+        "monitor",
+        f"serving hoid/{a.stations}/loop(s) with {', '.join(names) or 'no detectors'} ({mode}){group}",
+    )
     with run_node(
         "monitor", node.stop, node.close, out.close, s.close, report=lambda: json.dumps(node.node_status())
     ):

@@ -28,9 +28,12 @@ flood              samples wait in a bounded FIFO (``max_queue``); when it is fu
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 import queue
+import socket
 import threading
 import time
 from collections import deque
@@ -518,11 +521,12 @@ class StationBank:
         )
         self.stations: dict[str, StationMonitor] = {}
         self._q: dict[str, Queued] = {}  # station -> the samples it admitted since the flush
+        self._slots: dict = {}  # station -> its bank slot
 
     def station(self, name: str) -> StationMonitor:
         st = self.stations.get(name)
         if st is None:
-            slot = self.bank.open()
+            slot = self._slots[name] = self.bank.open()
             st = StationMonitor(name, lambda t0, freqs=None: self.bank.reset(slot, t0), **self.kw)
             self.stations[name] = st
         return st
@@ -561,6 +565,14 @@ class StationBank:
         slot.u.extend(u)
         slot.seq.extend(seqs)
         return True
+
+    def release(self, name: str) -> None:
+        """Forget a station (another monitor watches it now); its slot is reused."""
+        self.stations.pop(name, None)
+        self._q.pop(name, None)
+        slot = self._slots.pop(name, None)
+        if slot is not None:
+            self.bank.close(slot)
 
     def warm_up(self) -> None:
         """Compile (or load) the batched kernels on a slot of no station."""
@@ -612,6 +624,43 @@ class StationBank:
         return out
 
 
+class Ownership:
+    """Which live monitor of a group watches which station: rendezvous (highest random weight)
+    hashing (no I/O). Every monitor computes the same owner from the same set of live members,
+    with no messages between them; when a member leaves, only its stations move (each to the
+    member with the next-highest weight), and when one joins it takes only the stations it now
+    weighs highest on.
+
+    >>> o = Ownership("m1", ["m1", "m2", "m3"])
+    >>> owners = {s: o.owner(s) for s in ("a", "b", "c", "d", "e", "f")}
+    >>> o2 = Ownership("m1", ["m1", "m3"])          # m2 left
+    >>> all(o2.owner(s) == w for s, w in owners.items() if w != "m2")
+    True
+    """
+
+    def __init__(self, me: str, members=()):
+        self.me = me
+        self.members = set(members) | {me}
+        self._cache: dict[str, str] = {}
+
+    @staticmethod
+    def weight(member: str, station: str) -> int:
+        return int.from_bytes(hashlib.blake2b(f"{member}\0{station}".encode(), digest_size=8).digest(), "big")
+
+    def owner(self, station: str) -> str:
+        w = self._cache.get(station)
+        if w is None:
+            w = self._cache[station] = max(self.members, key=lambda m: (self.weight(m, station), m))
+        return w
+
+    def mine(self, station: str) -> bool:
+        return self.owner(station) == self.me
+
+    def update(self, members) -> None:
+        self.members = set(members) | {self.me}
+        self._cache.clear()
+
+
 class MonitorNode:
     """Serves every station on the bus (``hoid/<pattern>/loop``) from one process."""
 
@@ -628,12 +677,20 @@ class MonitorNode:
         estimate_every: int = 1,
         batch: bool = False,
         out_session=None,
+        group: str | None = None,
+        member: str | None = None,
     ):
         """``batch``: a :class:`StationBank` advances every station's samples of a tick in one
         compiled call (the same messages as per sample). ``out_session``: a second session to
         publish estimates and alerts on (measured: a session that both receives thousands of
         samples a second and publishes thousands of messages spends about a core in zenoh's own
-        threads; two sessions, a few percent); default the one session."""
+        threads; two sessions, a few percent); default the one session.
+
+        ``group``: monitors started with the same group (on any host of the zenoh mesh) share
+        the stations of ``stations`` between them (:class:`Ownership` over the members'
+        liveliness tokens ``hoid/_all/monitors/GROUP/MEMBER``); when one leaves, the others
+        take its stations over at their next sample, with fresh estimators and a
+        ``monitor_takeover`` alert. ``member``: this monitor's name (default host-pid)."""
         import zenoh
 
         self.session, self.make_monitor = session, make_monitor
@@ -651,6 +708,12 @@ class MonitorNode:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.processed = 0
         self.queries = 0
+        self.group = group
+        self.member = member or f"{socket.gethostname()}-{os.getpid()}"
+        keys.check_station(self.member)
+        self.owners = Ownership(self.member) if group else None
+        self.foreign: dict[str, str] = {}  # station -> the member that owned it when last seen
+        self.released = self.taken = 0
         self._warm_up()
         pat = f"{keys.ROOT}/{stations}"
         # samples wait in zenoh's own FIFO (no Python callback per sample, no GIL ping-pong);
@@ -669,6 +732,22 @@ class MonitorNode:
         self._token = session.liveliness().declare_token(
             keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor")
         )
+        if group is not None:
+            keys.check_station(group)
+            base = f"{keys.ROOT}/{keys.ANY_STATION}/monitors/{group}"
+            # the members alive now, before the first sample is served (a monitor that starts
+            # must not take every station for itself until it hears of the others)
+            self._members = {
+                str(r.ok.key_expr).rsplit("/", 1)[-1]
+                for r in session.liveliness().get(f"{base}/*", timeout=2.0)
+                if r.ok is not None
+            }
+            self.owners.update(self._members)
+            self._subs.append(
+                session.liveliness().declare_subscriber(f"{base}/*", self._on_member, history=True)
+            )
+            self._member_token = session.liveliness().declare_token(f"{base}/{self.member}")
+            self._subs.append(self._member_token)
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -688,6 +767,62 @@ class MonitorNode:
             return
         if sample.kind == self._zenoh.SampleKind.DELETE:
             self._q.put(("left", str(sample.key_expr), rest.rsplit("/", 1)[-1].encode(), time.monotonic()))
+
+    def _on_member(self, sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == self._zenoh.SampleKind.DELETE:
+            self._members.discard(name)
+        else:
+            self._members.add(name)
+        self._q.put(("members", "", b"", time.monotonic()))
+
+    def _rebalance(self) -> list:
+        """The group's membership changed: stations no longer ours are let go (their next
+        owner takes them over); the previous owner of every station is remembered, so that the
+        one who takes it over can say from whom."""
+        assert self.owners is not None
+        before = {st: self.owners.owner(st) for st in (*self.stations, *self.foreign)}
+        self.owners.update(self._members)
+        out = []
+        for st, prev in before.items():
+            if self.owners.mine(st):
+                continue
+            self.foreign[st] = prev
+            if st in self.stations:
+                if self.bank is not None:
+                    out += [x for x in self.bank.flush() if x[0] == st]
+                    self.bank.release(st)
+                else:
+                    del self.stations[st]
+                self.released += 1
+                new = self.owners.owner(st)
+                text = f"monitor {new} takes over from {self.member} (rebalanced): estimator restarted"
+                out.append(
+                    (st, [("alert", dict(kind="monitor_takeover", severity="info", text=text, t=None))])
+                )
+        return out
+
+    def _owned(self, station: str) -> list | None:
+        """None if another member of the group watches ``station``; else the messages of a
+        takeover (empty when there is none)."""
+        if self.owners is None or station in self.stations:
+            return []
+        if not self.owners.mine(station):
+            self.foreign[station] = self.owners.owner(station)
+            return None
+        prev = self.foreign.pop(station, None)
+        if prev is None:
+            return []
+        self.taken += 1
+        left = prev not in self.owners.members
+        why = "it left" if left else "rebalanced"
+        text = f"monitor {self.member} took over from {prev} ({why}): estimator restarted"
+        return [
+            (
+                "alert",
+                dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None),
+            )
+        ]
 
     def _on_query(self, query) -> None:
         with self._lock:
@@ -722,6 +857,11 @@ class MonitorNode:
     def node_status(self) -> dict:
         return {
             "stations": len(self.stations),
+            "member": self.member,
+            "group": self.group,
+            "members": sorted(self.owners.members) if self.owners else None,
+            "taken_over": self.taken,
+            "released": self.released,
             "unroutable": self.unroutable,
             "station_limit": self.over_limit,
             "processed": self.processed,
@@ -739,6 +879,13 @@ class MonitorNode:
             out.put(**fields)
 
     def handle(self, topic: str, key_expr: str, payload: bytes, now: float) -> None:
+        if topic == "members":
+            with self._lock:
+                flushed = self._rebalance()
+            for s, o in flushed:
+                if o:
+                    self._publish(s, o)
+            return
         station = self._key_station.get(key_expr)
         if station is None:
             try:
@@ -749,8 +896,13 @@ class MonitorNode:
             if len(self._key_station) < 65536:  # a key seen once is parsed once
                 self._key_station[key_expr] = station
         flushed: list = []
+        taken: list | None = []
         with self._lock:
-            st = self.station(station) if topic != "left" else self.stations.get(station)
+            if topic == "left":
+                st = self.stations.get(station)
+            else:
+                taken = self._owned(station)
+                st = self.station(station) if taken is not None else None
             if st is None:
                 return
             if topic == "loop" and self.bank is not None:
@@ -772,6 +924,9 @@ class MonitorNode:
         for s, o in flushed:
             if o:
                 self._publish(s, o)
+        if taken:
+            st.alerts.extend(a for _, a in taken)
+            self._publish(station, taken)
         if out:
             self._publish(station, out)
 

@@ -1,0 +1,135 @@
+"""Monitors that cover for each other (``monitor --group``) on a real hub on 127.0.0.1: a killed
+monitor's stations are watched again by the others, with a monitor_takeover alert."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from busutil import Hub, Listener, node, status, stop
+
+from hoid_fsim.nodes.monitor import Ownership
+
+pytestmark = pytest.mark.bus
+
+STATIONS = [f"st{k}" for k in range(8)]
+
+# a stand-in sim: every station's loop samples at 100 Hz, real e, u of a gain-step pilot
+SENDER = r"""
+import sys, time
+sys.path.insert(0, sys.argv[3])
+import zenoh
+from busutil import gain_steps
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.bus.session import open_session
+stations = sys.argv[2].split(",")
+e, u = gain_steps(60000, seed=2)
+s = open_session("client", connect=[sys.argv[1]])
+cc = zenoh.CongestionControl.BLOCK
+pubs = [s.declare_publisher(f"hoid/{st}/loop", congestion_control=cc) for st in stations]
+t0 = time.time()
+for i in range(60000):
+    left = t0 + i * 0.01 - time.time()
+    if left > 0:
+        time.sleep(left)
+    for k, p in enumerate(pubs):
+        j = (i + 97 * k) % 60000
+        p.put(encode(make("hoid.loop", i, "run1", t=i * 0.01, e=float(e[j]), u=float(u[j]))))
+"""
+
+
+def sender(endpoint, stations):
+    import os
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    return subprocess.Popen([sys.executable, "-c", SENDER, endpoint, ",".join(stations), here])
+
+
+def test_rendezvous_moves_only_the_leavers_stations():
+    members = [f"m{k}" for k in range(4)]
+    st = [f"s{k}" for k in range(400)]
+    full = Ownership("m0", members)
+    owners = {s: full.owner(s) for s in st}
+    counts = {m: sum(1 for s in st if owners[s] == m) for m in members}
+    assert min(counts.values()) > 60, counts  # an even share (100 each), roughly
+    less = Ownership("m1", ["m0", "m1", "m3"])
+    for s in st:
+        if owners[s] != "m2":
+            assert less.owner(s) == owners[s]
+        else:
+            assert less.owner(s) != "m2"
+    assert Ownership("x", ["a", "b"]).owner("s1") == Ownership("a", ["b", "x"]).owner("s1")  # any viewpoint
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["per-sample", "batch"])
+def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
+    hub = Hub()
+    extra = ["--batch"] if mode == "batch" else []
+    mons = {
+        m: node(
+            "monitor",
+            "--connect",
+            hub.endpoint,
+            "--group",
+            "g",
+            "--member",
+            m,
+            "--estimate-every",
+            "10",
+            *extra,
+        )
+        for m in ("ma", "mb")
+    }
+    lst = Listener(hub.endpoint, "hoid/*/alert")
+    est = Listener(hub.endpoint, "hoid/*/estimate")
+    snd = None
+    try:
+        assert lst.wait(lambda: all(_member_alive(lst.session, m) for m in mons), 30)
+        snd = sender(hub.endpoint, STATIONS)
+        # every station watched by exactly one monitor
+        assert est.wait(lambda: {k.split("/")[1] for _, k, _ in est.items} >= set(STATIONS), 30)
+        owners = Ownership("ma", mons)
+        victim = owners.owner(STATIONS[0])
+        theirs = [s for s in STATIONS if owners.owner(s) == victim]
+        t_kill = time.monotonic()
+        mons[victim].send_signal(signal.SIGKILL)
+        mons[victim].wait()
+
+        def taken():
+            got = {k.split("/")[1]: t for t, k, m in lst.items if m.get("kind") == "monitor_takeover"}
+            return got if set(theirs) <= set(got) else None
+
+        got = lst.wait(taken, 10)
+        assert got, f"no takeover of {theirs}: {[m for _, _, m in lst.items]}"
+        delays = [got[s] - t_kill for s in theirs]
+        assert max(delays) < 2.0, delays
+        # the survivor now publishes their estimates again (fresh estimators: they warm up)
+        n0 = len(est.items)
+        assert est.wait(
+            lambda: set(theirs) <= {k.split("/")[1] for t, k, _ in est.items[n0:] if t > max(got.values())},
+            10,
+        )
+        survivor = next(m for m in mons if m != victim)
+        st = status(est.session, theirs[0])
+        assert st is not None and st["node"]["member"] == survivor and st["node"]["taken_over"] >= len(theirs)
+        print(
+            f"{mode}: {len(theirs)} stations taken over in {min(delays) * 1e3:.0f}-{max(delays) * 1e3:.0f} ms"
+        )
+    finally:
+        if snd is not None:
+            snd.kill()
+            snd.wait()
+        lst.close()
+        est.close()
+        stop(*mons.values())
+        hub.stop()
+
+
+def _member_alive(session, name):
+    return any(
+        r.ok is not None for r in session.liveliness().get(f"hoid/_all/monitors/g/{name}", timeout=1.0)
+    )
