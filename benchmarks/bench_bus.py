@@ -13,7 +13,8 @@ Real processes on 127.0.0.1: a hub, one ``hoid-fsim monitor``, and a load genera
 N stations' ``hoid/bK/loop`` at 100 Hz each (real e, u from a simulated TV12F run, so the
 estimator and detectors do their normal work). For each N it reports
 
-- the sample -> estimate latency of station b0 over the bus (p50 / p99): from the moment the
+- the sample -> estimate latency of station b0 over the bus (p50 / p99, of the samples due
+  after the first 2 s, when every station has joined; the p99 with the start too): from the moment the
   generator was due to publish the message carrying a sample (its schedule, so a late
   generator counts against us; with k samples per message, the last one's tick, so the k - 1
   ticks a sample waits in the sender are not counted) to the moment this process receives the
@@ -220,6 +221,8 @@ def main():
             "--detect",
             ",".join(names),
             *(["--batch"] if mode == "batch" else []),
+            "--max-stations",
+            str(max(1024, n_st)),
         ]
         if a.pin:  # every thread of the monitor on CPU 1 from its start
             mon = subprocess.Popen(
@@ -285,24 +288,25 @@ def main():
         accepted = sum(x["accepted"] for x in sts if x)
         sub.undeclare()
         with lock:
-            d = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in sorted(lat)]) * 1e3
+            d_all = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in sorted(lat)]) * 1e3
+            # steady state: the samples due after the first 2 s (every station has joined: new
+            # stations cost publishers, slots and alert books once)
+            d = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in sorted(lat) if k >= 200]) * 1e3
         s.close()
         stop(mon)
         hub.stop()
-        ok = (
-            caught
-            and backlog_s < 0.1
-            and np.percentile(d, 99) < 100.0
-            and accepted == n * len(sts)
-            and sent["late_ticks"] < 0.05 * n
-        )
+        # throughput kept: every sample estimated, the last one soon after it was due, the
+        # generator on time; "keeps up" also asks the steady p99 latency below 100 ms
+        kept = caught and backlog_s < 0.5 and accepted == n * len(sts) and sent["late_ticks"] < 0.05 * n
+        ok = kept and backlog_s < 0.1 and np.percentile(d, 99) < 100.0
         rows.append((mode, k_m, n_st, d, backlog_s, cores, ok, sent["late_ticks"], n))
         print(
             f"{mode:10s} {k_m:2d}/msg {n_st:4d} stations x 100 Hz: latency p50 "
             f"{np.percentile(d, 50):7.2f} ms  p99 "
-            f"{np.percentile(d, 99):8.2f} ms  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
+            f"{np.percentile(d, 99):8.2f} ms (from 2 s; p99 incl. the start {np.percentile(d_all, 99):7.1f})"
+            f"  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
             f"  | monitor {cores:4.2f} cores | generator late ticks {sent['late_ticks']}/{n}"
-            f"  -> {'keeps up' if ok else 'FALLS BEHIND'}",
+            f"  -> {'keeps up' if ok else ('throughput kept, p99 >= 100 ms' if kept else 'FALLS BEHIND')}",
             flush=True,
         )
     for mode, k_m in combos:

@@ -36,7 +36,7 @@ def main():
     if why:
         sys.exit(f"bench_takeover: {why}")
     with tempfile.TemporaryDirectory() as tmp:
-        delays, warm, (lost, back), dead = run_hosts(Path(tmp), a.kills)
+        delays, warm, (lost, back, moved), dead = run_hosts(Path(tmp), a.kills)
     d = np.array(delays) * 1e3
     w = np.array(warm) * 1e3
     print(f"{a.kills} kills, {d.size} station takeovers (4 stations per monitor)")
@@ -49,7 +49,10 @@ def main():
             f"takeover -> first usable estimate (the new estimator's warm-up): min {w.min():.0f}  "
             f"median {np.median(w):.0f}  max {w.max():.0f} ms ({w.size} of {d.size} seen)"
         )
-    print(f"cable cut 3 s: stream_lost for {sorted(lost)}, stream_resumed for {sorted(back)}")
+    print(
+        f"cable cut 3 s: stream_lost for {sorted(lost)}, stream_resumed for {sorted(back)}; "
+        f"stations moved to another monitor: {moved}"
+    )
     print(f"processes that died on their own: {dead or 'none'}")
 
 

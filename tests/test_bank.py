@@ -194,3 +194,38 @@ def test_batched_monitor_node_on_a_real_bus():
         s.close()
         stop(mon)
         hub.stop()
+
+
+def test_block_health_is_the_per_sample_health():
+    """StationMonitor._health_block (runs of statuses in array steps) against _health sample by
+    sample, on random status sequences cut into random blocks."""
+    from hoid_fsim.ident.d2c import Status
+
+    rng = np.random.default_rng(4)
+    fac = monitor_factory(28, detectors=(), keep=False)
+    for trial in range(200):
+        n = int(rng.integers(50, 3000))
+        p_bad = rng.choice([0.01, 0.2, 0.6, 0.97])
+        codes = np.where(rng.random(n) < p_bad, rng.choice([1, 4, 6], n), rng.choice([0, 8], n))
+        # long bad stretches too (health_after = 2 s = 200 samples)
+        for _ in range(int(rng.integers(0, 3))):
+            a = int(rng.integers(0, n))
+            codes[a : a + int(rng.integers(50, 400))] = 4
+        ts = [round(0.01 * i, 10) for i in range(n)]
+        one, blk = StationMonitor("a", fac), StationMonitor("b", fac)
+        want, got = [], []
+        for c, t in zip(codes.tolist(), ts):
+            one._health(want, Status(c), t)
+        i = 0
+        while i < n:
+            k = int(rng.integers(1, 120))
+            tagged: list = []
+            blk._health_block(codes[i : i + k], ts[i : i + k], list(range(i, i + k)), tagged)
+            got += [m for _, _, m in tagged]
+            i += k
+        assert want == got, trial
+        assert (one.seen_ok, one.bad_since, one.health_alerted) == (
+            blk.seen_ok,
+            blk.bad_since,
+            blk.health_alerted,
+        )

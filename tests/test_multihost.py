@@ -251,6 +251,8 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
 
             lost_resumed = watch.wait(both, 30)
             assert lost_resumed, f"no stream_lost / resumed for {crossing}: {watch.since(t_cut)[-8:]}"
+            moved = [m for m in watch.since(t_cut) if m.get("kind") == "monitor_takeover"]
+            lost_resumed = (*lost_resumed, len(moved))
             # and every station is watched again afterwards
             t_after = time.time()
             assert watch.wait(

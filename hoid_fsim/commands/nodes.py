@@ -115,6 +115,12 @@ def add(sub) -> None:
     )
     mo.add_argument("--member", help="this monitor's name in its group (default HOST-PID)")
     mo.add_argument(
+        "--max-stations",
+        type=int,
+        default=1024,
+        help="stations served at most (more are counted, not served)",
+    )
+    mo.add_argument(
         "--batch",
         action="store_true",
         help="advance every station's pending samples in one compiled call per tick (many "

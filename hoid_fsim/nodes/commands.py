@@ -209,6 +209,7 @@ def run_monitor(a) -> int:
         out_session=out,
         group=a.group,
         member=a.member,
+        max_stations=a.max_stations,
     )
     mode = "batched" if a.batch else "per sample"
     group = f"; group {a.group} as {node.member}" if a.group else ""

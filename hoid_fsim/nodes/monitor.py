@@ -41,7 +41,7 @@ from collections import deque
 import numpy as np
 
 from ..bus import keys
-from ..bus.schema import REASONS, MessageError, decode, encode, encoding_for
+from ..bus.schema import MAX_LIST, REASONS, MessageError, decode, encode, encoding_for, loads
 from ..detect.lifecycle import AlertBook
 from ..ident.d2c import Status
 from ..ident.rls import F_KD, F_KE, F_STATUS, F_TAU, F_WNM, F_ZETA
@@ -269,6 +269,8 @@ class StationMonitor:
         n = len(ts)
         if not self.seen_ok and not ok.any():
             return
+        if self.seen_ok and not self.health_alerted and self._quiet_block(ok, ts):
+            return
         edges = [0, *(np.flatnonzero(ok[1:] != ok[:-1]) + 1).tolist(), n]
         for a, b in zip(edges[:-1], edges[1:]):
             look = [a]
@@ -282,6 +284,26 @@ class StationMonitor:
                 h: list = []
                 self._health(h, Status(int(codes[r])), ts[r])
                 tagged.extend((js[r], 1, m) for m in h)
+
+    def _quiet_block(self, ok, ts: list) -> bool:
+        """The steady case of :meth:`_health_block` in a few array steps: estimates seen
+        usable and no alert out, and no unusable run in the block that reaches
+        ``health_after``; then no alert is due and only ``bad_since`` moves. False (nothing
+        changed) otherwise."""
+        bad = np.concatenate([[False], ~ok, [False]])
+        d = np.diff(bad.astype(np.int8))
+        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+        if starts.size == 0:
+            self.bad_since = None
+            return True
+        t = np.asarray(ts, float)
+        t0 = t[starts]
+        if starts[0] == 0 and self.bad_since is not None:
+            t0[0] = self.bad_since  # a run that began in an earlier block
+        if np.any(t[ends] - t0 >= self.health_after):
+            return False
+        self.bad_since = float(t0[-1]) if ok.size and not ok[-1] else None
+        return True
 
     def _raise(self, out, name: str, events, t: float) -> None:
         """A raised ``adaptation`` alert for each detection of ``name`` not alerted yet: one for
@@ -540,9 +562,24 @@ class StationBank:
         if b'"hoid.loops"' not in payload[:40] or self.lost or self.last_seq is None:
             return False
         try:
-            msg = decode(payload)
+            msg = loads(payload)
             seqs, t, e, u = msg["seqs"], msg["t"], msg["e"], msg["u"]
-        except (MessageError, KeyError):
+        except (ValueError, TypeError, KeyError):
+            return False
+        st = msg.get("stamp")
+        if (  # the envelope, as bus.schema.check has it; anything else: the slow path decides
+            msg.get("schema") != "hoid.loops"
+            or msg.get("version") != 1
+            or type(msg.get("seq")) is not int
+            or msg["seq"] < 0
+            or type(st) is not float
+            or st - st != 0.0
+            or type(seqs) is not list
+            or type(t) is not list
+            or type(e) is not list
+            or type(u) is not list
+            or len(seqs) > MAX_LIST
+        ):
             return False
         n = len(seqs)
         if (
@@ -950,9 +987,9 @@ class MonitorNode:
         while not self.stop.is_set() and not (until and until()):
             n = 0
             # per sample: at most 2000 before the events and the watchdog get their turn;
-            # batched: what is pending, for up to 50 ms: a light monitor flushes as soon as its
+            # batched: what is pending, for up to 100 ms: a light monitor flushes as soon as its
             # queue is empty, a loaded one advances longer blocks (the per-block cost amortised)
-            until_t = mono() + 0.05
+            until_t = mono() + 0.1
             for loop_sub in loop_subs:
                 while n < limit and (self.bank is None or n % 64 or mono() < until_t):
                     sample = loop_sub.try_recv()
