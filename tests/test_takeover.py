@@ -12,6 +12,7 @@ import pytest
 from busutil import Hub, Listener, node, status, stop
 
 from hoid_fsim.nodes.monitor import Ownership
+from hoid_fsim.nodes.stack import NODE_CMD
 
 pytestmark = pytest.mark.bus
 
@@ -133,3 +134,24 @@ def _member_alive(session, name):
     return any(
         r.ok is not None for r in session.liveliness().get(f"hoid/_all/monitors/g/{name}", timeout=1.0)
     )
+
+
+def test_a_second_monitor_of_the_same_name_is_refused():
+    hub = Hub()
+    first = node("monitor", "--connect", hub.endpoint, "--group", "g", "--member", "twin")
+    lst = Listener(hub.endpoint, "hoid/*/alert")
+    try:
+        assert lst.wait(lambda: _member_alive(lst.session, "twin"), 30)
+        second = subprocess.run(
+            [*NODE_CMD, "monitor", "--connect", hub.endpoint, "--group", "g", "--member", "twin"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert second.returncode != 0
+        assert "already live in group 'g'" in second.stderr
+        assert first.poll() is None  # the first one carries on
+    finally:
+        lst.close()
+        stop(first)
+        hub.stop()

@@ -199,18 +199,23 @@ def run_monitor(a) -> int:
     factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator)
     s = _session(a)
     out = _session(a)  # estimates and alerts go out on their own session (see MonitorNode)
-    node = MonitorNode(
-        s,
-        factory,
-        stations=a.stations,
-        timeout=a.timeout,
-        estimate_every=a.estimate_every,
-        batch=a.batch,
-        out_session=out,
-        group=a.group,
-        member=a.member,
-        max_stations=a.max_stations,
-    )
+    try:
+        node = MonitorNode(
+            s,
+            factory,
+            stations=a.stations,
+            timeout=a.timeout,
+            estimate_every=a.estimate_every,
+            batch=a.batch,
+            out_session=out,
+            group=a.group,
+            member=a.member,
+            max_stations=a.max_stations,
+        )
+    except BaseException:  # e.g. a member name already live: the sessions must not keep us alive
+        out.close()
+        s.close()
+        raise
     mode = "batched" if a.batch else "per sample"
     group = f"; group {a.group} as {node.member}" if a.group else ""
     _log(

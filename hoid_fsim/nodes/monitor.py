@@ -779,6 +779,11 @@ class MonitorNode:
                 for r in session.liveliness().get(f"{base}/*", timeout=2.0)
                 if r.ok is not None
             }
+            if self.member in self._members:  # two monitors of one name would both serve its stations
+                raise ValueError(
+                    f"a monitor named {self.member!r} is already live in group {group!r} "
+                    "(give each monitor its own --member)"
+                )
             self.owners.update(self._members)
             self._subs.append(
                 session.liveliness().declare_subscriber(f"{base}/*", self._on_member, history=True)
