@@ -71,8 +71,6 @@ class _Estimators(_Shared):
 
 
 class _FastCusum(_Shared):
-    kind = "cusum"
-
     def __init__(self, d: CusumDetector, n: int):
         self.d = d
         super().__init__([d.ist, d.fst, d.ring], n)
@@ -110,8 +108,6 @@ class _FastCusum(_Shared):
 
 
 class _FastBand(_Shared):
-    kind = "band"
-
     def __init__(self, d: BandDetector, n: int):
         self.d = d
         super().__init__([d.ring, d.ist, d.fst], n)

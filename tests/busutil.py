@@ -95,16 +95,46 @@ class Listener:
         ]
 
     def wait(self, pred, timeout=10.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            r = pred()
-            if r:
-                return r
-            time.sleep(0.02)
-        return pred()
+        return wait_for(pred, timeout)
 
     def close(self):
         self.session.close()
+
+
+def wait_for(pred, timeout=10.0):
+    """``pred()`` polled every 20 ms until it is true or ``timeout`` s pass; its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        r = pred()
+        if r:
+            return r
+        time.sleep(0.02)
+    return pred()
+
+
+#: a sim stand-in (``python -c SENDER ENDPOINT STATIONS TESTS_DIR [BLOCK|DROP]``): each station's
+#: loop samples at 100 Hz, real e, u of a gain-step pilot, until it is stopped
+SENDER = r"""
+import sys, time
+sys.path.insert(0, sys.argv[3])
+import zenoh
+from busutil import gain_steps
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.bus.session import open_session
+stations = sys.argv[2].split(",")
+e, u = gain_steps(60000, seed=2)
+s = open_session("client", connect=[sys.argv[1]])
+cc = getattr(zenoh.CongestionControl, sys.argv[4] if len(sys.argv) > 4 else "BLOCK")
+pubs = [s.declare_publisher(f"hoid/{st}/loop", congestion_control=cc) for st in stations]
+t0 = time.time()
+for i in range(10**9):
+    left = t0 + i * 0.01 - time.time()
+    if left > 0:
+        time.sleep(left)
+    for k, p in enumerate(pubs):
+        j = (i + 97 * k) % 60000
+        p.put(encode(make("hoid.loop", i, "run1", t=i * 0.01, e=float(e[j]), u=float(u[j]))))
+"""
 
 
 def status(session, station="s1", timeout=2.0):

@@ -21,6 +21,7 @@ import threading
 import time
 
 import pytest
+from busutil import SENDER, wait_for
 from netns import NODE, Hosts, netns_unavailable
 
 from hoid_fsim.nodes.monitor import Ownership
@@ -63,29 +64,6 @@ while True:
         say(heartbeat=True)
 """
 
-# a sim stand-in on a host: loop samples of its stations at 100 Hz (a gain-step pilot)
-SENDER = r"""
-import sys, time
-sys.path.insert(0, sys.argv[3])
-import zenoh
-from busutil import gain_steps
-from hoid_fsim.bus.schema import encode, make
-from hoid_fsim.bus.session import open_session
-stations = sys.argv[2].split(",")
-e, u = gain_steps(60000, seed=2)
-s = open_session("client", connect=[sys.argv[1]])
-cc = zenoh.CongestionControl.DROP
-pubs = [s.declare_publisher(f"hoid/{st}/loop", congestion_control=cc) for st in stations]
-t0 = time.time()
-for i in range(10**9):
-    left = t0 + i * 0.01 - time.time()
-    if left > 0:
-        time.sleep(left)
-    for k, p in enumerate(pubs):
-        j = (i + 97 * k) % 60000
-        p.put(encode(make("hoid.loop", i, "run1", t=i * 0.01, e=float(e[j]), u=float(u[j]))))
-"""
-
 
 def pick_stations():
     """Two stations per host for each monitor to own (so that each kill and the cable cut
@@ -126,13 +104,7 @@ class Watch:
             return [m for m in self.lines if m["t"] >= t0]
 
     def wait(self, pred, timeout: float):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            r = pred()
-            if r:
-                return r
-            time.sleep(0.02)
-        return pred()
+        return wait_for(pred, timeout)
 
 
 def start_monitor(hosts, m):
@@ -211,7 +183,16 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
         assert watch.wait(members, 60), f"the monitors did not start: {watch.lines[-5:]}"
         time.sleep(1.0)
         for h in (1, 2):
-            hosts.run(h - 1, sys.executable, "-c", SENDER, hosts.endpoint(h - 1), ",".join(stations[h]), HERE)
+            hosts.run(
+                h - 1,
+                sys.executable,
+                "-c",
+                SENDER,
+                hosts.endpoint(h - 1),
+                ",".join(stations[h]),
+                HERE,
+                "DROP",
+            )
         bridge_station = next(s for s in stations[1] if own.owner(s) == "m1")
         hosts.run(2, *NODE, "bridge", "--connect", hosts.endpoint(2), "--station", bridge_station)
         assert watch.wait(lambda: any(m.get("heartbeat") for m in watch.lines), 30), (

@@ -9,7 +9,7 @@ import sys
 import time
 
 import pytest
-from busutil import Hub, Listener, node, status, stop
+from busutil import SENDER, Hub, Listener, node, status, stop
 
 from hoid_fsim.nodes.monitor import Ownership
 from hoid_fsim.nodes.stack import NODE_CMD
@@ -17,29 +17,6 @@ from hoid_fsim.nodes.stack import NODE_CMD
 pytestmark = pytest.mark.bus
 
 STATIONS = [f"st{k}" for k in range(8)]
-
-# a stand-in sim: every station's loop samples at 100 Hz, real e, u of a gain-step pilot
-SENDER = r"""
-import sys, time
-sys.path.insert(0, sys.argv[3])
-import zenoh
-from busutil import gain_steps
-from hoid_fsim.bus.schema import encode, make
-from hoid_fsim.bus.session import open_session
-stations = sys.argv[2].split(",")
-e, u = gain_steps(60000, seed=2)
-s = open_session("client", connect=[sys.argv[1]])
-cc = zenoh.CongestionControl.BLOCK
-pubs = [s.declare_publisher(f"hoid/{st}/loop", congestion_control=cc) for st in stations]
-t0 = time.time()
-for i in range(60000):
-    left = t0 + i * 0.01 - time.time()
-    if left > 0:
-        time.sleep(left)
-    for k, p in enumerate(pubs):
-        j = (i + 97 * k) % 60000
-        p.put(encode(make("hoid.loop", i, "run1", t=i * 0.01, e=float(e[j]), u=float(u[j]))))
-"""
 
 
 def sender(endpoint, stations):

@@ -554,26 +554,26 @@ class StationBank:
         return st
 
     @staticmethod
-    def _fast(self: StationMonitor, payload: bytes, now: float, q: Queued) -> bool:
+    def _fast(st: StationMonitor, payload: bytes, now: float, q: Queued) -> bool:
         """The batched monitor's common case in one step: a ``hoid.loops`` message of finite
         samples that continue this run's stream with no gap (what :meth:`admit` would do for
-        each of them, and then queue them on the station's bank slot). False, with nothing changed, for
-        any other payload: it then goes sample by sample."""
-        if b'"hoid.loops"' not in payload[:40] or self.lost or self.last_seq is None:
+        each of them, and then queue them on the station's bank slot). False, with nothing
+        changed, for any other payload: it then goes sample by sample."""
+        if b'"hoid.loops"' not in payload[:40] or st.lost or st.last_seq is None:
             return False
         try:
             msg = loads(payload)
             seqs, t, e, u = msg["seqs"], msg["t"], msg["e"], msg["u"]
         except (ValueError, TypeError, KeyError):
             return False
-        st = msg.get("stamp")
+        stamp = msg.get("stamp")
         if (  # the envelope, as bus.schema.check has it; anything else: the slow path decides
             msg.get("schema") != "hoid.loops"
             or msg.get("version") != 1
             or type(msg.get("seq")) is not int
             or msg["seq"] < 0
-            or type(st) is not float
-            or st - st != 0.0
+            or type(stamp) is not float
+            or stamp - stamp != 0.0
             or type(seqs) is not list
             or type(t) is not list
             or type(e) is not list
@@ -583,19 +583,19 @@ class StationBank:
             return False
         n = len(seqs)
         if (
-            msg.get("run", "") != self.run
+            msg.get("run", "") != st.run
             or n == 0
             or not (n == len(t) == len(e) == len(u))
-            or seqs != list(range(self.last_seq + 1, self.last_seq + 1 + n))
+            or seqs != list(range(st.last_seq + 1, st.last_seq + 1 + n))
             or {*map(type, t), *map(type, e), *map(type, u)} != {float}
             or not math.isfinite(sum(t) + sum(e) + sum(u))  # NaN or Inf anywhere (or huge: slow path)
         ):
             return False
-        self.received += n
-        self.accepted += n
-        self.last_seq, self.last_t, self.last_rx = seqs[-1], t[-1], now
-        self.recent.extend(seqs)
-        slot = self.monitor
+        st.received += n
+        st.accepted += n
+        st.last_seq, st.last_t, st.last_rx = seqs[-1], t[-1], now
+        st.recent.extend(seqs)
+        slot = st.monitor
         r0 = len(slot.seq)
         q.extend(r0, seqs, t)
         slot.e.extend(e)
