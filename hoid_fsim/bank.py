@@ -24,13 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .detect.band import MODE_MA, BandDetector, band_ragged
-from .detect.cusum import CusumDetector, cusum_ragged
+from .detect.cusum import CusumDetector, cusum_ragged, transform
 from .detect.event import DetectionEvent, latched
 from .detect.registry import make_detector
 from .ident.d2c import Status
 from .ident.estimator import BatchEstimator, Estimate
-from .ident.rls import F_KD, F_STATUS, NF, rls_ragged
+from .ident.rls import F_STATUS, FIELDS, NF, rls_ragged
 from .monitor import MonitorFactory
+from .params import PARAMS
 
 _NAN_ROW = np.full(NF, np.nan)
 _NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arrived (Monitor.skip)
@@ -90,11 +91,9 @@ class _FastCusum(_Shared):
     def run(self, slot, off, cnt, rows_by_lam):
         c = self.d.cfg
         rows = rows_by_lam[self.d.lam]
-        cols = [F_KD if p == "Kedot" else _FIELD[p] for p in c.params]
-        X = np.empty((len(cols), rows.shape[0]))
-        for j, col in enumerate(cols):
-            v = rows[:, col]
-            X[j] = _log(v) if c.log else v
+        X = np.empty((len(c.params), rows.shape[0]))
+        for j, p in enumerate(c.params):
+            X[j] = transform(c, rows[:, _FIELD[p]])
         stat = np.empty(rows.shape[0])
         ist, fst, ring = self.arrays
         cusum_ragged(slot, off, cnt, X, *self.args, ist, fst, ring, stat)
@@ -137,13 +136,7 @@ class _FastBand(_Shared):
         }
 
 
-_FIELD = {"Ke": 0, "Kedot": 1, "wnm": 2, "zeta_nm": 3}
-
-
-def _log(v: np.ndarray) -> np.ndarray:
-    """log(v) where v > 0, else NaN: CusumDetector's transform."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(v > 0, np.log(np.where(v > 0, v, 1.0)), np.nan)
+_FIELD = {p: FIELDS.index(p) for p in PARAMS}  # a parameter's column in an estimate row
 
 
 @dataclass

@@ -206,7 +206,9 @@ def _new_state(n, P):
     return ist, np.zeros((n, 8 * P)), np.full((n, P, RING), np.nan)
 
 
-def _transform(cfg, x):
+def transform(cfg, x):
+    """A parameter trace as the detector reads it: log(x) where x > 0 (else NaN) with ``cfg.log``,
+    else x."""
     x = np.asarray(x, dtype=float)
     if cfg.log:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -218,7 +220,7 @@ def cusum_run(traces: dict, cfg: CusumConfig, dt: float = 0.01) -> CusumResult:
     """Run the detector over estimate traces (dict of (n, T) arrays by parameter name)."""
     P, signs, alpha, n_skip, n_init = _prep(cfg, dt)
     X = np.ascontiguousarray(
-        np.stack([_transform(cfg, np.atleast_2d(traces[p])) for p in cfg.params]), dtype=float
+        np.stack([transform(cfg, np.atleast_2d(traces[p])) for p in cfg.params]), dtype=float
     )
     _, n, T = X.shape
     ist, fst, ring = _new_state(n, P)
@@ -273,7 +275,7 @@ class CusumDetector:
         log = self.cfg.log
         for j, p in enumerate(self.cfg.params):
             v = float(getattr(est, p))
-            # the scalar form of _transform (same ufunc, same numbers; a tenth of the cost)
+            # the scalar form of transform (same ufunc, same numbers; a tenth of the cost)
             self.X[j, 0] = (np.log(v) if v > 0 else np.nan) if log else v
         _cusum_stream(
             0,
