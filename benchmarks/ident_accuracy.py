@@ -24,7 +24,8 @@ the estimator started at its first sample). The sections:
 - ``cost``: the per-sample cost of ``OnlineEstimator.update`` on one run. It reports the ratios
   to the RLS measured in the same process.
 - ``exact``: no remnant, no drift, the nominal pilot: the relative error of the four
-  parameters at the end of TI1 and TI2.
+  parameters at the end of TI1 and TI2, after one measurement window and after the same
+  (periodic) window twice: the start's prior decays as lam^n.
 
 Training seed 7 was used to choose the IV's settings (ident/iv.py); report on other seeds.
 """
@@ -226,10 +227,13 @@ def exact(estimators) -> None:
         r = simulate([RunSpec(sc, nominal_subject(0), remnant=0.0, drift=False)], engine="native")
         w = r.window(0)
         nk = int(round(r["tau_true"][0, -1] / 0.01)) + 1  # the pilot's own delay
+        e, u = r["e"][:, w], r["u"][:, w]  # one period of a steady, periodic loop
         for name in estimators:
-            tr = estimate(name, r["e"][:, w], r["u"][:, w], nk)
-            err = max(abs(tr[k][0, -1] / r[TRUTH[k]][0, -1] - 1) for k in PARAMS)
-            print(f"{cond} {name:4s} max |est/truth - 1| = {err:.1e}")
+            tr = estimate(name, np.tile(e, 2), np.tile(u, 2), nk)
+            ends = (e.shape[1] - 1, -1)
+            err = [max(abs(tr[k][0, i] / r[TRUTH[k]][0, -1] - 1) for k in PARAMS) for i in ends]
+            tail = f"{err[0]:.1e} after one window, {err[1]:.1e} after two"
+            print(f"{cond} {name:4s} max |est/truth - 1| = {tail}")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ class Monitor:
     def __init__(
         self,
         nk=NK,
-        lam: float = LAMBDA,
+        lam: float | None = None,
         dt: float = 0.01,
         detectors=(),
         keep: bool = True,
@@ -54,18 +54,22 @@ class Monitor:
         ``reference``). ``keep``: store every estimate (for :meth:`traces`); a long-running bus
         monitor does not. ``t0``: the time of the first sample (detection times count from it).
         ``estimator``: ``rls`` (the paper's) or ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the
-        forcing function's frequencies ``freqs`` [rad/s]; default the paper's). The detectors'
-        own slower estimators stay RLS: their thresholds were tuned on RLS traces."""
+        forcing function's frequencies ``freqs`` [rad/s]; default the paper's). ``lam``: the
+        estimator's forgetting factor (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`).
+        The detectors read RLS estimates, as they were tuned: the paper's RLS (``lam`` when that
+        is the estimator, else :data:`~hoid_fsim.params.LAMBDA`) or one of their own memory."""
         from .detect.registry import make_detector
+        from .ident.select import default_lam
 
         self.nk = parse_nk(nk)
         self.dt = dt
         self.keep = keep
         self.t0 = float(t0)
-        self.lam = lam
+        self.lam = default_lam(estimator, lam)
         self.estimator = estimator
+        self.rls_lam = self.lam if estimator == "rls" else LAMBDA  # what lam-None detectors read
         kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
-        self.est: StreamEstimator = make_estimator(self.nk, lam, dt, estimator, **kw)
+        self.est: StreamEstimator = make_estimator(self.nk, self.lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
             make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors
         ]
@@ -105,7 +109,7 @@ class Monitor:
     def _source(self, d: Detector) -> float | None:
         """The forgetting factor of the extra RLS detector ``d`` reads, or None for the
         monitor's own estimate."""
-        lam = self.lam if d.lam is None else d.lam
+        lam = self.rls_lam if d.lam is None else d.lam
         return None if (lam == self.lam and self.estimator == "rls") else lam
 
     def skip(self, k: int = 1) -> None:
@@ -196,7 +200,9 @@ class MonitorFactory:
     :class:`hoid_fsim.bank.MonitorBank`, builds its shared state from them)."""
 
     def __init__(self, nk, lam, detectors, dt, keep, reference, estimator):
-        self.nk, self.lam, self.detectors, self.dt = nk, lam, detectors, dt
+        from .ident.select import default_lam
+
+        self.nk, self.lam, self.detectors, self.dt = nk, default_lam(estimator, lam), detectors, dt
         self.keep, self.reference, self.estimator = keep, reference, estimator
 
     def __call__(self, t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
@@ -215,7 +221,7 @@ class MonitorFactory:
 
 def monitor_factory(
     nk=NK,
-    lam: float = LAMBDA,
+    lam: float | None = None,
     detectors=DEFAULT_NAMES,
     dt: float = 0.01,
     keep: bool = True,

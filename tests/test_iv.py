@@ -29,9 +29,14 @@ def _run(cond="ti1", remnant=0.15, subject=None, drift=True, seed=7):
     return r, w, int(round(np.median(r["tau_true"][0, w]) / 0.01)) + 1
 
 
-def test_without_remnant_the_iv_recovers_the_pilot_exactly():
-    r, w, nk = _run(remnant=0.0, subject=nominal_subject(0), drift=False)
-    tr = IVBatch(1, nk=nk).run(r["e"][:, w], r["u"][:, w])
+@pytest.mark.parametrize("cond", ["ti1", "ti2"])
+def test_without_remnant_the_iv_recovers_the_pilot_exactly(cond):
+    """No structural error: what is left is the start's prior, which decays as lam^n (a second
+    81.92 s period of the same steady, periodic loop: the window twice)."""
+    r, w, nk = _run(cond, remnant=0.0, subject=nominal_subject(0), drift=False)
+    e, u = r["e"][:, w], r["u"][:, w]
+    assert e.shape[1] == 8192  # one period of the forcing function: the window repeats exactly
+    tr = IVBatch(1, nk=nk).run(np.tile(e, 2), np.tile(u, 2))
     for k in PARAMS:
         assert tr[k][0, -1] == pytest.approx(r[TRUTH[k]][0, -1], rel=1e-6), k
 
@@ -133,6 +138,53 @@ def test_the_monitor_feeds_its_detectors_the_rls_they_were_tuned_on():
     assert sorted(m.det_est) == [0.99609, 0.999]
     assert all(type(e.batch) is BatchEstimator for e in m.det_est.values())
     assert Monitor(detectors=["CUSUM"]).det_est == {}  # the RLS monitor's own estimate serves
+
+
+def test_the_iv_has_its_own_memory_and_lam_still_sets_it():
+    from hoid_fsim.ident.iv import LAMBDA_IV
+    from hoid_fsim.monitor import Monitor, monitor_factory
+
+    assert make_estimator(28, estimator="iv").lam == LAMBDA_IV != 0.99609
+    assert make_estimator(28, estimator="rls").lam == 0.99609
+    assert make_estimator("auto", 0.997, estimator="iv").lam == 0.997
+    assert monitor_factory(28, estimator="iv").lam == LAMBDA_IV
+    # a detector with no memory of its own reads the paper's RLS, whatever the IV's lam
+    m = Monitor(detectors=["CUSUM"], estimator="iv", lam=0.997)
+    assert m.est.lam == 0.997 and sorted(m.det_est) == [0.99609]
+
+
+def test_the_iv_traces_are_at_most_half_again_as_noisy_as_the_rls():
+    """std(log Kedot) over the last 20 s, median over the 8 clean pilots of training seed 7 at
+    30 % remnant in TI2 (where the IV at the RLS's memory was 2.4x as noisy)."""
+    sc = load_scenario("ti2")
+    r = simulate([RunSpec(sc, s, seed=7, remnant=0.30) for s in population(7, variant="clean")])
+    w = r.window(0)
+
+    def noise(tr):
+        kd = np.where(tr["status"][:, -2000:] == Status.OK, tr["Kedot"][:, -2000:], np.nan)
+        return np.nanmedian(np.nanstd(np.log(np.abs(kd)), axis=1))
+
+    rls = noise(BatchEstimator(r.n).run(r["e"][:, w], r["u"][:, w]))
+    iv = noise(IVBatch(r.n).run(r["e"][:, w], r["u"][:, w]))
+    assert iv < 1.5 * rls, (iv, rls)
+
+
+def test_identify_runs_the_detectors_on_the_rls_also_with_the_iv():
+    """``identify --estimator iv --detect`` detects as the monitor does: each detector on the
+    RLS it was tuned on, so the detections are the RLS run's."""
+    from hoid_fsim.detect.registry import detect_on_traces
+
+    r = simulate([RunSpec(load_scenario("tv12f-t5"), population(7)[0], seed=7)])
+    w = r.window(0)
+    e, u = r["e"][0, w], r["u"][0, w]
+    one = lambda tr: {k: v[0] for k, v in tr.items()}  # noqa: E731
+    rls = one(BatchEstimator(1).run(e[None], u[None]))
+    iv = one(IVBatch(1).run(e[None], u[None]))
+    names = ["CUSUM", "PCUSUM", "MA-Kedot"]
+    want = detect_on_traces(rls, names, 0.01, signals=(e, u))
+    assert detect_on_traces(iv, names, 0.01, signals=(e, u), estimator="iv") == want
+    # the IV's own traces would give other detections (what identify did before)
+    assert detect_on_traces(iv, names, 0.01, signals=(e, u)) != want
 
 
 @pytest.mark.slow

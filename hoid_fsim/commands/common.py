@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..ident.iv import LAMBDA_IV
 from ..params import ESTIMATORS, LAMBDA, NK
 from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 
@@ -67,7 +68,10 @@ def estimator_args(p) -> None:
         "--nk", default=str(NK), help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})"
     )
     p.add_argument(
-        "--lam", type=float, default=LAMBDA, help=f"RLS forgetting factor (default {LAMBDA}, the paper's)"
+        "--lam",
+        type=float,
+        default=None,
+        help=f"the estimator's forgetting factor (default: rls {LAMBDA}, the paper's; iv {LAMBDA_IV})",
     )
     estimator_arg(p)
 

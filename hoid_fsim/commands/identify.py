@@ -99,7 +99,7 @@ def main(a) -> int:
         s = {"file": str(f), **s}
         if names:
             det, alarm = detect_on_traces(
-                tr, names, dt, reference, signals=(cols["e"], cols["u"]), nk=nk, lam=a.lam
+                tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator
             )
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
             s["detections"] = {k: rnd(v) for k, v in det.items()}

@@ -134,31 +134,34 @@ def detect_on_traces(
     signals: tuple | None = None,
     nk=NK,
     lam: float | None = None,
+    estimator: str = "rls",
 ):
     """Feed recorded estimate traces sample by sample through the named online detectors.
     Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None.
 
-    ``tr`` comes from an estimator with forgetting ``lam`` (default: the paper's). A detector
-    that reads another estimator (``d.lam``) gets its traces from ``signals = (e, u)``, run
-    through that estimator with the same ``nk``."""
+    ``tr`` comes from estimator ``estimator`` with forgetting ``lam`` (default: the paper's
+    RLS). Each detector reads the RLS estimate it was tuned on, as in the monitor: the paper's
+    (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``. When ``tr`` is not that
+    estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk``."""
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA
 
-    lam = LAMBDA if lam is None else lam
+    own = LAMBDA if lam is None else lam  # the forgetting of tr
+    base = own if estimator == "rls" else LAMBDA  # what a detector with lam None reads
     dets = [make_detector(n, dt, reference) for n in names]
     sources = []
-    own: dict[float, dict] = {}
+    rls: dict[float, dict] = {}
     for d in dets:
-        dl = d.lam
-        if dl is None or dl == lam:
+        dl = base if d.lam is None else d.lam
+        if estimator == "rls" and dl == own:
             sources.append(tr)
             continue
         if signals is None:
-            raise ValueError(f"{d.name} reads a lambda = {dl} estimator: it needs the recorded e, u")
-        if dl not in own:
+            raise ValueError(f"{d.name} reads a lambda = {dl} RLS: it needs the recorded e, u")
+        if dl not in rls:
             t = np.arange(np.asarray(signals[0]).size) * dt
-            own[dl] = identify_arrays(t, signals[0], signals[1], nk=nk, lam=dl, dt=dt)[0]
-        sources.append(own[dl])
+            rls[dl] = identify_arrays(t, signals[0], signals[1], nk=nk, lam=dl, dt=dt)[0]
+        sources.append(rls[dl])
     rows = [_Row() for _ in dets]
     for i in range(tr["Ke"].size):
         for d, src, row in zip(dets, sources, rows):

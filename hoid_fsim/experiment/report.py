@@ -15,7 +15,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..detect.metrics import lags
-from ..params import LAMBDA, NK, PARAMS
+from ..ident.select import DEFAULT_LAM
+from ..params import NK, PARAMS
 from .analysis import onset_error, paired_lags
 from .protocol import ExperimentData
 
@@ -283,14 +284,15 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
     val = a["val"]
     pair = paired_lags(d, pcu, pt["MA-Kedot"], val)
     err_p, err_ma = onset_error(d, pcu["t_d"], val), onset_error(d, pt["MA-Kedot"]["t_d"], val)
-    est_name = {"rls": "RLS", "iv": "IV"}[d.extra.get("estimator", "rls")]
+    est = d.extra.get("estimator", "rls")
+    est_name, est_lam = {"rls": "RLS", "iv": "IV"}[est], DEFAULT_LAM[est]
     md = [
         "# hoid-fsim experiment report",
         "",
         f"Seed {seed}, population variant `{d.extra.get('variant')}`: 8 simulated subjects x "
         f"(3 TI1, 3 TI2, 9 TV12S, 9 TV12F) = {d.n} runs, "
-        f"native exact-ZOH engine, online {est_name}-ARX(2,2) (nk = {NK}, lambda = {LAMBDA}) on each 81.92 s "
-        f"measurement window. M = {d.M} s; a detection is a TP only for M < t_d < 60 s on a "
+        f"native exact-ZOH engine, online {est_name}-ARX(2,2) (nk = {NK}, lambda = {est_lam}) on each "
+        f"81.92 s measurement window. M = {d.M} s; a detection is a TP only for M < t_d < 60 s on a "
         f"time-varying run; any detection on a TI run is a FP. Simulation {timing['simulate_s']:.1f} s, "
         f"analysis {timing['analyse_s']:.1f} s (the figures' time is printed by the command).",
         "",

@@ -169,8 +169,11 @@ class OnlineEstimator:
     Same parameters as :class:`BatchEstimator` (with ``n = 1``).
     """
 
-    def __init__(self, nk: int = NK, lam: float = LAMBDA, dt: float = 0.01, batch=None, **kw):
-        self.batch = (batch or BatchEstimator)(1, nk=nk, lam=lam, dt=dt, **kw)
+    def __init__(self, nk: int = NK, lam: float | None = None, dt: float = 0.01, batch=None, **kw):
+        """``lam`` None: the estimator's own default (the paper's for the RLS)."""
+        if lam is not None:
+            kw["lam"] = lam
+        self.batch = (batch or BatchEstimator)(1, nk=nk, dt=dt, **kw)
         self._e = np.empty(1)
         self._u = np.empty(1)
 
@@ -232,19 +235,19 @@ class DelayBank:
         self,
         n: int = 1,
         nks=range(21, 40),
-        lam: float = LAMBDA,
+        lam: float | None = None,
         dt: float = 0.01,
-        lam_sel: float = 0.999,
+        lam_sel: float | None = None,
         batch=None,
         **kw,
     ):
         """``batch``: the estimator class of every delay (default the RLS, :class:`BatchEstimator`;
-        :class:`~hoid_fsim.ident.iv.IVBatch` for the IV)."""
+        :class:`~hoid_fsim.ident.iv.IVBatch` for the IV); ``lam``, ``lam_sel`` None: that class's
+        defaults."""
         self.nks = np.asarray(list(nks), dtype=np.int64)
         self.n, self.D = int(n), self.nks.size
-        self.est = (batch or BatchEstimator)(
-            self.n * self.D, nk=np.tile(self.nks, self.n), lam=lam, dt=dt, lam_sel=lam_sel, **kw
-        )
+        kw.update({k: v for k, v in (("lam", lam), ("lam_sel", lam_sel)) if v is not None})
+        self.est = (batch or BatchEstimator)(self.n * self.D, nk=np.tile(self.nks, self.n), dt=dt, **kw)
         self.choice = np.full(self.n, self.D // 2)
 
     def _select(self, mspe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -291,9 +294,9 @@ class OnlineDelayBank:
 
     nk = "auto"
 
-    def __init__(self, lam: float = LAMBDA, dt: float = 0.01, batch=None, **kw):
+    def __init__(self, lam: float | None = None, dt: float = 0.01, batch=None, **kw):
         self.bank = DelayBank(1, lam=lam, dt=dt, batch=batch, **kw)
-        self.lam = float(lam)
+        self.lam = self.bank.est.lam
         self._row = np.full(NF, np.nan)
 
     def update(self, e: float, u: float) -> Estimate:

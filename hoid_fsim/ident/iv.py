@@ -54,13 +54,17 @@ with instruments that are not yet converged, its covariance went astray.
 Delay bank. The delay bank picks the delay with the smallest recent mean square of a residual
 (``mspe``). Here that residual is the prefiltered, whitened one, ``y_f - phi' theta``: the IV
 does not minimise the raw one-step error, so that error does not rank delays (it favours longer
-ones). ``pe`` and ``vaf`` stay the raw one-step error, as the RLS's.
+ones). Its memory ``lam_sel`` is the IV's own (the RLS bank's 10 s is longer than the IV's 5 s:
+with it the bank chose a delay 10-30 ms short in most runs of training seed 7). ``pe`` and
+``vaf`` stay the raw one-step error, as the RLS's.
 
 Everything else is the RLS's: input checks, rejected samples leaving the state untouched, the
 history refilled after a gap, idle detection, the d2c conversion, and the output row
 (:data:`~hoid_fsim.ident.rls.FIELDS`). The sample clock of the phasors counts every sample, and
-also the samples of a gap (:meth:`IVEstimator.gap`). Without remnant, the IV and the RLS both
-recover an exact ARX(2,2) to rounding.
+also the samples of a gap (:meth:`IVBatch.gap`). Without remnant, the IV and the RLS both
+recover an exact ARX(2,2): the only error left is the start's prior, which decays as
+``lam ** n`` (with the IV's 5 s memory, 3e-5 at the end of an 81.92 s window, 1e-8 after a second
+one; the RLS's is at rounding by then).
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..params import LAMBDA, NK
+from ..params import NK
 from ..task.forcing import Forcing
 from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP
 from .estimator import BatchEstimator
@@ -81,6 +85,11 @@ from .rls import FIELDS as FIELDS_
 #: time constant it whitens [s]
 PREFILTER_WN, PREFILTER_ZETA, PREFILTER_TAU_R = 11.25, 0.35, 0.2
 LAMBDA_PHASOR = 0.9995  # memory of the phasor fit: 2000 samples, 20 s at 100 Hz
+#: the IV's own forgetting factor (500 samples, 5 s at 100 Hz; the paper's RLS has 2.56 s). An
+#: unbiased estimate is noisier than a biased one of the same memory (README, "An unbiased
+#: estimator"): at the RLS's memory its traces were 1.2-2.4x as noisy on training seed 7; at
+#: this one 0.7-1.25x, and it still follows the fast transition sooner than the RLS.
+LAMBDA_IV = 0.998
 T_WARM = 10.0  # [s] of valid samples before the IV's estimate is output (the RLS's until then)
 T_SETTLE = 3.0  # [s] the IV runs before its estimate is output
 
@@ -373,7 +382,8 @@ class IVBatch(BatchEstimator):
 
     Extra parameters: ``freqs`` the forcing function's frequencies [rad/s] (default: the
     paper's, :func:`paper_frequencies`), ``lam_f`` the phasor fit's forgetting, ``t_warm`` [s]
-    of RLS output before the IV takes over, ``pf0`` the phasor fit's initial covariance.
+    of RLS output before the IV takes over, ``pf0`` the phasor fit's initial covariance,
+    ``lam_sel`` the delay criterion's forgetting (default ``lam``).
     """
 
     name = "iv"
@@ -384,12 +394,13 @@ class IVBatch(BatchEstimator):
         self,
         n: int = 1,
         nk=NK,
-        lam: float = LAMBDA,
+        lam: float = LAMBDA_IV,
         dt: float = 0.01,
         freqs=None,
         lam_f: float = LAMBDA_PHASOR,
         t_warm: float = T_WARM,
         pf0: float = 1e3,
+        lam_sel: float | None = None,
         **kw,
     ):
         w = paper_frequencies() if freqs is None else np.asarray(freqs, dtype=float).ravel()
@@ -401,7 +412,8 @@ class IVBatch(BatchEstimator):
         if not 0.0 < lam_f < 1.0:
             raise ValueError(f"lam_f must be in (0, 1), got {lam_f}")
         self.w, self.lam_f, self.t_warm, self.pf0 = w, float(lam_f), float(t_warm), float(pf0)
-        super().__init__(n, nk=nk, lam=lam, dt=dt, **kw)
+        lam_sel = lam if lam_sel is None else lam_sel  # the delay criterion's memory: the IV's own
+        super().__init__(n, nk=nk, lam=lam, dt=dt, lam_sel=lam_sel, **kw)
 
     def reset(self) -> None:
         n, nb = self.n, 2 * self.w.size

@@ -4,25 +4,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimator import LAMBDA, NK, BatchEstimator, DelayBank
-from .select import batch_class
+from .estimator import NK, BatchEstimator, DelayBank
+from .select import batch_class, default_lam
 from .summary import summarize_traces
 
 TRACE_COLUMNS = ("t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status")
 
 
 def identify_arrays(
-    t, e, u, nk=NK, lam: float = LAMBDA, dt: float | None = None, estimator: str = "rls", freqs=None
+    t, e, u, nk=NK, lam: float | None = None, dt: float | None = None, estimator: str = "rls", freqs=None
 ) -> tuple[dict, dict]:
     """Run the online estimator over one recording. Returns ``(traces, summary)``.
 
     ``nk = 'auto'`` runs the delay bank. ``estimator``: ``rls`` or ``iv`` (with the forcing
-    function's frequencies ``freqs`` [rad/s], default the paper's). Times in the output are those
-    of the input.
+    function's frequencies ``freqs`` [rad/s], default the paper's); ``lam`` None: its own
+    forgetting factor. Times in the output are those of the input.
     """
     t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t))) if dt is None else dt
     batch = batch_class(estimator)
+    lam = default_lam(estimator, lam)
     kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
     est: DelayBank | BatchEstimator
     if nk == "auto":

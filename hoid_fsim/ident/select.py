@@ -8,7 +8,11 @@ from __future__ import annotations
 
 from ..params import ESTIMATORS, LAMBDA, NK
 from .estimator import BatchEstimator, OnlineDelayBank, OnlineEstimator
-from .iv import IVBatch
+from .iv import LAMBDA_IV, IVBatch
+
+#: each estimator's forgetting factor when none is given: the RLS's is the paper's, the IV's its
+#: own (a longer memory: :data:`~hoid_fsim.ident.iv.LAMBDA_IV` says why)
+DEFAULT_LAM = {"rls": LAMBDA, "iv": LAMBDA_IV}
 
 
 def batch_class(estimator: str = "rls"):
@@ -20,12 +24,24 @@ def batch_class(estimator: str = "rls"):
     raise ValueError(f"unknown estimator {estimator!r} (choose from {', '.join(ESTIMATORS)})")
 
 
-def make_estimator(nk=NK, lam: float = LAMBDA, dt: float = 0.01, estimator: str = "rls", **kw):
+def default_lam(estimator: str = "rls", lam: float | None = None) -> float:
+    """``lam``, or estimator ``estimator``'s own forgetting factor when ``lam`` is None.
+
+    >>> default_lam("rls"), default_lam("iv"), default_lam("iv", 0.999)
+    (0.99609, 0.998, 0.999)
+    """
+    batch_class(estimator)  # a clear error for an unknown name
+    return DEFAULT_LAM[estimator] if lam is None else float(lam)
+
+
+def make_estimator(nk=NK, lam: float | None = None, dt: float = 0.01, estimator: str = "rls", **kw):
     """The per-sample estimator of one stream: an :class:`OnlineEstimator` with delay ``nk``
     samples, or with ``nk = "auto"`` an :class:`OnlineDelayBank` (a
     :class:`~hoid_fsim.contracts.StreamEstimator` either way), of the kind ``estimator``
-    (``kw``: that estimator's options, e.g. the IV's forcing ``freqs``)."""
+    (``kw``: that estimator's options, e.g. the IV's forcing ``freqs``); ``lam`` None: that
+    estimator's own default (:func:`default_lam`)."""
     batch = batch_class(estimator)
+    lam = default_lam(estimator, lam)
     if nk == "auto":
         return OnlineDelayBank(lam=lam, dt=dt, batch=batch, **kw)
     return OnlineEstimator(nk=nk, lam=lam, dt=dt, batch=batch, **kw)

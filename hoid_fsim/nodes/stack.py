@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from ..detect.names import DEFAULT_DETECT
-from ..params import LAMBDA, NK
+from ..params import NK
 
 # -P: the current folder is not put on sys.path, so that a source checkout in it does not
 # shadow the installed package (whose scenarios/ and bridge/ are mapped in at install time)
@@ -130,7 +130,7 @@ def run_stack(
     endpoint=None,
     detect=DEFAULT_DETECT,
     nk=str(NK),
-    lam=LAMBDA,
+    lam=None,
     estimator="rls",
     bridge_args=None,
     config_dir=None,
@@ -160,9 +160,9 @@ def run_stack(
         if not wait_port(host, port):
             raise RuntimeError(f"the hub did not open {endpoint} (see {out}/logs/hub.log)")
         common = ["--station", station]
+        lam_arg = () if lam is None else ("--lam", str(lam))  # None: the estimator's own
         st.spawn(
-            "monitor", "monitor", "--detect", detect, "--nk", str(nk), "--lam", str(lam),
-            "--estimator", estimator,
+            "monitor", "monitor", "--detect", detect, "--nk", str(nk), *lam_arg, "--estimator", estimator
         )  # fmt: skip
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
