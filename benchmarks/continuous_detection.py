@@ -11,10 +11,14 @@ Two questions of the detection issue (#16), on pilots the detector was not tuned
   false alarms (:func:`score`), and the median time from onset to alarm.
 
 Each flight is 8 subjects of the ``paper`` population of each seed, simulated once and cached
-(``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting).
+(``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting), or
+with ``--estimator iv`` the IV estimator at the detector's forgetting (``--set lam=...``), or with
+``--estimator truth`` the simulated pilot's true parameters (an oracle: what no estimator can
+beat, the limit that the pilot's own wander and lapses set).
 
     python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--detect PCUSUM]
                                               [--set h=30] [--rate 60] [--per-hour 0.5,1,2,5]
+                                              [--estimator rls|iv]
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ def flight(args) -> Path:
     name, seed, hours, cache, dt = args
     rate = "" if dt is None else f"-{1.0 / dt:.0f}Hz"
     path = Path(cache) / f"{name}-{seed}-{hours:g}h{rate}.npz"
-    if path.exists():
+    if path.exists() and "truth_Ke" in np.load(path).files:  # (older caches had no truth)
         return path
+    from hoid_fsim.params import TRUTH
     from hoid_fsim.pilot.population import population
     from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.task.expect import change_times
@@ -54,7 +59,8 @@ def flight(args) -> Path:
     lr = simulate(specs, engine=engine)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, e=lr["e"], u=lr["u"], dt=sc.dt, changes=np.array(change_times(sc), float))
+    truth = {f"truth_{k}": lr[v].astype(np.float32) for k, v in TRUTH.items()}
+    np.savez(tmp, e=lr["e"], u=lr["u"], dt=sc.dt, changes=np.array(change_times(sc), float), **truth)
     tmp.rename(path)
     return path
 
@@ -84,24 +90,29 @@ def run_detector(name: str, cfg, traces: dict, dt: float):
     return r.events, r.stat, dt
 
 
-def estimates(path, cfg):
+def estimates(path, cfg, estimator="rls"):
     from hoid_fsim.ident.replay import identify_arrays
 
     z = np.load(path)
     dt = float(z["dt"])
+    if estimator == "truth":
+        return z, dt, {p: z[f"truth_{p}"].astype(float) for p in cfg.params}
     e, u = z["e"], z["u"]
     t = np.arange(e.shape[1]) * dt
     nk = int(round(0.27 / dt)) + 1  # the paper's nk = 28 at 100 Hz: a delay of 0.27 s
-    trs = [identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt)[0] for k in range(e.shape[0])]
+    trs = [
+        identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt, estimator=estimator)[0]
+        for k in range(e.shape[0])
+    ]
     return z, dt, {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
 
 
 def detect(args):
     """A detector's events on one cached flight (all subjects)."""
-    path, name, overrides = args
+    path, name, overrides, estimator = args
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg = configured(name, overrides)
-    z, dt, traces = estimates(path, cfg)
+    z, dt, traces = estimates(path, cfg, estimator)
     events, _, _ = run_detector(name, cfg, traces, dt)
     onsets = [np.array([ev.t_d for ev in evs]) for evs in events]
     latency = [ev.t_alarm - ev.t_d for evs in events for ev in evs]
@@ -111,10 +122,10 @@ def detect(args):
 def peaks(args) -> np.ndarray:
     """The detector statistic's peak in each 10-minute segment of a cached no-change flight (it
     never alarms: ``h`` infinite, so nothing re-arms)."""
-    path, name, overrides = args
+    path, name, overrides, estimator = args
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg = configured(name, {**overrides, "h": np.inf})
-    _, dt, traces = estimates(path, cfg)
+    _, dt, traces = estimates(path, cfg, estimator)
     _, st, step = run_detector(name, cfg, traces, dt)
     seg = int(round(600.0 / step))
     m = st.shape[1] // seg
@@ -165,6 +176,9 @@ def main() -> int:
         "then score --seeds with it (a trade-off table)",
     )
     ap.add_argument("--train-seeds", default="11,12", help="seeds --per-hour sets h on (default 11,12)")
+    ap.add_argument(
+        "--estimator", default="rls", choices=("rls", "iv", "truth"), help="what the detector reads"
+    )
     a = ap.parse_args()
     overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
     seeds = [int(x) for x in a.seeds.split(",")]
@@ -176,8 +190,9 @@ def main() -> int:
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         t_sim = time.perf_counter() - t0
-        res = list(ex.map(detect, [(p, a.detect, overrides) for p in paths]))
-    print(f"seeds {a.seeds}, subjects 1-8, {a.detect} {overrides or 'as registered'}; simulated in "
+        res = list(ex.map(detect, [(p, a.detect, overrides, a.estimator) for p in paths]))
+    print(f"seeds {a.seeds}, subjects 1-8, {a.detect} {overrides or 'as registered'} on the "
+          f"{a.estimator.upper()}; simulated in "
           f"{t_sim:.0f} s, detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
     table(res, a.within)
     return 0
@@ -211,13 +226,14 @@ def trade_off(a, names, seeds, overrides, dt) -> int:
         )
     with ProcessPoolExecutor(a.jobs) as ex:
         tp = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in ("ti1", "ti2") for s in train]))
-        pk = np.concatenate(list(ex.map(peaks, [(p, a.detect, overrides) for p in tp])))
+        pk = np.concatenate(list(ex.map(peaks, [(p, a.detect, overrides, a.estimator) for p in tp])))
         paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         for r in (float(x) for x in a.per_hour.split(",")):
             h = threshold(pk, r)
             print(f"\n{r:g} false alarm(s) per hour on training seeds {a.train_seeds} ({pk.size} "
                   f"ten-minute segments of TI1, TI2): h = {h:.1f}; scored on seeds {a.seeds}")  # fmt: skip
-            table(list(ex.map(detect, [(p, a.detect, {**overrides, "h": h}) for p in paths])), a.within)
+            jobs = [(p, a.detect, {**overrides, "h": h}, a.estimator) for p in paths]
+            table(list(ex.map(detect, jobs)), a.within)
     return 0
 
 

@@ -31,12 +31,10 @@ def _run(cond="ti1", remnant=0.15, subject=None, drift=True, seed=7):
 
 @pytest.mark.parametrize("cond", ["ti1", "ti2"])
 def test_without_remnant_the_iv_recovers_the_pilot_exactly(cond):
-    """No structural error: what is left is the start's prior, which decays as lam^n (a second
-    81.92 s period of the same steady, periodic loop: the window twice)."""
+    """No structural error, and the start's prior (a ridge towards the RLS's theta, fading as
+    lam^n) gone by the end of one measurement window."""
     r, w, nk = _run(cond, remnant=0.0, subject=nominal_subject(0), drift=False)
-    e, u = r["e"][:, w], r["u"][:, w]
-    assert e.shape[1] == 8192  # one period of the forcing function: the window repeats exactly
-    tr = IVBatch(1, nk=nk).run(np.tile(e, 2), np.tile(u, 2))
+    tr = IVBatch(1, nk=nk).run(r["e"][:, w], r["u"][:, w])
     for k in PARAMS:
         assert tr[k][0, -1] == pytest.approx(r[TRUTH[k]][0, -1], rel=1e-6), k
 

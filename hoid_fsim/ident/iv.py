@@ -46,7 +46,11 @@ Warm-up. For the first ``t_warm`` seconds (10 s) the phasors converge and the st
 (no parameters: a detector would take a switch from a biased RLS estimate to the IV's for an
 adaptation). Meanwhile an ordinary RLS runs alongside; its theta fills the row's a1 .. b1. The
 IV starts 3 s before the end of the warm-up, from the RLS's theta and a fresh covariance
-``0.1 p0 I`` (under the trace bound ``p_max``, so that it forgets at once). It gets no RLS
+``100 p0 I`` (under the IV's trace bound). That prior acts as a ridge towards the RLS's biased
+theta, and it fades only as ``lam ** n``: with ``0.1 p0 I`` it still held the estimate 3e-5 off
+an exact ARX at the end of a noise-free 81.92 s window (3e-8 now). On training seed 7 the
+noisy runs' accuracy and the 2001 stability runs came out the same either way, the fast
+transition within two runs of 24. It gets no RLS
 covariance: that one still carries the RLS's initial prior, and an IV started on it took tens of
 seconds to forget the RLS's early error. The IV gets no start from the first sample either:
 with instruments that are not yet converged, its covariance went astray.
@@ -62,9 +66,8 @@ Everything else is the RLS's: input checks, rejected samples leaving the state u
 history refilled after a gap, idle detection, the d2c conversion, and the output row
 (:data:`~hoid_fsim.ident.rls.FIELDS`). The sample clock of the phasors counts every sample, and
 also the samples of a gap (:meth:`IVBatch.gap`). Without remnant, the IV and the RLS both
-recover an exact ARX(2,2): the only error left is the start's prior, which decays as
-``lam ** n`` (with the IV's 5 s memory, 3e-5 at the end of an 81.92 s window, 1e-8 after a second
-one; the RLS's is at rounding by then).
+recover an exact ARX(2,2), the IV to 3e-8 at the end of an 81.92 s window (what is left of the
+start's prior, which fades as ``lam ** n``; 1e-8 after a second window).
 """
 
 from __future__ import annotations
@@ -279,7 +282,7 @@ def _iv_stream(k, e, u, i0, T, cfg, nk, w, th, P, thr, Pr, C, Pf, hist, ist, fst
                     for j in range(4):
                         thk[j] = thrk[j]
                         for m in range(4):
-                            Pk[j, m] = 0.1 * p0 if j == m else 0.0  # tr(P) well under p_max
+                            Pk[j, m] = 100.0 * p0 if j == m else 0.0  # tr(P) under p_max_iv
                 eps_f = 0.0
                 if pos >= n_start:
                     # prefiltered (and whitened) target, regressor and instrument
