@@ -17,7 +17,7 @@ from .ident.estimator import Estimate
 from .ident.rls import FIELDS, NF
 from .ident.select import make_estimator
 from .ident.summary import summarize_traces
-from .params import ESTIMATED, LAMBDA, NK, PARAMS, TRUTH
+from .params import ESTIMATED, NK, PARAMS, TRUTH
 
 ESTIMATOR_MODELS = {"rls": "ARX(2,2) RLS", "iv": "ARX(2,2) recursive IV, forcing-function instruments"}
 
@@ -56,8 +56,8 @@ class Monitor:
         ``estimator``: ``rls`` (the paper's) or ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the
         forcing function's frequencies ``freqs`` [rad/s]; default the paper's). ``lam``: the
         estimator's forgetting factor (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`).
-        The detectors read RLS estimates, as they were tuned: the paper's RLS (``lam`` when that
-        is the estimator, else :data:`~hoid_fsim.params.LAMBDA`) or one of their own memory."""
+        The detectors read the RLS estimates they were tuned on
+        (:func:`~hoid_fsim.detect.registry.source_lam`)."""
         from .detect.registry import make_detector
         from .ident.select import default_lam
 
@@ -67,7 +67,6 @@ class Monitor:
         self.t0 = float(t0)
         self.lam = default_lam(estimator, lam)
         self.estimator = estimator
-        self.rls_lam = self.lam if estimator == "rls" else LAMBDA  # what lam-None detectors read
         kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
         self.est: StreamEstimator = make_estimator(self.nk, self.lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
@@ -77,8 +76,8 @@ class Monitor:
         # memory (``d.lam``, e.g. the projected CUSUM's slower detection estimator). It is run
         # next to the monitor's estimator unless that one is the same RLS.
         self.det_est: dict[float, StreamEstimator] = {}
-        for d in self.detectors:
-            dl = self._source(d)
+        self._sources = [self._source(d) for d in self.detectors]
+        for dl in self._sources:
             if dl is not None and dl not in self.det_est:
                 self.det_est[dl] = make_estimator(self.nk, dl, dt)
         self._det_x: dict[float, Estimate] = {}
@@ -100,8 +99,7 @@ class Monitor:
                 self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
             self._rows[self.i] = row
         t = self.t0 + self.i * self.dt
-        for j, d in enumerate(self.detectors):
-            dl = self._source(d)
+        for j, (d, dl) in enumerate(zip(self.detectors, self._sources)):
             self.det_states[j] = d.update(t, x if dl is None else self._det_x[dl])
         self.i += 1
         self.last = x
@@ -109,7 +107,9 @@ class Monitor:
     def _source(self, d: Detector) -> float | None:
         """The forgetting factor of the extra RLS detector ``d`` reads, or None for the
         monitor's own estimate."""
-        lam = self.rls_lam if d.lam is None else d.lam
+        from .detect.registry import source_lam
+
+        lam = source_lam(d.lam, self.estimator, self.lam)
         return None if (lam == self.lam and self.estimator == "rls") else lam
 
     def skip(self, k: int = 1) -> None:

@@ -126,6 +126,17 @@ def reference_from_traces(traces: list[dict]) -> dict:
         return {p: np.nanmean(np.stack([t[p][:n] for t in traces]), axis=0) for p in ("Ke", "Kedot")}
 
 
+def source_lam(d_lam: float | None, estimator: str, lam: float) -> float:
+    """The forgetting factor of the RLS that a detector with memory ``d_lam`` reads, in a run
+    whose estimator is ``estimator`` with forgetting ``lam``: its own memory, or else the paper's
+    RLS (the run's own estimate when that is an RLS)."""
+    from ..params import LAMBDA
+
+    if d_lam is not None:
+        return d_lam
+    return lam if estimator == "rls" else LAMBDA
+
+
 def detect_on_traces(
     tr: dict,
     names: list[str],
@@ -147,12 +158,11 @@ def detect_on_traces(
     from ..params import LAMBDA
 
     own = LAMBDA if lam is None else lam  # the forgetting of tr
-    base = own if estimator == "rls" else LAMBDA  # what a detector with lam None reads
     dets = [make_detector(n, dt, reference) for n in names]
     sources = []
     rls: dict[float, dict] = {}
     for d in dets:
-        dl = base if d.lam is None else d.lam
+        dl = source_lam(d.lam, estimator, own)
         if estimator == "rls" and dl == own:
             sources.append(tr)
             continue

@@ -47,20 +47,18 @@ Warm-up. For the first ``t_warm`` seconds (10 s) the phasors converge and the st
 adaptation). Meanwhile an ordinary RLS runs alongside; its theta fills the row's a1 .. b1. The
 IV starts 3 s before the end of the warm-up, from the RLS's theta and a fresh covariance
 ``100 p0 I`` (under the IV's trace bound). That prior acts as a ridge towards the RLS's biased
-theta, and it fades only as ``lam ** n``: with ``0.1 p0 I`` it still held the estimate 3e-5 off
-an exact ARX at the end of a noise-free 81.92 s window (3e-8 now). On training seed 7 the
-noisy runs' accuracy and the 2001 stability runs came out the same either way, the fast
-transition within two runs of 24. It gets no RLS
-covariance: that one still carries the RLS's initial prior, and an IV started on it took tens of
-seconds to forget the RLS's early error. The IV gets no start from the first sample either:
+theta and fades only as ``lam ** n``, so it is kept weak: a strong one is still visible at the
+end of a window with the IV's longer memory. It gets no RLS covariance: that one still carries
+the RLS's initial prior, and an IV started on it took tens of seconds to forget the RLS's early
+error. The IV gets no start from the first sample either:
 with instruments that are not yet converged, its covariance went astray.
 
 Delay bank. The delay bank picks the delay with the smallest recent mean square of a residual
 (``mspe``). Here that residual is the prefiltered, whitened one, ``y_f - phi' theta``: the IV
 does not minimise the raw one-step error, so that error does not rank delays (it favours longer
-ones). Its memory ``lam_sel`` is the IV's own (the RLS bank's 10 s is longer than the IV's 5 s:
-with it the bank chose a delay 10-30 ms short in most runs of training seed 7). ``pe`` and
-``vaf`` stay the raw one-step error, as the RLS's.
+ones). Its memory ``lam_sel`` is the IV's own: a criterion that remembers longer than the
+models it ranks favours the delays whose models settled first (short ones). ``pe`` and ``vaf``
+stay the raw one-step error, as the RLS's.
 
 Everything else is the RLS's: input checks, rejected samples leaving the state untouched, the
 history refilled after a gap, idle detection, the d2c conversion, and the output row
@@ -88,10 +86,10 @@ from .rls import FIELDS as FIELDS_
 #: time constant it whitens [s]
 PREFILTER_WN, PREFILTER_ZETA, PREFILTER_TAU_R = 11.25, 0.35, 0.2
 LAMBDA_PHASOR = 0.9995  # memory of the phasor fit: 2000 samples, 20 s at 100 Hz
-#: the IV's own forgetting factor (500 samples, 5 s at 100 Hz; the paper's RLS has 2.56 s). An
-#: unbiased estimate is noisier than a biased one of the same memory (README, "An unbiased
-#: estimator"): at the RLS's memory its traces were 1.2-2.4x as noisy on training seed 7; at
-#: this one 0.7-1.25x, and it still follows the fast transition sooner than the RLS.
+#: the IV's own forgetting factor (500 samples, 5 s at 100 Hz; the paper's RLS has 2.56 s): an
+#: unbiased estimate is noisier than a biased one of the same memory, and twice the memory
+#: brings its traces to the RLS's noise while it still follows a fast adaptation (README, "An
+#: unbiased estimator", has the figures; chosen on training seed 7)
 LAMBDA_IV = 0.998
 T_WARM = 10.0  # [s] of valid samples before the IV's estimate is output (the RLS's until then)
 T_SETTLE = 3.0  # [s] the IV runs before its estimate is output
