@@ -4,13 +4,14 @@ the estimate traces accounted for, the same decisions per sample and in batch, d
 import json
 import subprocess
 import sys
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from hoid_fsim.detect.glr import PARAMS, GlrConfig, GlrDetector, glr_run
+from hoid_fsim.detect.glr import PARAMS, GlrConfig, GlrDetector, GlrState, features, glr_run
 from hoid_fsim.detect.registry import GLR_DEFAULT, make_detector
 
 
@@ -42,6 +43,43 @@ def test_an_hour_of_autocorrelated_noise_gives_at_most_one_alarm():
     ar1 = sum(len(e) for e in glr_run(traces(Y), bare).events)
     iid = sum(len(e) for e in glr_run(traces(Y), bare.with_(lam=1e-9)).events)
     assert ar1 <= 16 and iid > 50 * max(ar1, 1), (ar1, iid)
+
+
+def test_the_window_scan_is_the_statistic_of_every_window_pair():
+    """The scan's best window against the definition, one window pair at a time: the masked,
+    dead-zoned difference of NaN-aware means, in the inverse covariance, over v(L, R)."""
+    Y = rls_like(2, 120.0, 0.01, CFG.lam, 0.08, seed=5)
+    Y[1, 0, 3000:7000] = np.nan  # stream 0 without Kedot from 30 to 70 s
+    Y[1, 0, 9000:] += 0.6
+    st = GlrState(2, CFG.with_(h=np.inf), 0.01)
+    X = features(traces(Y), st.cfg)
+    X[:, :, : st.n_skip] = np.nan
+    checked = 0
+    for b in range(X.shape[2] // st.B):
+        st.block(X[:, :, b * st.B : (b + 1) * st.B], (b + 1) * st.B - 1)
+        for j in range(2):
+            since = int(st.k - st.armed_at[j])
+            if since < st.R_min + st.L_min:
+                continue
+            want, last = (-1.0, 0), st.k - 1
+            for L in range(st.L_min, min(st.L_max, since - st.R_min) + 1):
+                R = min(st.R, since - L)
+                test, ref = st._window(j, last - L + 1, last), st._window(j, last - L - R + 1, last - L)
+                m = (st.n_diff[j] >= st.cfg.n_init) & (np.isfinite(test).sum(0) * 2 >= L)
+                m &= np.isfinite(ref).sum(0) * 2 >= R
+                if not m.any():
+                    continue
+                with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # a parameter with no value
+                    D = (np.nanmean(test, 0) - np.nanmean(ref, 0))[m]
+                D = np.sign(D) * np.maximum(np.abs(D) - st.cfg.min_change, 0.0)
+                g = D @ st._cov_inv(j, m) @ D / st.vf[L, R]
+                if g > want[0]:
+                    want = (g, L)
+            got = st._scan(j, since, st.L_min)
+            assert got[1] == want[1] and got[0] == pytest.approx(want[0], rel=1e-9, abs=1e-12)
+            checked += 1
+    assert checked > 100
 
 
 @pytest.mark.parametrize("delta", [(0.7, 0.7, 0, 0), (-0.5, 0.8, 0, 0), (0, 0, 0.6, 0), (0, -0.7, 0, 0)])

@@ -223,30 +223,41 @@ class GlrState:
         return self.hist[j, idx]
 
     def _scan(self, j: int, since: int, L_lo: int):
-        """``(g, L, reference, test)`` of the best test window of at least ``L_lo`` blocks."""
-        trusted = self.n_diff[j] >= self.cfg.n_init
-        inv: dict = {}
-        last = self.k - 1
-        best: tuple = (-1.0, 0, None, None)
-        for L in range(L_lo, min(self.L_max, since - self.R_min) + 1):
-            R = min(self.R, since - L)
-            test = self._window(j, last - L + 1, last)
-            ref = self._window(j, last - L - R + 1, last - L)
-            # a parameter takes part where it has values in at least half of each window
-            m = trusted & (np.isfinite(test).sum(0) * 2 >= L) & (np.isfinite(ref).sum(0) * 2 >= R)
-            if not m.any():
+        """``(g, L, reference, test)`` of the best test window of at least ``L_lo`` blocks (the
+        shortest of equals). Every window length at once: the test window is the last ``L``
+        blocks, the reference the ``R = min(ref, since - L)`` before it, their means from prefix
+        sums over the blocks they cover."""
+        Ls = np.arange(L_lo, min(self.L_max, since - self.R_min) + 1)
+        if Ls.size == 0:
+            return (-1.0, 0, None, None)
+        Rs = np.minimum(self.R, since - Ls)
+        n = int((Ls + Rs).max())
+        H = self._window(j, self.k - n, self.k - 1)  # (n, P), oldest first
+        ok = np.isfinite(H)
+        zero = np.zeros((1, self.P))
+        cs = np.vstack([zero, np.cumsum(np.where(ok, H, 0.0), axis=0)])
+        cn = np.vstack([zero, np.cumsum(ok, axis=0)])
+        a, b = n - Ls, n - Ls - Rs  # rows where each test / reference window starts
+        t_sum, t_cnt = cs[n] - cs[a], cn[n] - cn[a]
+        r_sum, r_cnt = cs[a] - cs[b], cn[a] - cn[b]
+        # a parameter takes part where it has values in at least half of each window
+        m = (self.n_diff[j] >= self.cfg.n_init) & (t_cnt * 2 >= Ls[:, None]) & (r_cnt * 2 >= Rs[:, None])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            D = t_sum / t_cnt - r_sum / r_cnt
+        D = np.sign(D) * np.maximum(np.abs(D) - self.cfg.min_change, 0.0)
+        g = np.full(Ls.size, -1.0)
+        for key in np.unique(m, axis=0):
+            if not key.any():
                 continue
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # a parameter with no value
-                D = (np.nanmean(test, axis=0) - np.nanmean(ref, axis=0))[m]
-            key = m.tobytes()
-            if key not in inv:
-                inv[key] = self._cov_inv(j, m)
-            D = np.sign(D) * np.maximum(np.abs(D) - self.cfg.min_change, 0.0)
-            g = float(D @ inv[key] @ D) / self.vf[L, R]
-            if g > best[0]:
-                best = (g, L, ref, test)
-        return best
+            rows = np.flatnonzero((m == key).all(axis=1))
+            Dm = D[np.ix_(rows, np.flatnonzero(key))]
+            q = np.einsum("ij,jk,ik->i", Dm, self._cov_inv(j, key), Dm)
+            g[rows] = q / self.vf[Ls[rows], Rs[rows]]
+        i = int(np.argmax(g))
+        if g[i] < 0.0:
+            return (-1.0, 0, None, None)
+        L, R = int(Ls[i]), int(Rs[i])
+        return (float(g[i]), L, H[n - L - R : n - L], H[n - L :])
 
     def _test(self, j: int, since: int, i_end: int) -> None:
         g, _, _, _ = self._scan(j, since, self.L_min)
