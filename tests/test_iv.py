@@ -204,3 +204,16 @@ def test_identify_with_the_iv_needs_the_forcing_function_column(tmp_path):
         np.median(r["wnm_true"][0, w][-2000:]), rel=0.3
     )
     assert "needs the forcing function: a column ft" in lines[1]["error"]
+
+
+def test_the_run_summary_names_the_estimator_and_the_rls_bias():
+    from hoid_fsim.experiment.single import format_summary
+
+    base = {"scenario": "ti1", "engine": "native", "subject": 1, "seed": 0, "duration": 1.0,
+            "n_samples": 100, "run_in": 0.0, "rms_e": 0.5, "rms_u": 0.1, "wall_time_s": 1.0,
+            "remnant_fraction": {"achieved": 0.15}}  # fmt: skip
+    for name in ("rls", "iv"):
+        est = {"estimator": {"name": name}, "median_last_20s": {"Ke": 0.05}, "truth_last_20s": {"Ke": 0.06}}
+        text = format_summary({**base, "estimates": est})
+        assert f"{name.upper()} estimates" in text
+        assert ("biased by the remnant" in text) == (name == "rls")

@@ -126,10 +126,13 @@ def format_summary(s: dict) -> str:
         lines.append(f"    RMS(e)   {b['rms_e']:.3f}  ->  {a['rms_e']:.3f} deg")
     est = s.get("estimates")
     if est:
-        lines.append("  estimates (median over the last 20 s)  vs truth:")
+        model = (est.get("estimator") or {}).get("name", "rls")
+        lines.append(f"  {model.upper()} estimates (median over the last 20 s)  vs truth:")
         for k, v in est.get("median_last_20s", {}).items():
             tr = est.get("truth_last_20s", {}).get(k)
             lines.append(f"    {k:8s} {v:9.4f}" + (f"   truth {tr:9.4f}" if tr is not None else ""))
+        if model == "rls":  # the paper's estimator: what a user sees first should say its limit
+            lines.append("    (the paper's RLS is biased by the remnant; --estimator iv is not)")
     det = s.get("detections")
     if det is not None:
         for name, td in det.items():
