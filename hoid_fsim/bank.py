@@ -26,7 +26,7 @@ import numpy as np
 from .detect.band import MODE_MA, BandDetector, band_ragged
 from .detect.cusum import CusumDetector, cusum_ragged, transform
 from .detect.event import DetectionEvent, latched
-from .detect.registry import make_detector
+from .detect.registry import make_detector, source_lam
 from .ident.d2c import Status
 from .ident.estimator import BatchEstimator, Estimate
 from .ident.rls import F_STATUS, FIELDS, NF, rls_ragged
@@ -211,11 +211,11 @@ class MonitorBank:
         self.names = list(factory.detectors)
         self.cap = max(1, int(capacity))
         protos = [make_detector(n, self.dt, factory.reference, keep=False) for n in self.names]
-        self.lams = sorted({self.lam, *(self.lam if d.lam is None else d.lam for d in protos)})
+        self.lams = sorted({self.lam, *(source_lam(d.lam, "rls", self.lam) for d in protos)})
         self.est = {lam: _Estimators(self.nk, lam, self.dt, self.cap) for lam in self.lams}
         self.fast: dict[str, _FastCusum | _FastBand] = {}
         for d in protos:
-            d.lam = self.lam if d.lam is None else d.lam
+            d.lam = source_lam(d.lam, "rls", self.lam)
             if isinstance(d, CusumDetector):
                 self.fast[d.name] = _FastCusum(d, self.cap)
             elif isinstance(d, BandDetector) and d.mode == MODE_MA:
@@ -340,7 +340,7 @@ class MonitorBank:
         same rule for when its new detections are looked at (its first alarm at once, later ones
         of a re-arming detector within 10 samples)."""
         d = s.slow[name]
-        src = rows[self.lam if d.lam is None else d.lam]
+        src = rows[source_lam(d.lam, "rls", self.lam)]
         for r in range(n):
             x = Estimate.from_row(src[o + r])
             state = d.update(s.t0 + (s.i + r) * self.dt, x)
