@@ -5,8 +5,10 @@ MAVLink bridge and a ground-station listener on host 3.
 - Kill a monitor (SIGKILL): every station it watched is watched again by the other within 2 s
   (its monitor_takeover alert reaches host 3, and so does the STATUSTEXT of the bridge's
   station); restart it and it takes its stations back. Repeated ``KILLS`` times.
-- Cut host 1's cable and restore it: nothing crashes; host 3 hears stream_lost and then
-  stream_resumed for the stations whose samples cross that cable.
+- Cut host 1's cable and restore it: nothing crashes; for each station whose samples cross
+  that cable, host 3 hears stream_lost and then stream_resumed, or, when the cut closed the
+  routers' link so that the monitors lost sight of each other, the monitor_takeover of the
+  monitor on host 1; every station is watched again afterwards.
 
 ``benchmarks/bench_takeover.py`` runs the same hosts for more kills and prints the figures.
 """
@@ -226,12 +228,15 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
 
             def both():
                 ms = watch.since(t_cut)
-                lost = {m["key"].split("/")[1] for m in ms if m.get("kind") == "stream_lost"}
-                back = {m["key"].split("/")[1] for m in ms if m.get("kind") == "stream_resumed"}
-                return (lost, back) if set(crossing) <= lost and set(crossing) <= back else None
+                of = lambda kind: {m["key"].split("/")[1] for m in ms if m.get("kind") == kind}  # noqa: E731
+                lost, back, taken = of("stream_lost"), of("stream_resumed"), of("monitor_takeover")
+                ok = all((s in lost and s in back) or s in taken for s in crossing)
+                return (lost, back) if ok else None
 
             lost_resumed = watch.wait(both, 30)
-            assert lost_resumed, f"no stream_lost / resumed for {crossing}: {watch.since(t_cut)[-8:]}"
+            assert lost_resumed, (
+                f"neither stream_lost / resumed nor a takeover for {crossing}: {watch.since(t_cut)[-8:]}"
+            )
             moved = [m for m in watch.since(t_cut) if m.get("kind") == "monitor_takeover"]
             lost_resumed = (*lost_resumed, len(moved))
             # and every station is watched again afterwards
