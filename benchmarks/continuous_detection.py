@@ -68,17 +68,25 @@ def flight(args) -> Path:
 def configured(name: str, overrides: dict):
     """The registry's configuration of ``name`` with ``overrides``; PCUSUM re-arms (10 s after
     each alarm unless ``rearm`` says otherwise), as a whole flight needs."""
-    from hoid_fsim.detect.registry import GLR_DEFAULT, PCUSUM_DEFAULT
+    from hoid_fsim.detect.registry import GLR_DEFAULT, LOOP_DEFAULT, PCUSUM_DEFAULT
 
     if name == "GLR":
         return GLR_DEFAULT.with_(**overrides)
+    if name == "LOOP":
+        return LOOP_DEFAULT.with_(**overrides)
     if name == "PCUSUM":
         return PCUSUM_DEFAULT.with_(**{"rearm": 10.0, **overrides})
-    raise SystemExit(f"--detect {name}: this benchmark runs GLR or PCUSUM (re-arming)")
+    raise SystemExit(f"--detect {name}: this benchmark runs GLR, LOOP or PCUSUM (re-arming)")
 
 
 def run_detector(name: str, cfg, traces: dict, dt: float):
-    """(events per stream, statistic (n, T'), seconds per statistic sample)."""
+    """(events per stream, statistic (n, T'), seconds per statistic sample); LOOP reads
+    ``traces["e"]``, ``traces["u"]``."""
+    if name == "LOOP":
+        from hoid_fsim.detect.loop import loop_run
+
+        rs = [loop_run(e, u, cfg, dt) for e, u in zip(traces["e"], traces["u"])]
+        return [r.events for r in rs], np.stack([r.stat for r in rs]), cfg.block
     if name == "GLR":
         from hoid_fsim.detect.glr import glr_run
 
@@ -95,6 +103,8 @@ def estimates(path, cfg, estimator="rls"):
 
     z = np.load(path)
     dt = float(z["dt"])
+    if not hasattr(cfg, "params"):  # a test on the loop's data (LOOP): no estimator
+        return z, dt, {"e": z["e"], "u": z["u"]}
     if estimator == "truth":
         return z, dt, {p: z[f"truth_{p}"].astype(float) for p in cfg.params}
     e, u = z["e"], z["u"]
@@ -164,7 +174,9 @@ def main() -> int:
     ap.add_argument("--scenarios", default=",".join(CONSTANT + CHANGING))
     ap.add_argument("--hours", type=float, default=1.0, help="length of the constant flights")
     ap.add_argument("--within", type=float, default=10.0, help="[s] a change is detected this soon")
-    ap.add_argument("--detect", default="GLR", help="GLR, or PCUSUM made to re-arm (default GLR)")
+    ap.add_argument(
+        "--detect", default="GLR", help="GLR, LOOP (on e, u), or PCUSUM made to re-arm (default GLR)"
+    )
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector setting")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cache", default="out/continuous-cache")

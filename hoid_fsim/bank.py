@@ -25,7 +25,7 @@ import numpy as np
 
 from .detect.band import MODE_MA, BandDetector, band_ragged
 from .detect.cusum import CusumDetector, cusum_ragged, transform
-from .detect.event import DetectionEvent, latched
+from .detect.event import DetectionEvent, LoopSample, latched
 from .detect.registry import make_detector, source_lam
 from .ident.d2c import Status
 from .ident.estimator import BatchEstimator, Estimate
@@ -313,7 +313,7 @@ class MonitorBank:
                 if name in self.fast:
                     self._fast_detector(s, j, name, before[name], after[name], b, outs[name], o, blk)
                 else:
-                    self._slow_detector(s, j, name, rows, o, n, seq[o : o + n], blk)
+                    self._slow_detector(s, j, name, rows, (e, u), o, n, seq[o : o + n], blk)
             s.i += n
             s.last_row = own[o + n - 1].copy()
             s.e, s.u, s.seq = [], [], []
@@ -335,14 +335,15 @@ class MonitorBank:
             seen = i_alarm >= 0 and i_alarm <= i0 + r
             v[name] = g.view(out, o + r, seen, t_alarm if seen else None, t_d if seen else None)
 
-    def _slow_detector(self, s, j, name, rows, o, n, sq, blk) -> None:
+    def _slow_detector(self, s, j, name, rows, eu, o, n, sq, blk) -> None:
         """A detector with no compiled batch form: per sample, as the Monitor runs it, with the
         same rule for when its new detections are looked at (its first alarm at once, later ones
-        of a re-arming detector within 10 samples)."""
+        of a re-arming detector within 10 samples). A ``loop`` detector reads the samples ``eu``
+        (NaN where one is missing)."""
         d = s.slow[name]
-        src = rows[source_lam(d.lam, "rls", self.lam)]
+        src = None if d.loop else rows[source_lam(d.lam, "rls", self.lam)]
         for r in range(n):
-            x = Estimate.from_row(src[o + r])
+            x = LoopSample(eu[0][o + r], eu[1][o + r]) if src is None else Estimate.from_row(src[o + r])
             state = d.update(s.t0 + (s.i + r) * self.dt, x)
             q = int(sq[r])
             if q >= 0 and d.t_alarm is not None and (s.seen[name] == 0 or q % 10 == 0):

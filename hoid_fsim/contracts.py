@@ -13,7 +13,10 @@ Who provides and who consumes each:
 - :class:`Detector` - reads one estimate per sample and reports its events. Provided by
   :func:`hoid_fsim.detect.registry.make_detector`; consumed by the monitor. ``lam`` is the spec of
   the estimator it reads: None for the monitor's own, else a forgetting factor; the monitor, the
-  trace replay and the experiment's analysis all build that estimator from it.
+  trace replay and the experiment's analysis all build that estimator from it. A detector with
+  ``loop`` True reads the loop's sample instead, and no estimator
+  (:class:`~hoid_fsim.detect.event.LoopSample`: ``e``, ``u``, NaN for a sample that never
+  arrived).
 - :data:`DetectorView` - what a detector publishes on the bus after a sample (inside
   ``hoid.estimate``); consumed by the station and the MAVLink bridge, which tell the two shapes
   apart with :func:`hoid_fsim.bus.schema.view_kind`.
@@ -73,11 +76,13 @@ class StreamEstimator(Protocol):
 class Detector(Protocol):
     name: str
     lam: float | None
+    loop: bool
     t0: float
 
     def update(self, t: float, est) -> object:
-        """One estimate (anything with attributes Ke, Kedot, wnm, zeta_nm); returns the state
-        that :meth:`view` turns into the published view."""
+        """One estimate (anything with attributes Ke, Kedot, wnm, zeta_nm), or for a ``loop``
+        detector one :class:`~hoid_fsim.detect.event.LoopSample`; returns the state that
+        :meth:`view` turns into the published view."""
         ...
 
     @property

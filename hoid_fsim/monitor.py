@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from .contracts import Detector, DetectorView, StreamEstimator
+from .detect.event import LoopSample
 from .detect.names import DEFAULT_NAMES
 from .ident.d2c import Status
 from .ident.estimator import Estimate
@@ -81,12 +82,14 @@ class Monitor:
             if dl is not None and dl not in self.det_est:
                 self.det_est[dl] = make_estimator(self.nk, dl, dt)
         self._det_x: dict[float, Estimate] = {}
+        self._sample = LoopSample()  # what a ``loop`` detector reads (the loop's e, u)
         self.det_states: list = [None] * len(self.detectors)  # each detector's last output
         self._rows = np.empty((4096 if keep else 1, NF))
         self.i = 0
         self.last: Estimate | None = None
 
     def update(self, e: float, u: float) -> Estimate:
+        self._sample.e, self._sample.u = e, u
         for dl, est in self.det_est.items():
             self._det_x[dl] = est.update(e, u)
         x = self.est.update(e, u)
@@ -100,15 +103,18 @@ class Monitor:
             self._rows[self.i] = row
         t = self.t0 + self.i * self.dt
         for j, (d, dl) in enumerate(zip(self.detectors, self._sources)):
-            self.det_states[j] = d.update(t, x if dl is None else self._det_x[dl])
+            src = self._sample if d.loop else x if dl is None else self._det_x[dl]
+            self.det_states[j] = d.update(t, src)
         self.i += 1
         self.last = x
 
     def _source(self, d: Detector) -> float | None:
         """The forgetting factor of the extra RLS detector ``d`` reads, or None for the
-        monitor's own estimate."""
+        monitor's own estimate (or for a detector of the loop's samples)."""
         from .detect.registry import source_lam
 
+        if d.loop:
+            return None
         lam = source_lam(d.lam, self.estimator, self.lam)
         return None if (lam == self.lam and self.estimator == "rls") else lam
 
@@ -123,6 +129,7 @@ class Monitor:
         for dl, est in self.det_est.items():
             est.gap(int(k))
             self._det_x[dl] = x
+        self._sample.e = self._sample.u = np.nan
         for _ in range(int(k)):
             self._advance(row, x)
 

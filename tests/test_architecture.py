@@ -195,7 +195,14 @@ def test_the_providers_meet_the_written_contracts():
 
 
 @pytest.mark.parametrize(
-    "name,kind", [("MA-Kedot", "band"), ("CUSUM", "statistic"), ("PCUSUM", "statistic"), ("GLR", "statistic")]
+    "name,kind",
+    [
+        ("MA-Kedot", "band"),
+        ("CUSUM", "statistic"),
+        ("PCUSUM", "statistic"),
+        ("GLR", "statistic"),
+        ("LOOP", "statistic"),
+    ],
 )
 def test_each_detector_view_has_the_shape_its_readers_expect(name, kind):
     """The station and the bridge tell a view's shape with ``bus.schema.view_kind``; every

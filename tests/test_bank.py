@@ -68,7 +68,12 @@ def faulty_stream(n, seed, start=0):
 
 @pytest.mark.parametrize(
     "names,every",
-    [(("CUSUM", "MA-Kedot"), 1), (("GLR", "MA-Ke", "CUSUM"), 10), (("PCUSUM", "MA-Kedot"), 3)],
+    [
+        (("CUSUM", "MA-Kedot"), 1),
+        (("GLR", "MA-Ke", "CUSUM"), 10),
+        (("PCUSUM", "MA-Kedot"), 3),
+        (("LOOP", "CUSUM"), 1),
+    ],
 )
 def test_batched_monitor_gives_the_per_sample_messages(names, every):
     fac = monitor_factory(28, detectors=names, keep=False)

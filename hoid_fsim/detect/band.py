@@ -196,6 +196,7 @@ class BandDetector:
     """
 
     lam = None  # reads the monitor's own estimator
+    loop = False  # reads estimates (not the loop's samples)
 
     def __init__(
         self,

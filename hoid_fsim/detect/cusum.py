@@ -259,6 +259,7 @@ class CusumDetector:
     """Per-sample form: ``update(t, estimate)`` with an :class:`~hoid_fsim.ident.estimator.Estimate`."""
 
     lam = None  # reads the monitor's own estimator
+    loop = False  # reads estimates (not the loop's samples)
 
     def __init__(
         self, cfg: CusumConfig, dt: float = 0.01, name: str = "CUSUM", t0: float = 0.0, keep: bool = True

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -44,3 +45,13 @@ def statistic_view(d, stat, h: float) -> dict:
     if stat is not None:
         out.update(stat=float(stat), h=float(h))
     return out
+
+
+class LoopSample:
+    """One sample of the loop, what a ``loop`` detector reads (:mod:`.loop`): display error ``e``
+    and stick ``u`` (NaN: no sample)."""
+
+    __slots__ = ("e", "u")
+
+    def __init__(self, e: float = math.nan, u: float = math.nan):
+        self.e, self.u = e, u

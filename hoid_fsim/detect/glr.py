@@ -349,6 +349,8 @@ class GlrDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator;
     returns the statistic of the last finished block."""
 
+    loop = False  # reads estimates (not the loop's samples)
+
     def __init__(
         self, cfg: GlrConfig, dt: float = 0.01, name: str = "GLR", t0: float = 0.0, keep: bool = True
     ):

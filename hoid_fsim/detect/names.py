@@ -4,7 +4,7 @@ argument parser reads them). Build a detector by name with
 
 from __future__ import annotations
 
-NAMES = ("PCUSUM", "CUSUM", "GLR", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
+NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 #: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM, the
 #: log-Kedot CUSUM and the paper's MA-Kedot
 DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot")

@@ -361,6 +361,8 @@ def learn_direction(
 class ProjCusumDetector:
     """Per-sample form: ``update(t, estimate)`` with an estimate from a ``cfg.lam`` estimator."""
 
+    loop = False  # reads estimates (not the loop's samples)
+
     def __init__(
         self, cfg: ProjCusumConfig, dt: float = 0.01, name: str = "PCUSUM", t0: float = 0.0, keep: bool = True
     ):

@@ -4,8 +4,9 @@
 configurations that ``hoid-fsim experiment --seed 0`` tuned on its training subjects, with their
 thresholds set for a false-alarm rate on those subjects' no-change data (CUSUM 5 %; PCUSUM's
 tuning chose 2 %); ``GLR`` (any direction, its noise learned in flight, re-arming; see
-:mod:`.glr`) has its stated defaults and a threshold for one false alarm per hour on training
-seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
+:mod:`.glr`) and ``LOOP`` (the same, tested on the loop's e and u rather than on estimates; see
+:mod:`.loop`) have their stated defaults and a threshold for one false alarm per hour on
+training seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TICA needs
 reference runs (``--reference``).
 
 A detector whose ``lam`` is not None reads an estimator with that forgetting factor (PCUSUM's
@@ -23,7 +24,9 @@ import numpy as np
 from ..params import BAND_DT, MA_NS, NK, PARAMS
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
+from .event import LoopSample
 from .glr import GlrConfig, GlrDetector
+from .loop import LoopConfig, LoopDetector
 from .names import NAMES
 from .projcusum import ProjCusumConfig, ProjCusumDetector
 
@@ -48,6 +51,10 @@ PCUSUM_DEFAULT = ProjCusumConfig(
 #: ``python benchmarks/tune_glr.py``: the threshold for one false alarm per hour of no-change flight
 #: on training seeds 11-15 (paper population); everything else is the detector's stated default
 GLR_DEFAULT = GlrConfig(h=26.99)
+
+#: the loop-data test's stated defaults; ``h`` for one false alarm per hour of no-change flight on
+#: training seeds 11-12 (``benchmarks/continuous_detection.py --detect LOOP --per-hour 1``)
+LOOP_DEFAULT = LoopConfig(h=10.4)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {
@@ -83,8 +90,14 @@ _GLR = Tuning(
     "paper",
     tuple(range(11, 16)),
 )
+_LOOP = Tuning(
+    "benchmarks/continuous_detection.py --detect LOOP --per-hour 1: the threshold for 1 false "
+    "alarm per hour of TI1 and TI2 flight, seeds 11-12 --population paper, all subjects",
+    "paper",
+    (11, 12),
+)
 _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
-TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, **{name: _PAPER for name in BANDS}}
+TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, **{name: _PAPER for name in BANDS}}
 
 
 def make_detector(
@@ -100,6 +113,8 @@ def make_detector(
         return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM", **kw)
     if name == "GLR":
         return GlrDetector(GLR_DEFAULT, dt, name="GLR", **kw)
+    if name == "LOOP":
+        return LoopDetector(LOOP_DEFAULT, dt, name="LOOP", **kw)
     if name in BANDS:
         method, p, delta = BANDS[name]
         if method == "MA":
@@ -152,16 +167,22 @@ def detect_on_traces(
 
     ``tr`` comes from estimator ``estimator`` with forgetting ``lam`` (default: the paper's
     RLS). Each detector reads the RLS estimate it was tuned on, as in the monitor: the paper's
-    (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``. When ``tr`` is not that
+    (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``; a ``loop`` detector (LOOP)
+    reads ``signals = (e, u)`` itself. When ``tr`` is not that
     estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk``."""
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA
 
     own = LAMBDA if lam is None else lam  # the forgetting of tr
     dets = [make_detector(n, dt, reference) for n in names]
-    sources = []
+    sources: list[dict | None] = []
     rls: dict[float, dict] = {}
     for d in dets:
+        if d.loop:  # the loop's own samples
+            if signals is None:
+                raise ValueError(f"{d.name} tests the loop's data: it needs the recorded e, u")
+            sources.append(None)
+            continue
         dl = source_lam(d.lam, estimator, own)
         if estimator == "rls" and dl == own:
             sources.append(tr)
@@ -173,8 +194,14 @@ def detect_on_traces(
             rls[dl] = identify_arrays(t, signals[0], signals[1], nk=nk, lam=dl, dt=dt)[0]
         sources.append(rls[dl])
     rows = [_Row() for _ in dets]
+    sample = LoopSample()
     for i in range(tr["Ke"].size):
+        if signals is not None:
+            sample.e, sample.u = float(signals[0][i]), float(signals[1][i])
         for d, src, row in zip(dets, sources, rows):
+            if src is None:
+                d.update(i * dt, sample)
+                continue
             for k in _Row.__slots__:
                 setattr(row, k, float(src[k][i]))
             d.update(i * dt, row)

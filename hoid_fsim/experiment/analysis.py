@@ -12,6 +12,7 @@ from ..detect import projcusum as pc
 from ..detect.band import band_run
 from ..detect.cusum import CusumConfig, cusum_run
 from ..detect.glr import GlrConfig, glr_run, no_change_alarms, threshold_per_hour
+from ..detect.loop import loop_run
 from ..detect.metrics import classify, counts, lags, mse, no_change_peaks, threshold_for
 from ..ident.estimator import BatchEstimator
 from ..params import NK
@@ -298,6 +299,10 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
         r = cusum_run({p: d.est[p] for p in reg.CUSUM_DEFAULT.params}, reg.CUSUM_DEFAULT, d.dt)
     elif name == "GLR":
         r = glr_run(detection_estimates(d, reg.GLR_DEFAULT.lam), reg.GLR_DEFAULT, d.dt)
+    elif name == "LOOP":
+        rs = [loop_run(e, u, reg.LOOP_DEFAULT, d.dt) for e, u in zip(d.signals["e"], d.signals["u"])]
+        first = lambda v: np.array([np.nan if x is None else x for x in v])  # noqa: E731
+        return first([x.t_d for x in rs]), first([x.t_alarm for x in rs])
     elif name in reg.BANDS:
         method, param, delta = reg.BANDS[name]
         r = detect_band(d, method, param, delta)
