@@ -14,9 +14,10 @@ Each flight is 8 subjects of the ``paper`` population of each seed, simulated on
 (``--cache``); the detectors read the same RLS as in the monitor (each its own forgetting), or
 with ``--estimator iv`` the IV estimator at the detector's forgetting (``--set lam=...``), or with
 ``--estimator truth`` the simulated pilot's true parameters (an oracle: what no estimator can
-beat, the limit that the pilot's own wander and lapses set).
+beat, the limit that the pilot's own wander and lapses set). ``--detect LOOP`` reads no
+estimate: it tests the recorded ``e``, ``u`` themselves (:mod:`hoid_fsim.detect.loop`).
 
-    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--detect PCUSUM]
+    python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--detect PCUSUM|LOOP]
                                               [--set h=30] [--rate 60] [--per-hour 0.5,1,2,5]
                                               [--estimator rls|iv]
 """
@@ -147,16 +148,23 @@ def threshold(pk: np.ndarray, per_hour: float) -> float:
     return float(np.quantile(pk, 1.0 - per_hour / 6.0))
 
 
+EARLY = 5.0  # [s] an onset this soon before a change is counted as early (not as detected)
+
+
 def score(changes, onsets, within: float) -> dict:
     """Per flight, each detection by its onset ``t_d`` after the last change ``c`` before it:
     the change's first with ``c < t_d <= c + within`` detects it (the airframe rule of the
     issue, with ``within`` for its 15 s), a further one there is a duplicate, one with a later
-    onset is late, one before any change is false."""
+    onset is late, one before any change is false. A late or false one whose onset lies within
+    ``EARLY`` s before the next change is also counted as ``early`` (an onset estimate ahead of
+    the change's nominal time: a slow CE transition is under way seconds before its centre)."""
     c = np.asarray(changes)
     hit: set = set()
-    dup = late = false = 0
+    dup = late = false = early = 0
     for td in np.asarray(onsets):
         j = int(np.searchsorted(c, td, side="left")) - 1  # the last change strictly before t_d
+        if j + 1 < c.size and c[j + 1] - EARLY <= td and (j < 0 or td > c[j] + within):
+            early += 1
         if j < 0:
             false += 1
         elif td > c[j] + within:
@@ -165,7 +173,7 @@ def score(changes, onsets, within: float) -> dict:
             dup += 1
         else:
             hit.add(j)
-    return {"changes": c.size, "hit": len(hit), "dup": dup, "late": late, "fa": false}
+    return {"changes": c.size, "hit": len(hit), "dup": dup, "late": late, "fa": false, "early": early}
 
 
 def main() -> int:
@@ -213,7 +221,8 @@ def main() -> int:
 def table(res, within: float) -> None:
     w1, w3 = f"in {within:g} s", f"in {3 * within:g} s"
     print(f"{'flight':32s} {'hours':>6s} {'alarms/h':>9s} {'changes':>8s} {w1:>9s} "
-          f"{'dup':>4s} {'late':>5s} {'false':>6s} {w3:>9s} {'alarm - onset p50':>18s}")  # fmt: skip
+          f"{'dup':>4s} {'late':>5s} {'false':>6s} {'early':>6s} {w3:>9s} "
+          f"{'alarm - onset p50':>18s}")  # fmt: skip
     for name, changes, seconds, alarms, latency in res:
         hours = len(alarms) * seconds / 3600.0
         n_al = sum(x.size for x in alarms)
@@ -226,7 +235,8 @@ def table(res, within: float) -> None:
         slow = 100.0 * sum(score(changes, x, 3 * within)["hit"] for x in alarms) / tot["changes"]
         lat = f"{np.median(latency):.1f} s" if latency else "-"
         print(f"{name:32s} {hours:6.1f} {n_al / hours:9.2f} {tot['changes']:8d} {share:8.1f}% "
-              f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {slow:8.1f}% {lat:>18s}")  # fmt: skip
+              f"{tot['dup']:4d} {tot['late']:5d} {tot['fa']:6d} {tot['early']:6d} {slow:8.1f}% "
+              f"{lat:>18s}")  # fmt: skip
 
 
 def trade_off(a, names, seeds, overrides, dt) -> int:

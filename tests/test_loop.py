@@ -179,5 +179,5 @@ def test_the_monitor_runs_it_in_a_closed_loop_run():
     s = json.loads(p.stdout)
     ev = s["detection_events"]["LOOP"]
     assert ev and ev[0]["t_d"] == s["detections"]["LOOP"]
-    assert 50.0 <= ev[0]["t_d"] <= 60.0, ev
+    assert s["M"] < ev[0]["t_d"] <= s["M"] + 10.0, (s["M"], ev)
     assert ev[0]["after"]["Kedot"] > 1.3 * ev[0]["before"]["Kedot"]
