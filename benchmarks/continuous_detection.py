@@ -211,8 +211,9 @@ def main() -> int:
         paths = list(ex.map(flight, [(n, s, a.hours, a.cache, dt) for n in names for s in seeds]))
         t_sim = time.perf_counter() - t0
         res = list(ex.map(detect, [(p, a.detect, overrides, a.estimator) for p in paths]))
+    src = "loop's e, u" if a.detect == "LOOP" else a.estimator.upper()
     print(f"seeds {a.seeds}, subjects 1-8, {a.detect} {overrides or 'as registered'} on the "
-          f"{a.estimator.upper()}; simulated in "
+          f"{src}; simulated in "
           f"{t_sim:.0f} s, detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
     table(res, a.within)
     return 0

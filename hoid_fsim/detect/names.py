@@ -5,9 +5,11 @@ argument parser reads them). Build a detector by name with
 from __future__ import annotations
 
 NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
-#: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM, the
-#: log-Kedot CUSUM and the paper's MA-Kedot
-DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot")
+#: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM (the
+#: most accurate by the paper's per-run rules), the log-Kedot CUSUM, the paper's MA-Kedot, and
+#: LOOP (re-arming, no per-vehicle training, the fewest false alarms and the most changes found
+#: over a whole flight: README, "The benchmark")
+DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP")
 #: the bus monitor node's default, for many stations: its capacity figures (README) were measured
 #: with these (PCUSUM adds a second estimator per station)
 BUS_NAMES = ("CUSUM", "MA-Kedot")
