@@ -19,7 +19,7 @@ estimate: it tests the recorded ``e``, ``u`` themselves (:mod:`hoid_fsim.detect.
 
     python benchmarks/continuous_detection.py [--seeds 301] [--scenarios ...] [--detect PCUSUM|LOOP]
                                               [--set h=30] [--rate 60] [--per-hour 0.5,1,2,5]
-                                              [--estimator rls|iv]
+                                              [--estimator rls|iv] [--plot out.png]
 """
 
 from __future__ import annotations
@@ -143,6 +143,44 @@ def peaks(args) -> np.ndarray:
     return st[:, : m * seg].reshape(st.shape[0], m, seg).max(axis=2).ravel()
 
 
+def plot(path, name: str, overrides: dict, estimator: str, out: str, minutes: float = 20.0) -> None:
+    """The detector's statistic over the first ``minutes`` of one cached flight, one panel per
+    subject, with ``h``, the changes and each detection's onset and alarm: where a reader sees
+    which changes it misses and why."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    warnings.simplefilter("ignore", RuntimeWarning)
+    cfg = configured(name, overrides)
+    z, dt, traces = estimates(path, cfg, estimator)
+    events, stat, step = run_detector(name, cfg, traces, dt)
+    n = stat.shape[0]
+    t = (np.arange(stat.shape[1]) + 1) * step
+    m = t <= 60.0 * minutes
+    fig, axs = plt.subplots(n, 1, figsize=(12, 1.6 * n), sharex=True, squeeze=False)
+    for j, ax in enumerate(axs[:, 0]):
+        ax.semilogy(t[m], np.maximum(stat[j, m], 0.1), lw=0.6, color="0.3")
+        ax.axhline(cfg.h, color="tab:red", lw=0.8)
+        for c in z["changes"]:
+            if c <= 60.0 * minutes:
+                ax.axvline(c, color="tab:blue", lw=0.8, alpha=0.6)
+        for ev in events[j]:
+            if ev.t_alarm <= 60.0 * minutes:
+                ax.plot([ev.t_d, ev.t_alarm], [cfg.h, cfg.h], color="tab:orange", lw=3)
+        ax.set_ylabel(f"subject {j + 1}", fontsize=8)
+    axs[-1, 0].set_xlabel("t [s]")
+    axs[0, 0].set_title(
+        f"{Path(path).stem}: {name} statistic (grey), h (red), changes (blue), "
+        "detections from onset to alarm (orange)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    print(f"wrote {out}")
+
+
 def threshold(pk: np.ndarray, per_hour: float) -> float:
     """``h`` with ``per_hour`` alarms per hour: exceeded in that share of 10-minute segments."""
     return float(np.quantile(pk, 1.0 - per_hour / 6.0))
@@ -199,6 +237,11 @@ def main() -> int:
     ap.add_argument(
         "--estimator", default="rls", choices=("rls", "iv", "truth"), help="what the detector reads"
     )
+    ap.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="also draw the statistic over the first 20 minutes of the first changing flight",
+    )
     a = ap.parse_args()
     overrides = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
     seeds = [int(x) for x in a.seeds.split(",")]
@@ -216,6 +259,9 @@ def main() -> int:
           f"{src}; simulated in "
           f"{t_sim:.0f} s, detected in {time.perf_counter() - t0 - t_sim:.0f} s")  # fmt: skip
     table(res, a.within)
+    if a.plot:
+        first = [p for p, r in zip(paths, res) if r[1].size] or paths
+        plot(first[0], a.detect, overrides, a.estimator, a.plot)
     return 0
 
 
