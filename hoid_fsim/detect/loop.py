@@ -1,9 +1,9 @@
 """A change test on the loop's own data: the Chow (score) test of the pilot's ARX regression
 between adjacent windows, re-arming after each alarm (beyond the paper; no I/O).
 
-Why. Read by the GLR (:mod:`.glr`), the pilots' true parameters reveal 75-99 % of the changes of
-an hour's flight within 10 s, the RLS's estimates 9-12 % (README, "Whole flights"): the limit is
-the estimate's window noise and lag, not the pilot. This detector therefore puts no estimator
+Why. Read by the GLR (:mod:`.glr`), the pilots' true parameters reveal most changes of an
+hour's flight within 10 s and the RLS's estimates few (README, "Whole flights"): the limit is the
+estimate's window noise and lag, not the pilot. This detector therefore puts no estimator
 between the data and the test. It works on the regression of the paper's ARX(2,2) model (Eq. 8,
 the same regressor and delay as the RLS), per window rather than recursively::
 

@@ -167,9 +167,9 @@ def detect_on_traces(
 
     ``tr`` comes from estimator ``estimator`` with forgetting ``lam`` (default: the paper's
     RLS). Each detector reads the RLS estimate it was tuned on, as in the monitor: the paper's
-    (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``; a ``loop`` detector (LOOP)
-    reads ``signals = (e, u)`` itself. When ``tr`` is not that
-    estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk``."""
+    (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``. When ``tr`` is not that
+    estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk``. A
+    ``loop`` detector (LOOP) reads ``signals`` itself."""
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA
 
