@@ -181,3 +181,20 @@ def test_the_monitor_runs_it_in_a_closed_loop_run():
     assert ev and ev[0]["t_d"] == s["detections"]["LOOP"]
     assert s["M"] < ev[0]["t_d"] <= s["M"] + 10.0, (s["M"], ev)
     assert ev[0]["after"]["Kedot"] > 1.3 * ev[0]["before"]["Kedot"]
+
+
+def test_a_broken_loop_restarts_the_reference_without_an_alarm():
+    """A stick held for 3 s (a stalled transport) and a 2 s gap: each block with too few
+    regression rows restarts the reference after it, so nothing is tested across the break
+    until a new reference and test window have filled; a change after it is still found."""
+    e, u = arx_pilot(240.0, gains=((0.0, 1.0), (180.0, 1.6)), noise=0.02, seed=11)
+    u[8000:8300] = u[8000]  # held from 80 to 83 s
+    e[12000:12200] = np.nan  # nothing from 120 to 122 s
+    r = loop_run(e, u, LOOP_DEFAULT)
+    t_end = (r.block_end + 1) * 0.01
+    refill = LOOP_DEFAULT.ref_min + LOOP_DEFAULT.L_min
+    for t0, t1 in ((80.0, 83.0), (120.0, 122.0)):
+        quiet = (t_end > t0) & (t_end < t1 + refill - 0.5)
+        assert np.all(r.stat[quiet] == 0.0), (t0, r.stat[quiet].max())
+        assert r.stat[(t_end > t1 + refill + 0.5) & (t_end < t1 + refill + 5.0)].max() > 0.0
+    assert [round(ev.t_d) for ev in r.events] == [180]

@@ -44,7 +44,13 @@ the same regressor and delay as the RLS), per window rather than recursively::
    distributed even with ``kappa`` (its tail comes from the pilots' wander and lapses): ``h`` is
    set empirically for a false-alarm rate per hour on training pilots.
 
-3. **Events and re-arming.** An alarm is an event: ``t_alarm`` (the block end), the onset ``t_d``
+3. **A broken loop.** A block with fewer than ``min_rows`` of its samples as regression rows (a
+   gap, a stick let go or held by a stalled transport, rejected samples) restarts the reference
+   after it, without an alarm: the loop's behaviour around an interruption is not the pilot's
+   adaptation (a simulator that stalls and holds the stick for seconds leaves a transient that a
+   test across it would read as one).
+
+4. **Events and re-arming.** An alarm is an event: ``t_alarm`` (the block end), the onset ``t_d``
    (the start of the best test window of any length from one block: the change-point estimate)
    and the pilot parameters (d2c) of the reference and of the test window from the onset on. The
    reference is then dropped and a new one starts ``wait`` s later (the pilot settles into the
@@ -174,6 +180,10 @@ class LoopState:
         self.full[j] = float(n >= 4)
         self.alpha[j] = float(c @ np.linalg.pinv(M) @ c) if n >= 4 else 0.0
         self.k += 1
+        if n < self.cfg.min_rows * self.B:
+            # a broken loop (a gap, a held stick, rejected samples): what comes after it is not
+            # compared with what came before; the reference starts again after this block
+            self.armed_at = max(self.armed_at, self.k)
         since = self.k - self.armed_at
         self.stat = 0.0
         if since >= self.R_min + self.L_min:
