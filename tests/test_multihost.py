@@ -234,9 +234,18 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
                 return (lost, back) if ok else None
 
             lost_resumed = watch.wait(both, 30)
-            assert lost_resumed, (
-                f"neither stream_lost / resumed nor a takeover for {crossing}: {watch.since(t_cut)[-8:]}"
-            )
+
+            def evidence():  # what host 3 saw of the crossing stations and the members since the cut
+                ms = watch.since(t_cut)
+                alerts = [m for m in ms if m.get("kind") and m["key"].split("/")[1] in crossing]
+                members = [m for m in ms if "member" in m]
+                last = {}
+                for m in ms:
+                    if m.get("sample") is not None:
+                        last[m["key"].split("/")[1]] = m["sample"]
+                return f"alerts {alerts}; members {members}; last samples {last}"
+
+            assert lost_resumed, f"neither stream_lost / resumed nor a takeover for {crossing}: {evidence()}"
             moved = [m for m in watch.since(t_cut) if m.get("kind") == "monitor_takeover"]
             lost_resumed = (*lost_resumed, len(moved))
             # and every station is watched again afterwards
