@@ -150,14 +150,24 @@ def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_st
         ), "the takeover alert did not reach the ground station on host 3"
     t_back = time.time()
     mons[victim] = start_monitor(hosts, victim)
-    back = watch.wait(
-        lambda: (
-            {m["key"].split("/")[1] for m in watch.since(t_back) if m.get("kind") == "monitor_takeover"}
-            >= set(owned)
-        ),
-        30,
+
+    def watched_again():
+        # the old owner's monitor_takeover alert says it let the station go; an estimate after
+        # it (by more than the old owner's last messages in flight) says the restarted monitor
+        # watches it (a restarted monitor says nothing when it starts a station it never knew of)
+        released: dict[str, float] = {}
+        again = set()
+        for m in watch.since(t_back):
+            st = m["key"].split("/")[1] if m.get("key") else None
+            if m.get("kind") == "monitor_takeover":
+                released.setdefault(st, m["t"])
+            elif st in released and m.get("sample") is not None and m["t"] > released[st] + 0.2:
+                again.add(st)
+        return again >= set(owned)
+
+    assert watch.wait(watched_again, 30), (
+        f"{victim} did not take its stations back: {watch.since(t_back)[-5:]}"
     )
-    assert back, f"{victim} did not take its stations back"
     return [got[s] for s in owned]
 
 
