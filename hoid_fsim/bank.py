@@ -7,14 +7,14 @@ not the arithmetic, are the ceiling. A :class:`MonitorBank` keeps the state of e
 rows of shared arrays (one slot per station), queues each station's samples as they arrive, and
 :meth:`MonitorBank.run` advances every queued block through the same per-stream kernels
 (:func:`~hoid_fsim.ident.rls.rls_ragged`, :func:`~hoid_fsim.detect.cusum.cusum_ragged`,
-:func:`~hoid_fsim.detect.band.band_ragged`). The numbers are those of a ``Monitor`` fed the same
-samples, bit for bit (``tests/test_bank.py``).
+:func:`~hoid_fsim.detect.band.band_ragged`, :func:`~hoid_fsim.detect.loop.loop_ragged`). The
+numbers are those of a ``Monitor`` fed the same samples, bit for bit (``tests/test_bank.py``).
 
 What it runs: the paper's RLS with a fixed ``nk`` (one shared estimator per forgetting factor:
-the monitor's and each detector's own, e.g. GLR's slower one). CUSUM and the MA band detectors
-run in the compiled call; any other detector (PCUSUM, GLR, TICA) runs per sample on the block's
-estimates in Python, which is correct and slower. The IV estimator and the delay bank
-(``nk = "auto"``) are refused: use the per-sample monitor for them.
+the monitor's and each detector's own, e.g. GLR's slower one). CUSUM, the MA band detectors and
+LOOP (on the samples themselves) run in the compiled call; any other detector (PCUSUM, GLR,
+TICA) runs per sample on the block's estimates in Python, which is correct and slower. The IV
+estimator and the delay bank (``nk = "auto"``) are refused: use the per-sample monitor for them.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import numpy as np
 from .detect.band import MODE_MA, BandDetector, band_ragged
 from .detect.cusum import CusumDetector, cusum_ragged, transform
 from .detect.event import DetectionEvent, LoopSample, latched
+from .detect.loop import LoopDetector, ev_room, fresh_state, loop_ragged, to_event
 from .detect.registry import make_detector, source_lam
 from .ident.d2c import Status
 from .ident.estimator import BatchEstimator, Estimate
@@ -139,6 +140,28 @@ class _FastBand(_Shared):
 _FIELD = {p: FIELDS.index(p) for p in PARAMS}  # a parameter's column in an estimate row
 
 
+_Alarm = tuple[int, DetectionEvent]  # (sample index of the alarm, the detection)
+
+
+class _FastLoop(_Shared):
+    """LOOP's state of every slot (:func:`~hoid_fsim.detect.loop.loop_ragged`)."""
+
+    def __init__(self, d: LoopDetector, n: int):
+        self.d, self.ci, self.cf, self.B, self.h = d, d.ci, d.cf, d.B, float(d.cfg.h)
+        super().__init__(fresh_state(d.cfg, d.dt), n)
+
+    def run(self, slot, off, cnt, e, u) -> tuple[np.ndarray, dict[int, list[np.ndarray]]]:
+        """The statistic after each sample, and each slot's detections (rows of ``ev``)."""
+        stat = np.empty(e.size)
+        ev = ev_room(cnt, self.B)
+        ist, fst, buf, blk = self.arrays
+        n = loop_ragged(slot, off, cnt, e, u, self.ci, self.cf, ist, fst, buf, blk, stat, ev)
+        by_slot: dict[int, list[np.ndarray]] = {}
+        for r in ev[:n]:
+            by_slot.setdefault(int(r[0]), []).append(r)
+        return stat, by_slot
+
+
 @dataclass
 class DetectorSummary:
     """A detector's first detection (what a station's status reports)."""
@@ -176,6 +199,9 @@ class BankSlot:
         self.detectors = [DetectorSummary(n) for n in bank.names]
         self.slow: dict[str, object] = {}  # name -> per-sample detector (not in the compiled call)
         self.seen: dict[str, int] = {}  # per-sample detector -> events reported
+        # a compiled LOOP -> its first detection and those not yet reported, as (sample index
+        # of the alarm, event)
+        self.loop_ev: dict[str, tuple[_Alarm | None, list[_Alarm]]] = {}
         self.e: list[float] = []
         self.u: list[float] = []
         self.seq: list[int] = []  # -1: a missing sample
@@ -214,18 +240,21 @@ class MonitorBank:
         self.lams = sorted({self.lam, *(source_lam(d.lam, "rls", self.lam) for d in protos)})
         self.est = {lam: _Estimators(self.nk, lam, self.dt, self.cap) for lam in self.lams}
         self.fast: dict[str, _FastCusum | _FastBand] = {}
+        self.loops: dict[str, _FastLoop] = {}
         for d in protos:
             d.lam = source_lam(d.lam, "rls", self.lam)
             if isinstance(d, CusumDetector):
                 self.fast[d.name] = _FastCusum(d, self.cap)
             elif isinstance(d, BandDetector) and d.mode == MODE_MA:
                 self.fast[d.name] = _FastBand(d, self.cap)
+            elif isinstance(d, LoopDetector):
+                self.loops[d.name] = _FastLoop(d, self.cap)
         self.slots: list[BankSlot | None] = []
         self.free: list[int] = []
 
     # ---------------------------------------------------------------- slots
     def _groups(self):
-        return [*self.est.values(), *self.fast.values()]
+        return [*self.est.values(), *self.fast.values(), *self.loops.values()]
 
     def open(self, t0: float = 0.0) -> BankSlot:
         """A slot for a new station (its monitor fresh, its clock at ``t0``)."""
@@ -253,9 +282,10 @@ class MonitorBank:
         s.slow = {
             n: make_detector(n, self.dt, self.factory.reference, t0=s.t0, keep=False)
             for n in self.names
-            if n not in self.fast
+            if n not in self.fast and n not in self.loops
         }
-        s.seen = {n: 0 for n in s.slow}
+        s.seen = {n: 0 for n in (*s.slow, *self.loops)}
+        s.loop_ev = {n: (None, []) for n in self.loops}
         s.e, s.u, s.seq = [], [], []
         return s
 
@@ -286,6 +316,7 @@ class MonitorBank:
                 r[missing] = _NAN_ROW
             rows[lam] = r
         outs = {name: g.run(slot, off, cnt, rows) for name, g in self.fast.items()}
+        loops = {name: g.run(slot, off, cnt, e, u) for name, g in self.loops.items()}
         after = {name: g.clocks(slot) for name, g in self.fast.items()}
         own = rows[self.lam]
         status = own[:, F_STATUS]
@@ -312,6 +343,9 @@ class MonitorBank:
             for j, name in enumerate(self.names):
                 if name in self.fast:
                     self._fast_detector(s, j, name, before[name], after[name], b, outs[name], o, blk)
+                elif name in self.loops:
+                    stat, evs = loops[name]
+                    self._loop_detector(s, j, name, stat, evs.get(s.k, ()), o, n, seq[o : o + n], blk)
                 else:
                     self._slow_detector(s, j, name, rows, (e, u), o, n, seq[o : o + n], blk)
             s.i += n
@@ -334,6 +368,43 @@ class MonitorBank:
         for r, v in blk.views.items():
             seen = i_alarm >= 0 and i_alarm <= i0 + r
             v[name] = g.view(out, o + r, seen, t_alarm if seen else None, t_d if seen else None)
+
+    def _loop_detector(self, s, j, name, stat, rows, o, n, sq, blk) -> None:
+        """LOOP from the compiled call, reported as the per-sample monitor reports it (see
+        :meth:`_slow_detector`): a detection is looked at on the first row at or after its alarm
+        whose sample arrived, the first at once, later ones where ``seq`` is a multiple of 10."""
+        g = self.loops[name]
+        first, pending = s.loop_ev[name]
+        for r in rows:
+            pending.append((int(r[1]), to_event(r, g.B, self.dt, s.t0)))
+            first = first or pending[-1]
+        i0 = s.i
+        while pending:
+            r0 = max(pending[0][0] - i0, 0)
+            if r0 >= n:
+                break
+            q = sq[r0:]
+            ok = (q >= 0) & ((q % 10 == 0) | (s.seen[name] == 0))
+            hits = np.flatnonzero(ok)
+            if hits.size == 0:
+                break
+            r = r0 + int(hits[0])
+            new = [ev for i, ev in pending if i - i0 <= r]
+            blk.events.append((r, name, new))
+            del pending[: len(new)]
+            s.seen[name] += len(new)
+        s.loop_ev[name] = (first, pending)
+        for r, v in blk.views.items():
+            ev = first[1] if first is not None and first[0] <= i0 + r else None
+            v[name] = {
+                "alarm": ev is not None,
+                "t_alarm": ev.t_alarm if ev else None,
+                "t_d": ev.t_d if ev else None,
+                "stat": float(stat[o + r]),
+                "h": g.h,
+            }
+        if first is not None:
+            s.detectors[j] = DetectorSummary(name, first[1].t_d, first[1].t_alarm)
 
     def _slow_detector(self, s, j, name, rows, eu, o, n, sq, blk) -> None:
         """A detector with no compiled batch form: per sample, as the Monitor runs it, with the

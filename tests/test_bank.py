@@ -107,6 +107,9 @@ def test_batched_monitor_gives_the_per_sample_messages(names, every):
         sa, sb = ref[name + ":status"], bank.stations[name].status()
         assert json.dumps(sa, sort_keys=True) == json.dumps(sb, sort_keys=True)  # NaN == NaN here
     assert sum(sa["rejected"].values()) > 0 and sa["restarts"] >= 1 and sa["runs"] == 2
+    if "LOOP" in names:  # the comparison covered a re-arming detector's later detections too
+        by = [f.get("detector") for name in streams for t, f in ref[name] if t == "alert"]
+        assert by.count("LOOP") >= 2, by
 
 
 def test_slots_are_reused_and_grow():

@@ -59,10 +59,13 @@ the same regressor and delay as the RLS), per window rather than recursively::
 It follows ``dt``: blocks, windows and the delay are in seconds; ``delay`` is the ARX delay
 ``(nk - 1) dt`` (the paper's 0.27 s: nk = 28 at 100 Hz).
 
-One implementation: :class:`LoopState` steps one stream by one block's statistics;
-:func:`block_stats` computes them from a block of samples and the history before it; the
-per-sample :class:`LoopDetector` buffers a block and :func:`loop_run` runs recorded ``(e, u)``
-arrays (the same calls, so the same decisions).
+One implementation, compiled (numba): :func:`_block_stats` computes a block's statistics from
+its samples and the history before them, :func:`_step_block` steps one stream's test by one
+block and :func:`_push` takes one sample (and steps at a block's end). Over the state of many
+streams in shared arrays (:func:`fresh_state`), :func:`loop_ragged` runs blocks of samples of
+several streams in one call (the batched monitor); the per-sample :class:`LoopDetector`,
+:func:`loop_run` over recorded ``(e, u)`` arrays and :class:`LoopState` (one block at a time)
+are one-stream views of the same calls, so they make the same decisions, bit for bit.
 
 >>> import numpy as np
 >>> rng = np.random.default_rng(2)
@@ -81,12 +84,27 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..ident.d2c import d2c_arx
 from ..params import PARAMS
 from .event import DetectionEvent, statistic_view
 
 E_MAX, U_MAX, DU_IDLE = 180.0, 100.0, 1e-9  # the estimator's bounds and idle rule
+PIVOT = 1e-12  # a window's M is singular when a Cholesky pivot falls below PIVOT * its diagonal
+
+# one block's statistics in a row of 24: M (16, row-major), c (4), s, n, alpha = c' M^-1 c (the
+# block's own fit), full (1 for a block with a fit of its own: at least 4 rows, M regular)
+_M, _C, _S, _N, _A, _F, NB = 0, 16, 20, 21, 22, 23, 24
+# a stream's integer state: samples taken, samples of the current block, blocks stepped, first
+# block of the current reference; its float state: the statistic, kappa of the last best window
+I_I, I_J, I_K, I_ARM = 0, 1, 2, 3
+F_STAT, F_KAPPA = 0, 1
+# the configuration in samples and blocks, as the kernels read it
+C_B, C_NK, C_R, C_RMIN, C_LMIN, C_LMAX, C_W, C_WAIT, C_SKIP = range(9)
+# one detection: stream, index of the block's last sample, test-window blocks of the onset, the
+# statistic, theta of the reference and of the test window
+EV = 12
 
 
 @dataclass(frozen=True)
@@ -122,33 +140,288 @@ class LoopConfig:
             "wait": int(round(self.wait / self.block)),
         }
 
+    def kernel_args(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(ci, cf)``: the configuration as the kernels read it."""
+        b = self.blocks(dt)
+        ci = np.zeros(9, np.int64)
+        ci[C_B], ci[C_NK], ci[C_R], ci[C_RMIN] = b["B"], b["nk"], b["R"], b["R_min"]
+        ci[C_LMIN], ci[C_LMAX], ci[C_W] = b["L_min"], b["L_max"], b["R"] + b["L_max"]
+        ci[C_WAIT], ci[C_SKIP] = b["wait"], b["skip"]
+        return ci, np.array([self.min_rows, self.h])
+
+
+def fresh_state(cfg: LoopConfig, dt: float, n: int = 1) -> list[np.ndarray]:
+    """The state of ``n`` fresh streams: ``[ist, fst, buf, blk]`` (history samples NaN: nothing
+    before the start)."""
+    ci, _ = cfg.kernel_args(dt)
+    hn = int(ci[C_NK]) + 1
+    ist = np.zeros((n, 4), np.int64)
+    ist[:, I_ARM] = ci[C_SKIP]
+    fst = np.zeros((n, 2))
+    fst[:, F_KAPPA] = 1.0
+    buf = np.full((n, 2, hn + int(ci[C_B])), np.nan)
+    blk = np.zeros((n, int(ci[C_W]), NB))
+    return [ist, fst, buf, blk]
+
+
+@njit(cache=True, error_model="numpy")
+def _chol(A, Lw) -> bool:
+    """Cholesky factor of the 4x4 ``A`` into ``Lw`` (lower); False if a pivot is not above
+    ``PIVOT`` times its diagonal entry (a singular or indefinite matrix)."""
+    for i in range(4):
+        for j in range(i + 1):
+            v = A[i, j]
+            for m in range(j):
+                v -= Lw[i, m] * Lw[j, m]
+            if i == j:
+                if not (v > PIVOT * A[i, i]) or not (A[i, i] > 0.0):
+                    return False
+                Lw[i, i] = np.sqrt(v)
+            else:
+                Lw[i, j] = v / Lw[j, j]
+        for j in range(i + 1, 4):
+            Lw[i, j] = 0.0
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _cho_solve(Lw, b, x) -> None:
+    """``x = A^-1 b`` from ``A``'s Cholesky factor."""
+    for i in range(4):
+        v = b[i]
+        for m in range(i):
+            v -= Lw[i, m] * x[m]
+        x[i] = v / Lw[i, i]
+    for i in range(3, -1, -1):
+        v = x[i]
+        for m in range(i + 1, 4):
+            v -= Lw[m, i] * x[m]
+        x[i] = v / Lw[i, i]
+
+
+@njit(cache=True, error_model="numpy")
+def _block_stats(e, u, lo, hi, nk, out) -> None:
+    """The statistics (a row of ``NB``, without alpha and full) of the regression rows ``lo ..
+    hi - 1`` of ``e``, ``u`` (at least ``nk + 1`` samples of history before ``lo``). A row counts
+    when its samples are finite and within the estimator's bounds and neither the stick nor the
+    delayed error is idle."""
+    out[:] = 0.0
+    for r in range(lo, hi):
+        ok = True
+        for q in (r, r - 1, r - 2):
+            if not (np.abs(u[q]) <= U_MAX):  # False for NaN and inf
+                ok = False
+        for q in (r - nk + 1, r - nk, r - nk - 1):
+            if not (np.abs(e[q]) <= E_MAX):
+                ok = False
+        if not ok:
+            continue
+        if np.abs(u[r] - u[r - 1]) <= DU_IDLE and np.abs(u[r - 1] - u[r - 2]) <= DU_IDLE:
+            continue
+        if np.abs(e[r - nk + 1] - e[r - nk]) <= DU_IDLE and np.abs(e[r - nk] - e[r - nk - 1]) <= DU_IDLE:
+            continue
+        p0, p1, p2, p3, y = -u[r - 1], -u[r - 2], e[r - nk], e[r - nk - 1], u[r]
+        ph = (p0, p1, p2, p3)
+        for i in range(4):
+            for j in range(4):
+                out[_M + 4 * i + j] += ph[i] * ph[j]
+            out[_C + i] += ph[i] * y
+        out[_S] += y * y
+        out[_N] += 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
+    """The best test window of at least ``L_lo`` blocks at this block end: its statistic ``g``
+    (-1 when no window pair can be tested) and, in ``res``, ``[L, kappa, theta_R (4), theta_L
+    (4)]``."""
+    R, R_min, L_max, W, B = ci[C_R], ci[C_RMIN], ci[C_LMAX], ci[C_W], ci[C_B]
+    min_rows = cf[0]
+    L_hi = min(L_max, since - R_min)
+    if L_hi < L_lo:
+        return -1.0
+    nw = 0
+    for L in range(L_lo, L_hi + 1):
+        nw = max(nw, L + min(R, since - L))
+    P = np.zeros((nw + 1, NB))  # prefix sums of the last nw blocks, oldest first
+    for t in range(nw):
+        j = (k_blocks - nw + t) % W
+        for q in range(NB):
+            P[t + 1, q] = P[t, q] + blk[j, q]
+    MR, ML, LR, LL = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    LV, V, X = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    cR, cL, thR, z = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    w, col, sol = np.empty(4), np.empty(4), np.empty(4)
+    best = -1.0
+    for L in range(L_lo, L_hi + 1):
+        Rs = min(R, since - L)
+        a = nw - L
+        b = a - Rs
+        nL = P[nw, _N] - P[a, _N]
+        nR = P[a, _N] - P[b, _N]
+        fR = P[a, _F] - P[b, _F]
+        if fR < 2.0 or nL < min_rows * L * B or nR < min_rows * Rs * B:
+            continue
+        for i in range(4):
+            for j in range(4):
+                ML[i, j] = P[nw, _M + 4 * i + j] - P[a, _M + 4 * i + j]
+                MR[i, j] = P[a, _M + 4 * i + j] - P[b, _M + 4 * i + j]
+            cL[i] = P[nw, _C + i] - P[a, _C + i]
+            cR[i] = P[a, _C + i] - P[b, _C + i]
+        if not _chol(MR, LR) or not _chol(ML, LL):
+            continue
+        _cho_solve(LR, cR, thR)
+        fit = cR[0] * thR[0] + cR[1] * thR[1] + cR[2] * thR[2] + cR[3] * thR[3]
+        sig2 = (P[a, _S] - P[b, _S] - fit) / (nR - 4.0)
+        kappa = max(1.0, (P[a, _A] - P[b, _A] - fit) / (4.0 * (fR - 1.0) * sig2))
+        for i in range(4):
+            v = cL[i]
+            for j in range(4):
+                v -= ML[i, j] * thR[j]
+            z[i] = v
+        for j in range(4):  # X = MR^-1 ML, column by column
+            for i in range(4):
+                col[i] = ML[i, j]
+            _cho_solve(LR, col, sol)
+            for i in range(4):
+                X[i, j] = sol[i]
+        for i in range(4):  # V = kappa sig2 (ML + ML X)
+            for j in range(4):
+                v = ML[i, j]
+                for m in range(4):
+                    v += ML[i, m] * X[m, j]
+                V[i, j] = kappa * sig2 * v
+        if not _chol(V, LV):
+            continue
+        _cho_solve(LV, z, w)
+        g = (z[0] * w[0] + z[1] * w[1] + z[2] * w[2] + z[3] * w[3]) / 4.0
+        if np.isfinite(g) and g > best:
+            best = g
+            _cho_solve(LL, cL, col)
+            res[0], res[1] = L, kappa
+            for i in range(4):
+                res[2 + i] = thR[i]
+                res[6 + i] = col[i]
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _step_block(ci, cf, k, ist, fst, blk, row, i_end, slot, ev, n_ev) -> int:
+    """Step stream ``k`` by one block's statistics ``row`` (``NB``), whose last sample is
+    ``i_end``; an alarm is written to ``ev[n_ev]``. Returns the new event count."""
+    W, B, R_min, L_min = ci[C_W], ci[C_B], ci[C_RMIN], ci[C_LMIN]
+    kb = ist[k, I_K]
+    j = kb % W
+    for q in range(NB):
+        blk[k, j, q] = row[q]
+    full = 0.0
+    alpha = 0.0
+    if row[_N] >= 4.0:
+        Mb = np.empty((4, 4))
+        Lw = np.empty((4, 4))
+        cb = np.empty(4)
+        xb = np.empty(4)
+        for i in range(4):
+            cb[i] = row[_C + i]
+            for m in range(4):
+                Mb[i, m] = row[_M + 4 * i + m]
+        if _chol(Mb, Lw):
+            _cho_solve(Lw, cb, xb)
+            alpha = cb[0] * xb[0] + cb[1] * xb[1] + cb[2] * xb[2] + cb[3] * xb[3]
+            full = 1.0
+    blk[k, j, _A] = alpha
+    blk[k, j, _F] = full
+    kb += 1
+    ist[k, I_K] = kb
+    if row[_N] < cf[0] * B:
+        # a broken loop (a gap, a held stick, rejected samples): what comes after it is not
+        # compared with what came before; the reference starts again after this block
+        ist[k, I_ARM] = max(ist[k, I_ARM], kb)
+    since = kb - ist[k, I_ARM]
+    fst[k, F_STAT] = 0.0
+    if since >= R_min + L_min:
+        res = np.empty(10)
+        g = _scan(ci, cf, blk[k], kb, since, L_min, res)
+        if g >= 0.0:
+            fst[k, F_KAPPA] = res[1]
+        fst[k, F_STAT] = max(g, 0.0)
+        if g > cf[1]:
+            _scan(ci, cf, blk[k], kb, since, 1, res)  # the onset: the best split of any length
+            fst[k, F_KAPPA] = res[1]
+            ev[n_ev, 0], ev[n_ev, 1], ev[n_ev, 2], ev[n_ev, 3] = slot, i_end, res[0], g
+            for i in range(8):
+                ev[n_ev, 4 + i] = res[2 + i]
+            n_ev += 1
+            ist[k, I_ARM] = kb + ci[C_WAIT]
+    return n_ev
+
+
+@njit(cache=True, error_model="numpy")
+def _push(ci, cf, k, e, u, ist, fst, buf, blk, row, ev, n_ev) -> int:
+    """Stream ``k`` takes one sample (NaN: none); at a block's end its statistics step the
+    test. Returns the new event count."""
+    hn = ci[C_NK] + 1
+    B = ci[C_B]
+    j = ist[k, I_J]
+    buf[k, 0, hn + j] = e
+    buf[k, 1, hn + j] = u
+    j += 1
+    if j == B:
+        _block_stats(buf[k, 0], buf[k, 1], hn, hn + B, ci[C_NK], row)
+        n_ev = _step_block(ci, cf, k, ist, fst, blk, row, ist[k, I_I], k, ev, n_ev)
+        for q in range(hn):  # the block's tail is the next one's history
+            buf[k, 0, q] = buf[k, 0, B + q]
+            buf[k, 1, q] = buf[k, 1, B + q]
+        j = 0
+    ist[k, I_J] = j
+    ist[k, I_I] += 1
+    return n_ev
+
+
+@njit(cache=True, error_model="numpy")
+def loop_ragged(slot, off, cnt, e, u, ci, cf, ist, fst, buf, blk, stat, ev) -> int:
+    """Blocks of several streams in one call (the batched monitor): block ``b`` is stream
+    ``slot[b]``'s samples ``e, u[off[b]:off[b]+cnt[b]]``; the statistic after each sample to the
+    same entries of ``stat``, detections to ``ev`` (rows of ``EV``: stream, sample index of the
+    alarm, onset blocks, statistic, theta_R, theta_L; room for one per block end). Returns the
+    number of detections."""
+    row = np.empty(NB)
+    n_ev = 0
+    for b in range(slot.shape[0]):
+        k = slot[b]
+        for t in range(off[b], off[b] + cnt[b]):
+            n_ev = _push(ci, cf, k, e[t], u[t], ist, fst, buf, blk, row, ev, n_ev)
+            stat[t] = fst[k, F_STAT]
+    return n_ev
+
+
+def ev_room(cnt, B: int) -> np.ndarray:
+    """An event buffer for a call of :func:`loop_ragged` over blocks of ``cnt`` samples."""
+    return np.empty((int(np.sum(cnt)) // B + len(cnt) + 1, EV))
+
 
 def block_stats(e, u, nk: int, n_hist: int) -> tuple[np.ndarray, np.ndarray, float, float]:
     """``(M, c, s, n)`` of the regression rows of samples ``n_hist ..`` of ``e``, ``u`` (the
     ``n_hist = nk + 1`` samples before them are history). Rows with a non-finite or out-of-bounds
     sample, or with an idle stick or display, do not count."""
-    e = np.asarray(e, float)
-    u = np.asarray(u, float)
-    i = np.arange(n_hist, e.size)
-    with np.errstate(invalid="ignore"):
-        oke = np.isfinite(e) & (np.abs(e) <= E_MAX)
-        oku = np.isfinite(u) & (np.abs(u) <= U_MAX)
-        e0 = np.where(oke, e, 0.0)
-        u0 = np.where(oku, u, 0.0)
-        ok = oku[i] & oku[i - 1] & oku[i - 2] & oke[i - nk] & oke[i - nk - 1] & oke[i - nk + 1]
-        idle_u = (np.abs(u0[i] - u0[i - 1]) <= DU_IDLE) & (np.abs(u0[i - 1] - u0[i - 2]) <= DU_IDLE)
-        idle_e = (np.abs(e0[i - nk + 1] - e0[i - nk]) <= DU_IDLE) & (
-            np.abs(e0[i - nk] - e0[i - nk - 1]) <= DU_IDLE
-        )
-    r = i[ok & ~idle_u & ~idle_e]
-    phi = np.stack([-u0[r - 1], -u0[r - 2], e0[r - nk], e0[r - nk - 1]], axis=1)
-    y = u0[r]
-    return phi.T @ phi, phi.T @ y, float(y @ y), float(r.size)
+    e = np.ascontiguousarray(e, float)
+    u = np.ascontiguousarray(u, float)
+    row = np.empty(NB)
+    _block_stats(e, u, int(n_hist), e.size, int(nk), row)
+    return row[_M:_C].reshape(4, 4).copy(), row[_C:_S].copy(), float(row[_S]), float(row[_N])
 
 
 def _params(th: np.ndarray, dt: float) -> dict:
     ke, kd, wn, z, _ = d2c_arx(float(th[0]), float(th[1]), float(th[2]), float(th[3]), dt)
     return {p: float(v) for p, v in zip(PARAMS, (ke, kd, wn, z))}
+
+
+def to_event(r: np.ndarray, B: int, dt: float, t0: float = 0.0) -> DetectionEvent:
+    """A row of ``ev`` as a :class:`DetectionEvent` (times from ``t0``)."""
+    i_end, L = int(r[1]), int(r[2])
+    return DetectionEvent(
+        t0 + (i_end + 1 - L * B) * dt, t0 + i_end * dt, _params(r[4:8], dt), _params(r[8:12], dt), float(r[3])
+    )
 
 
 class LoopState:
@@ -160,88 +433,28 @@ class LoopState:
         self.B, self.nk = b["B"], b["nk"]
         self.R, self.R_min, self.L_min, self.L_max = b["R"], b["R_min"], b["L_min"], b["L_max"]
         self.n_skip, self.wait = b["skip"], b["wait"]
-        self.W = self.R + self.L_max  # blocks kept
-        self.M = np.zeros((self.W, 4, 4))
-        self.c = np.zeros((self.W, 4))
-        self.s = np.zeros(self.W)
-        self.n = np.zeros(self.W)
-        self.alpha = np.zeros(self.W)  # c_b' M_b^-1 c_b (the block's own fit)
-        self.full = np.zeros(self.W)  # 1 for a block with at least 4 rows (a fit of its own)
-        self.k = 0  # blocks stepped
-        self.armed_at = self.n_skip  # first block of the current reference
-        self.stat = 0.0
-        self.kappa = 1.0  # the variance inflation of the last best window (1: a white error)
+        self.ci, self.cf = cfg.kernel_args(dt)
+        self.ist, self.fst, self.buf, self.blk = fresh_state(cfg, dt)
+        self._row = np.zeros(NB)
+        self._ev = np.empty((1, EV))
         self.events: list[DetectionEvent] = []
+
+    @property
+    def stat(self) -> float:
+        return float(self.fst[0, F_STAT])
+
+    @property
+    def kappa(self) -> float:
+        """The variance inflation of the last best window (1: a white error)."""
+        return float(self.fst[0, F_KAPPA])
 
     def block(self, M, c, s, n, i_end: int) -> float:
         """Step by one block's statistics, whose last sample is ``i_end``; returns ``g``."""
-        j = self.k % self.W
-        self.M[j], self.c[j], self.s[j], self.n[j] = M, c, s, n
-        self.full[j] = float(n >= 4)
-        self.alpha[j] = float(c @ np.linalg.pinv(M) @ c) if n >= 4 else 0.0
-        self.k += 1
-        if n < self.cfg.min_rows * self.B:
-            # a broken loop (a gap, a held stick, rejected samples): what comes after it is not
-            # compared with what came before; the reference starts again after this block
-            self.armed_at = max(self.armed_at, self.k)
-        since = self.k - self.armed_at
-        self.stat = 0.0
-        if since >= self.R_min + self.L_min:
-            g, L, thR, thL = self._scan(since, self.L_min)
-            self.stat = max(g, 0.0)
-            if g > self.cfg.h:
-                _, L, thR, thL = self._scan(since, 1)  # the onset: the best split of any length
-                self.events.append(
-                    DetectionEvent(
-                        (i_end + 1 - L * self.B) * self.dt,
-                        i_end * self.dt,
-                        _params(thR, self.dt),
-                        _params(thL, self.dt),
-                        g,
-                    )
-                )
-                self.armed_at = self.k + self.wait
+        r = self._row
+        r[_M:_C], r[_C:_S], r[_S], r[_N] = np.ravel(M), c, s, n
+        if _step_block(self.ci, self.cf, 0, self.ist, self.fst, self.blk, r, int(i_end), 0, self._ev, 0):
+            self.events.append(to_event(self._ev[0], self.B, self.dt))
         return self.stat
-
-    def _scan(self, since: int, L_lo: int):
-        """``(g, L, theta_R, theta_L)`` of the best test window of at least ``L_lo`` blocks."""
-        Ls = np.arange(L_lo, min(self.L_max, since - self.R_min) + 1)
-        if Ls.size == 0:
-            return (-1.0, 0, None, None)
-        Rs = np.minimum(self.R, since - Ls)
-        nw = int((Ls + Rs).max())
-        idx = np.arange(self.k - nw, self.k) % self.W  # oldest first
-        cum = lambda a: np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a[idx], axis=0)])  # noqa: E731
-        PM, Pc, Ps, Pn = cum(self.M), cum(self.c), cum(self.s), cum(self.n)
-        Pa, Pf = cum(self.alpha), cum(self.full)
-        a, b = nw - Ls, nw - Ls - Rs  # where each test / reference window starts
-        ML, cL, nL = PM[nw] - PM[a], Pc[nw] - Pc[a], Pn[nw] - Pn[a]
-        MR, cR, sR, nR = PM[a] - PM[b], Pc[a] - Pc[b], Ps[a] - Ps[b], Pn[a] - Pn[b]
-        aR, fR = Pa[a] - Pa[b], Pf[a] - Pf[b]
-        ok = (fR >= 2) & (nL >= self.cfg.min_rows * Ls * self.B) & (nR >= self.cfg.min_rows * Rs * self.B)
-        ok &= np.linalg.cond(MR) < 1e12
-        ok &= np.linalg.cond(ML) < 1e12
-        g = np.full(Ls.size, -1.0)
-        q = np.flatnonzero(ok)
-        if q.size == 0:
-            return (-1.0, 0, None, None)
-        MRq, MLq = MR[q], ML[q]
-        thR = np.linalg.solve(MRq, cR[q][:, :, None])[:, :, 0]
-        fit = np.einsum("ij,ij->i", cR[q], thR)
-        sig2 = (sR[q] - fit) / (nR[q] - 4.0)
-        kappa = np.maximum(1.0, (aR[q] - fit) / (4.0 * (fR[q] - 1.0) * sig2))
-        z = cL[q] - np.einsum("ijk,ik->ij", MLq, thR)
-        V = (kappa * sig2)[:, None, None] * (MLq + MLq @ np.linalg.solve(MRq, MLq))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            g[q] = np.einsum("ij,ij->i", z, np.linalg.solve(V, z[:, :, None])[:, :, 0]) / 4.0
-        g = np.where(np.isfinite(g), g, -1.0)
-        i = int(np.argmax(g))
-        if g[i] < 0.0:
-            return (-1.0, 0, None, None)
-        thL = np.linalg.solve(ML[i], cL[i])
-        iq = int(np.searchsorted(q, i))
-        self.kappa = float(kappa[iq])
-        return (float(g[i]), int(Ls[i]), thR[iq], thL)
 
 
 @dataclass
@@ -264,21 +477,20 @@ class LoopResult:
 
 def loop_run(e, u, cfg: LoopConfig, dt: float = 0.01) -> LoopResult:
     """Run the detector over one stream's recorded display error ``e`` and stick ``u``."""
-    e = np.asarray(e, float)
-    u = np.asarray(u, float)
+    e = np.ascontiguousarray(e, float)
+    u = np.ascontiguousarray(u, float)
     if e.shape != u.shape or e.ndim != 1:
         raise ValueError(f"e and u must be 1-D arrays of one length, got {e.shape} and {u.shape}")
-    st = LoopState(cfg, dt)
-    h = st.nk + 1
-    pad = lambda x: np.r_[np.full(h, np.nan), x]  # noqa: E731  (no history before the start)
-    ep, up = pad(e), pad(u)
-    nb = e.size // st.B
-    stat = np.zeros(nb)
-    ends = np.arange(1, nb + 1) * st.B - 1
-    for b in range(nb):
-        sl = slice(b * st.B, (b + 1) * st.B + h)
-        stat[b] = st.block(*block_stats(ep[sl], up[sl], st.nk, h), int(ends[b]))
-    return LoopResult(st.events, stat, ends, dt)
+    ci, cf = cfg.kernel_args(dt)
+    B = int(ci[C_B])
+    stat = np.empty(e.size)
+    cnt = np.array([e.size], np.int64)
+    ev = ev_room(cnt, B)
+    ist, fst, buf, blk = fresh_state(cfg, dt)
+    zero = np.zeros(1, np.int64)  # one stream (slot 0), one block of samples from offset 0
+    n = loop_ragged(zero, zero, cnt, e, u, ci, cf, ist, fst, buf, blk, stat, ev)
+    ends = np.arange(1, e.size // B + 1) * B - 1
+    return LoopResult([to_event(r, B, dt) for r in ev[:n]], stat[ends], ends, dt)
 
 
 class LoopDetector:
@@ -292,43 +504,31 @@ class LoopDetector:
         self, cfg: LoopConfig, dt: float = 0.01, name: str = "LOOP", t0: float = 0.0, keep: bool = True
     ):
         self.cfg, self.dt, self.name, self.t0 = cfg, dt, name, t0
-        self.st = LoopState(cfg, dt)
-        self.hn = self.st.nk + 1
-        self.e = np.full(self.hn + self.st.B, np.nan)  # the history, then the block
-        self.u = np.full(self.hn + self.st.B, np.nan)
-        self.i = 0
+        self.ci, self.cf = cfg.kernel_args(dt)
+        self.B = int(self.ci[C_B])
+        self.state = fresh_state(cfg, dt)
+        self._row = np.empty(NB)
+        self._ev = np.empty((1, EV))
         self.keep = keep
         self.stats: list[float] = []
+        self.events: list[DetectionEvent] = []
 
     def update(self, t: float, x) -> float:
-        j = self.hn + self.i % self.st.B
-        self.e[j], self.u[j] = float(x.e), float(x.u)
-        if j == self.e.size - 1:
-            self.st.block(*block_stats(self.e, self.u, self.st.nk, self.hn), self.i)
-            self.e[: self.hn] = self.e[-self.hn :]  # the block's tail is the next one's history
-            self.u[: self.hn] = self.u[-self.hn :]
-        self.i += 1
-        s = float(self.st.stat)
+        ist, fst, buf, blk = self.state
+        if _push(self.ci, self.cf, 0, float(x.e), float(x.u), ist, fst, buf, blk, self._row, self._ev, 0):
+            self.events.append(to_event(self._ev[0], self.B, self.dt, self.t0))
+        s = float(fst[0, F_STAT])
         if self.keep:
             self.stats.append(s)
         return s
 
     @property
-    def events(self) -> list[DetectionEvent]:
-        return [
-            DetectionEvent(e.t_d + self.t0, e.t_alarm + self.t0, e.before, e.after, e.stat)
-            for e in self.st.events
-        ]
-
-    @property
     def t_d(self) -> float | None:
-        ev = self.st.events
-        return self.t0 + ev[0].t_d if ev else None
+        return self.events[0].t_d if self.events else None
 
     @property
     def t_alarm(self) -> float | None:
-        ev = self.st.events
-        return self.t0 + ev[0].t_alarm if ev else None
+        return self.events[0].t_alarm if self.events else None
 
     def view(self, state) -> dict:
         return statistic_view(self, state, self.cfg.h)
