@@ -172,13 +172,13 @@ def main():
     from busutil import Hub, node, status, stop
 
     from hoid_fsim.bus.session import open_session
-    from hoid_fsim.detect.names import parse_names
+    from hoid_fsim.detect.names import BUS_DETECT, parse_names
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--stations", default="50,100,200,300")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estimate-every", type=int, default=1)
-    ap.add_argument("--detect", default="CUSUM,MA-Kedot", help="the monitor's detectors (default: its own)")
+    ap.add_argument("--detect", default=BUS_DETECT, help=f"the monitor's detectors (default {BUS_DETECT})")
     ap.add_argument(
         "--pin", action="store_true", help="monitor alone on CPU 1; hub, generator and this process on CPU 0"
     )

@@ -10,9 +10,9 @@ NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "MA-Kedot", "MA-Ke", "TICA-Kedot", "T
 #: LOOP (re-arming, no per-vehicle training, the fewest false alarms and the most changes found
 #: over a whole flight: README, "The benchmark")
 DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP")
-#: the bus monitor node's default, for many stations: its capacity figures (README) were measured
-#: with these (PCUSUM adds a second estimator per station)
-BUS_NAMES = ("CUSUM", "MA-Kedot")
+#: the bus monitor node's default, for many stations: the cheap ones (PCUSUM adds a second
+#: estimator per station), LOOP compiled in the batched monitor (README, "Many stations")
+BUS_NAMES = ("CUSUM", "MA-Kedot", "LOOP")
 #: the same, as the comma-separated ``--detect`` value
 DEFAULT_DETECT, BUS_DETECT = ",".join(DEFAULT_NAMES), ",".join(BUS_NAMES)
 
