@@ -19,7 +19,8 @@ A1, A2, B0 = -1.2, 0.5, 0.05  # an ARX(2,2) "pilot": stable poles, a gain on the
 
 def arx_pilot(seconds, dt=0.01, gains=((0.0, 1.0),), noise=0.01, colour=0.0, seed=0, delay=0.27):
     """``(e, u)``: a display error through an ARX(2,2) pilot whose gain is ``g`` from each
-    ``(t, g)`` on, with equation error ``noise``; with ``colour`` the error and the display
+    ``(t, g)`` on, with equation error ``noise`` (a level, or ``(t, level)`` steps as the
+    gains); with ``colour`` the error and the display
     error are both white noise through a first-order filter of that pole (as in a real loop,
     where the display error is low-pass too)."""
     rng = np.random.default_rng(seed)
@@ -27,10 +28,12 @@ def arx_pilot(seconds, dt=0.01, gains=((0.0, 1.0),), noise=0.01, colour=0.0, see
     nk = int(round(delay / dt)) + 1
     col = lambda x: lfilter([np.sqrt(1 - colour**2)], [1, -colour], x)  # noqa: E731
     e = col(rng.normal(size=T))
-    w = noise * col(rng.normal(size=T))
-    g = np.ones(T)
-    for t, v in gains:
-        g[int(round(t / dt)) :] = v
+    steps = lambda pairs: np.concatenate(  # noqa: E731
+        [np.full(int(round(b / dt)) - int(round(a / dt)), v) for (a, v), (b, _) in
+         zip(pairs, [*pairs[1:], (seconds, 0.0)])]
+    )  # fmt: skip
+    w = steps(noise if isinstance(noise, tuple) else ((0.0, noise),)) * col(rng.normal(size=T))
+    g = steps(gains)
     u = np.zeros(T)
     for i in range(nk + 2, T):
         u[i] = -A1 * u[i - 1] - A2 * u[i - 2] + g[i] * B0 * (e[i - nk] + 0.5 * e[i - nk - 1]) + w[i]
@@ -79,10 +82,20 @@ def test_no_change_gives_no_alarm_and_kappa_measures_a_coloured_error(colour):
     assert (raw.max() > 1.5 * LOOP_DEFAULT.h) if colour else True
 
 
+def test_a_change_towards_less_equation_error_is_found():
+    """A pilot who goes back to less gain and, with it, a third of the equation error (as the
+    simulated pilots going back from H_c2 to H_c1): the test at the test window's own noise
+    level finds it; at the reference's level alone it was not found (on seeds 3 and 4)."""
+    e, u = arx_pilot(200.0, gains=((0.0, 1.2), (120.0, 1.0)), noise=((0.0, 0.09), (120.0, 0.03)), seed=3)
+    r = loop_run(e, u, LOOP_DEFAULT)
+    assert [round(ev.t_d) for ev in r.events] == [120], [(ev.t_d, ev.t_alarm) for ev in r.events]
+    assert r.events[0].t_alarm <= 130.0
+
+
 def test_the_scan_is_the_chow_statistic_of_every_window_pair():
     """One block end against the definition: batch least squares on explicit regression rows
-    of each reference and test window, the score, its covariance and kappa from each reference
-    block's own fit."""
+    of each reference and test window, the score, its covariance at the smaller of the two
+    windows' residual variances and kappa from each reference block's own fit."""
     e, u = arx_pilot(70.0, gains=((0.0, 1.0), (50.0, 1.3)), noise=0.03, colour=0.5, seed=2)
     cfg = LOOP_DEFAULT.with_(h=np.inf, ref=30.0, L_max=15.0)
     st = LoopState(cfg, 0.01)
@@ -110,6 +123,8 @@ def test_the_scan_is_the_chow_statistic_of_every_window_pair():
         kappa = max(1.0, q / (4 * (R - 1)))
         ML, MR = phi[test].T @ phi[test], phi[ref].T @ phi[ref]
         z = phi[test].T @ (y[test] - phi[test] @ thR)
+        own = y[test] - phi[test] @ np.linalg.lstsq(phi[test], y[test], rcond=None)[0]
+        sig2 = min(sig2, own @ own / (test.sum() - 4))
         V = kappa * sig2 * (ML + ML @ np.linalg.solve(MR, ML))
         best = max(best, z @ np.linalg.solve(V, z) / 4.0)
     assert r.stat[k - 1] == pytest.approx(best, rel=1e-7)

@@ -20,15 +20,30 @@ the same regressor and delay as the RLS), per window rather than recursively::
 
        theta_R = M_R^-1 c_R                               batch least squares on the reference
        z       = c_L - M_L theta_R                        the test window's score at theta_R
-       V       = sigma_R^2 (M_L + M_L M_R^-1 M_L)          its covariance (white equation error)
+       V       = sigma^2 (M_L + M_L M_R^-1 M_L)            its covariance (white equation error)
        g_L     = z' V^-1 z / 4,    g = max_L g_L
 
-   ``sigma_R^2`` is the reference fit's residual variance. The equation error is not white (the
-   remnant is coloured, the pilot wanders within a run), which inflates the score's variance
-   over ``sigma^2 M`` by a factor that depends on the pilot and on ``dt``. The detector measures
-   it on the reference's own blocks, from their scores ``z_b = c_b - M_b theta_R``::
+   ``sigma^2 = min(sigma_R^2, sigma_L^2)``, the residual variances of the reference's and the test
+   window's own fits: ``g_L`` is the larger of two tests, one at the reference's noise level and
+   one at the test window's. An adapting pilot's equation error changes with his behaviour (the
+   simulated pilots have more of it with the lead that H_c2 needs), and a test at the
+   reference's level alone is weak against a change towards less of it. With no change the two
+   levels agree, so the union costs almost nothing in ``h``: at one false alarm per hour on
+   training seed 11, 9.90 with ``sigma_R^2`` and 9.91 with the smaller. On training seed 12's
+   ``ce-switch-1h`` the share of changes found within 10 s went from 45.2 to 66.5 %, on training
+   seed 13 from 49.3 to 68.0 %. By direction on seed 12, with each form's h set on seeds 11-12:
+   where the pilot's Kedot falls from 34 to 79 %, where it rises from 53 to 57 %. A change of
+   the remnant's level alone also moves the fit's pseudo-true parameter when the remnant is
+   coloured (the equation-error bias depends on it), so a large one (3x) is alarmed at either
+   level: in 9 of 9 synthetic coloured cases either way, and in 1 of 9 white ones with the
+   smaller level against none with the reference's.
 
-       kappa = max(1, sum_b z_b' (sigma_R^2 M_b)^-1 z_b / (4 (n_blocks - 1)))
+   The equation error is not white (the remnant is coloured, the pilot wanders within a run),
+   which inflates the score's variance over ``sigma^2 M`` by a factor that depends on the pilot
+   and on ``dt``. The detector measures it on the reference's own blocks, from their scores
+   ``z_b = c_b - M_b theta_R``::
+
+       kappa = max(1, sum_b z_b' (sigma_R^2 M_b)^-1 z_b / (4 (n_blocks - 1)))      (a ratio)
              = max(1, (sum_b c_b' M_b^-1 c_b - c_R' theta_R) / (4 (n_blocks - 1) sigma_R^2))
 
    (1 for a white error; blocks of 1 s are far longer than the remnant's correlation time), and
@@ -39,7 +54,7 @@ the same regressor and delay as the RLS), per window rather than recursively::
    pseudo-true parameter, and that is what the test sees: no unbiased estimate is needed. Why the
    ARX coefficients and not the four pilot parameters: the test then needs no d2c (undefined for
    a part of the coefficient space) and its covariance is the regression's own, known in closed
-   form from the data, so nothing is learned of the pilot's noise but ``sigma^2``. The equation
+   form from the data, so nothing is learned of the pilot's noise but its level. The equation
    error is not white (the remnant is coloured and the pilot wanders), so ``g`` is not F(4, .)
    distributed even with ``kappa`` (its tail comes from the pilots' wander and lapses): ``h`` is
    set empirically for a false-alarm rate per hour on training pilots.
@@ -118,7 +133,7 @@ class LoopConfig:
     wait: float = 5.0  # [s] after an alarm before the new reference starts
     min_rows: float = 0.5  # share of a window's samples that must be regression rows
     delay: float = 0.27  # [s] the ARX delay (nk - 1) dt
-    h: float = 10.4  # threshold on the statistic (the registry's: 1 false alarm per hour, seeds 11-12)
+    h: float = 10.8  # threshold on the statistic (the registry's: 1 false alarm per hour, seeds 11-12)
 
     def with_(self, **kw) -> LoopConfig:
         return LoopConfig(**{**self.__dict__, **kw})
@@ -250,7 +265,7 @@ def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
             P[t + 1, q] = P[t, q] + blk[j, q]
     MR, ML, LR, LL = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
     LV, V, X = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    cR, cL, thR, z = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    cR, cL, thR, thL, z = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
     w, col, sol = np.empty(4), np.empty(4), np.empty(4)
     best = -1.0
     for L in range(L_lo, L_hi + 1):
@@ -274,6 +289,10 @@ def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
         fit = cR[0] * thR[0] + cR[1] * thR[1] + cR[2] * thR[2] + cR[3] * thR[3]
         sig2 = (P[a, _S] - P[b, _S] - fit) / (nR - 4.0)
         kappa = max(1.0, (P[a, _A] - P[b, _A] - fit) / (4.0 * (fR - 1.0) * sig2))
+        _cho_solve(LL, cL, thL)
+        fitL = cL[0] * thL[0] + cL[1] * thL[1] + cL[2] * thL[2] + cL[3] * thL[3]
+        sig2L = (P[nw, _S] - P[a, _S] - fitL) / (nL - 4.0)
+        s2 = min(sig2, sig2L) if sig2L > 0.0 else sig2  # the two tests' larger statistic
         for i in range(4):
             v = cL[i]
             for j in range(4):
@@ -285,23 +304,22 @@ def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
             _cho_solve(LR, col, sol)
             for i in range(4):
                 X[i, j] = sol[i]
-        for i in range(4):  # V = kappa sig2 (ML + ML X)
+        for i in range(4):  # V = kappa s2 (ML + ML X)
             for j in range(4):
                 v = ML[i, j]
                 for m in range(4):
                     v += ML[i, m] * X[m, j]
-                V[i, j] = kappa * sig2 * v
+                V[i, j] = kappa * s2 * v
         if not _chol(V, LV):
             continue
         _cho_solve(LV, z, w)
         g = (z[0] * w[0] + z[1] * w[1] + z[2] * w[2] + z[3] * w[3]) / 4.0
         if np.isfinite(g) and g > best:
             best = g
-            _cho_solve(LL, cL, col)
             res[0], res[1] = L, kappa
             for i in range(4):
                 res[2 + i] = thR[i]
-                res[6 + i] = col[i]
+                res[6 + i] = thL[i]
     return best
 
 

@@ -54,7 +54,7 @@ GLR_DEFAULT = GlrConfig(h=26.99)
 
 #: the loop-data test's stated defaults; ``h`` for one false alarm per hour of no-change flight on
 #: training seeds 11-12 (``benchmarks/continuous_detection.py --detect LOOP --per-hour 1``)
-LOOP_DEFAULT = LoopConfig(h=10.4)
+LOOP_DEFAULT = LoopConfig(h=10.8)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {
