@@ -85,7 +85,7 @@ def test_no_change_gives_no_alarm_and_kappa_measures_a_coloured_error(colour):
 def test_a_change_towards_less_equation_error_is_found():
     """A pilot who goes back to less gain and, with it, a third of the equation error (as the
     simulated pilots going back from H_c2 to H_c1): the test at the test window's own noise
-    level finds it; at the reference's level alone it was not found (on seeds 3 and 4)."""
+    level finds it (at the reference's level alone it is missed on this seed)."""
     e, u = arx_pilot(200.0, gains=((0.0, 1.2), (120.0, 1.0)), noise=((0.0, 0.09), (120.0, 0.03)), seed=3)
     r = loop_run(e, u, LOOP_DEFAULT)
     assert [round(ev.t_d) for ev in r.events] == [120], [(ev.t_d, ev.t_alarm) for ev in r.events]

@@ -28,15 +28,10 @@ the same regressor and delay as the RLS), per window rather than recursively::
    one at the test window's. An adapting pilot's equation error changes with his behaviour (the
    simulated pilots have more of it with the lead that H_c2 needs), and a test at the
    reference's level alone is weak against a change towards less of it. With no change the two
-   levels agree, so the union costs almost nothing in ``h``: at one false alarm per hour on
-   training seed 11, 9.90 with ``sigma_R^2`` and 9.91 with the smaller. On training seed 12's
-   ``ce-switch-1h`` the share of changes found within 10 s went from 45.2 to 66.5 %, on training
-   seed 13 from 49.3 to 68.0 %. By direction on seed 12, with each form's h set on seeds 11-12:
-   where the pilot's Kedot falls from 34 to 79 %, where it rises from 53 to 57 %. A change of
-   the remnant's level alone also moves the fit's pseudo-true parameter when the remnant is
-   coloured (the equation-error bias depends on it), so a large one (3x) is alarmed at either
-   level: in 9 of 9 synthetic coloured cases either way, and in 1 of 9 white ones with the
-   smaller level against none with the reference's.
+   levels agree, so the union costs almost nothing in ``h`` (README, "Whole flights", has the
+   variants compared on training seeds). A change of the remnant's level alone also moves the
+   fit's pseudo-true parameter when the remnant is coloured (the equation-error bias depends on
+   it), so a large one is alarmed, at either level.
 
    The equation error is not white (the remnant is coloured, the pilot wanders within a run),
    which inflates the score's variance over ``sigma^2 M`` by a factor that depends on the pilot
@@ -475,14 +470,10 @@ class LoopState:
         return self.stat
 
 
-@dataclass
-class LoopResult:
-    """A recorded run: its events, the statistic per block end and the first event's times."""
+class _FirstEvent:
+    """``t_d`` and ``t_alarm`` of the first of ``events`` (None before there is one)."""
 
     events: list[DetectionEvent]
-    stat: np.ndarray  # (n_blocks,) statistic at each block end
-    block_end: np.ndarray  # (n_blocks,) sample index of each block end
-    dt: float
 
     @property
     def t_d(self) -> float | None:
@@ -491,6 +482,16 @@ class LoopResult:
     @property
     def t_alarm(self) -> float | None:
         return self.events[0].t_alarm if self.events else None
+
+
+@dataclass
+class LoopResult(_FirstEvent):
+    """A recorded run: its events, the statistic per block end and the first event's times."""
+
+    events: list[DetectionEvent]
+    stat: np.ndarray  # (n_blocks,) statistic at each block end
+    block_end: np.ndarray  # (n_blocks,) sample index of each block end
+    dt: float
 
 
 def loop_run(e, u, cfg: LoopConfig, dt: float = 0.01) -> LoopResult:
@@ -511,7 +512,7 @@ def loop_run(e, u, cfg: LoopConfig, dt: float = 0.01) -> LoopResult:
     return LoopResult([to_event(r, B, dt) for r in ev[:n]], stat[ends], ends, dt)
 
 
-class LoopDetector:
+class LoopDetector(_FirstEvent):
     """Per-sample form: ``update(t, sample)`` with a loop sample (attributes ``e``, ``u``);
     returns the statistic of the last finished block."""
 
@@ -539,14 +540,6 @@ class LoopDetector:
         if self.keep:
             self.stats.append(s)
         return s
-
-    @property
-    def t_d(self) -> float | None:
-        return self.events[0].t_d if self.events else None
-
-    @property
-    def t_alarm(self) -> float | None:
-        return self.events[0].t_alarm if self.events else None
 
     def view(self, state) -> dict:
         return statistic_view(self, state, self.cfg.h)
