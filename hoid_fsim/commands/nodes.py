@@ -101,8 +101,8 @@ def add(sub) -> None:
     mo.add_argument(
         "--detect",
         default=BUS_DETECT,
-        help=f"detectors (default {BUS_DETECT}: the README's capacity figures; PCUSUM adds "
-        "a second estimator per station)",
+        help=f"detectors (default {BUS_DETECT}; see the README for what each costs per "
+        "station: PCUSUM adds a second estimator)",
     )
     common.estimator_args(mo)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
