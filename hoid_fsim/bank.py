@@ -147,7 +147,7 @@ class _FastLoop(_Shared):
     """LOOP's state of every slot (:func:`~hoid_fsim.detect.loop.loop_ragged`)."""
 
     def __init__(self, d: LoopDetector, n: int):
-        self.d, self.ci, self.cf, self.B, self.h = d, d.ci, d.cf, d.B, float(d.cfg.h)
+        self.ci, self.cf, self.B, self.h = d.ci, d.cf, d.B, float(d.cfg.h)
         super().__init__(fresh_state(d.cfg, d.dt), n)
 
     def run(self, slot, off, cnt, e, u) -> tuple[np.ndarray, dict[int, list[np.ndarray]]]:

@@ -319,7 +319,7 @@ def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
 
 
 @njit(cache=True, error_model="numpy")
-def _step_block(ci, cf, k, ist, fst, blk, row, i_end, slot, ev, n_ev) -> int:
+def _step_block(ci, cf, k, ist, fst, blk, row, i_end, ev, n_ev) -> int:
     """Step stream ``k`` by one block's statistics ``row`` (``NB``), whose last sample is
     ``i_end``; an alarm is written to ``ev[n_ev]``. Returns the new event count."""
     W, B, R_min, L_min = ci[C_W], ci[C_B], ci[C_RMIN], ci[C_LMIN]
@@ -361,7 +361,7 @@ def _step_block(ci, cf, k, ist, fst, blk, row, i_end, slot, ev, n_ev) -> int:
         if g > cf[1]:
             _scan(ci, cf, blk[k], kb, since, 1, res)  # the onset: the best split of any length
             fst[k, F_KAPPA] = res[1]
-            ev[n_ev, 0], ev[n_ev, 1], ev[n_ev, 2], ev[n_ev, 3] = slot, i_end, res[0], g
+            ev[n_ev, 0], ev[n_ev, 1], ev[n_ev, 2], ev[n_ev, 3] = k, i_end, res[0], g
             for i in range(8):
                 ev[n_ev, 4 + i] = res[2 + i]
             n_ev += 1
@@ -381,7 +381,7 @@ def _push(ci, cf, k, e, u, ist, fst, buf, blk, row, ev, n_ev) -> int:
     j += 1
     if j == B:
         _block_stats(buf[k, 0], buf[k, 1], hn, hn + B, ci[C_NK], row)
-        n_ev = _step_block(ci, cf, k, ist, fst, blk, row, ist[k, I_I], k, ev, n_ev)
+        n_ev = _step_block(ci, cf, k, ist, fst, blk, row, ist[k, I_I], ev, n_ev)
         for q in range(hn):  # the block's tail is the next one's history
             buf[k, 0, q] = buf[k, 0, B + q]
             buf[k, 1, q] = buf[k, 1, B + q]
@@ -465,7 +465,7 @@ class LoopState:
         """Step by one block's statistics, whose last sample is ``i_end``; returns ``g``."""
         r = self._row
         r[_M:_C], r[_C:_S], r[_S], r[_N] = np.ravel(M), c, s, n
-        if _step_block(self.ci, self.cf, 0, self.ist, self.fst, self.blk, r, int(i_end), 0, self._ev, 0):
+        if _step_block(self.ci, self.cf, 0, self.ist, self.fst, self.blk, r, int(i_end), self._ev, 0):
             self.events.append(to_event(self._ev[0], self.B, self.dt))
         return self.stat
 
