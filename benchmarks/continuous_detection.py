@@ -110,10 +110,8 @@ def estimates(path, cfg, estimator="rls"):
         return z, dt, {p: z[f"truth_{p}"].astype(float) for p in cfg.params}
     e, u = z["e"], z["u"]
     t = np.arange(e.shape[1]) * dt
-    nk = int(round(0.27 / dt)) + 1  # the paper's nk = 28 at 100 Hz: a delay of 0.27 s
-    trs = [
-        identify_arrays(t, e[k], u[k], nk=nk, lam=cfg.lam, dt=dt, estimator=estimator)[0]
-        for k in range(e.shape[0])
+    trs = [  # nk: the paper's 0.27 s at this rate
+        identify_arrays(t, e[k], u[k], lam=cfg.lam, dt=dt, estimator=estimator)[0] for k in range(e.shape[0])
     ]
     return z, dt, {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
 

@@ -32,7 +32,7 @@ from .ident.d2c import Status
 from .ident.estimator import BatchEstimator, Estimate
 from .ident.rls import F_STATUS, FIELDS, NF, rls_ragged
 from .monitor import MonitorFactory
-from .params import PARAMS
+from .params import PARAMS, nk_at
 
 _NAN_ROW = np.full(NF, np.nan)
 _NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arrived (Monitor.skip)
@@ -233,7 +233,8 @@ class MonitorBank:
                 "monitor (without --batch) for --estimator iv or --nk auto"
             )
         self.factory, self.every = factory, max(1, int(every))
-        self.nk, self.dt, self.lam = int(factory.nk), float(factory.dt), float(factory.lam)
+        self.dt, self.lam = float(factory.dt), float(factory.lam)
+        self.nk = nk_at(self.dt) if factory.nk is None else int(factory.nk)
         self.names = list(factory.detectors)
         self.cap = max(1, int(capacity))
         protos = [make_detector(n, self.dt, factory.reference, keep=False) for n in self.names]

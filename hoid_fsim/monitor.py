@@ -18,13 +18,16 @@ from .ident.estimator import Estimate
 from .ident.rls import FIELDS, NF
 from .ident.select import make_estimator
 from .ident.summary import summarize_traces
-from .params import ESTIMATED, NK, PARAMS, TRUTH
+from .params import ESTIMATED, PARAMS, TRUTH, nk_at
 
 ESTIMATOR_MODELS = {"rls": "ARX(2,2) RLS", "iv": "ARX(2,2) recursive IV, forcing-function instruments"}
 
 
-def parse_nk(nk) -> int | str:
-    """``'auto'`` or a positive integer (from a CLI string)."""
+def parse_nk(nk) -> int | str | None:
+    """``'auto'``, a positive integer (from a CLI string), or None (the paper's 0.27 s at the
+    stream's rate, :func:`~hoid_fsim.params.nk_at`)."""
+    if nk is None:
+        return None
     if isinstance(nk, str) and nk.strip().lower() == "auto":
         return "auto"
     try:
@@ -41,7 +44,7 @@ class Monitor:
 
     def __init__(
         self,
-        nk=NK,
+        nk=None,
         lam: float | None = None,
         dt: float = 0.01,
         detectors=(),
@@ -52,17 +55,19 @@ class Monitor:
         freqs=None,
     ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
-        ``reference``). ``keep``: store every estimate (for :meth:`traces`); a long-running bus
-        monitor does not. ``t0``: the time of the first sample (detection times count from it).
-        ``estimator``: ``rls`` (the paper's) or ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the
-        forcing function's frequencies ``freqs`` [rad/s]; default the paper's). ``lam``: the
-        estimator's forgetting factor (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`).
-        The detectors read the RLS estimates they were tuned on
-        (:func:`~hoid_fsim.detect.registry.source_lam`)."""
+        ``reference``). ``nk``: the ARX delay in samples, ``"auto"`` for the delay bank, or
+        None for the paper's 0.27 s at this ``dt`` (28 samples at 100 Hz). ``keep``: store every
+        estimate (for :meth:`traces`); a long-running bus monitor does not. ``t0``: the time of
+        the first sample (detection times count from it). ``estimator``: ``rls`` (the paper's) or
+        ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the forcing function's frequencies
+        ``freqs`` [rad/s]; default the paper's). ``lam``: the estimator's forgetting factor
+        (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`). The detectors read
+        the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`)."""
         from .detect.registry import make_detector
         from .ident.select import default_lam
 
-        self.nk = parse_nk(nk)
+        nk = parse_nk(nk)
+        self.nk = nk_at(dt) if nk is None else nk
         self.dt = dt
         self.keep = keep
         self.t0 = float(t0)
@@ -227,7 +232,7 @@ class MonitorFactory:
 
 
 def monitor_factory(
-    nk=NK,
+    nk=None,
     lam: float | None = None,
     detectors=DEFAULT_NAMES,
     dt: float = 0.01,

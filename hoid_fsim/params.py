@@ -23,8 +23,26 @@ TRUTH = dict(TRUTH_COLUMNS)
 
 #: sample time [s] (100 Hz, the paper's)
 DT = 0.01
-#: the paper's ARX delay [samples]: tau = (NK - 1) DT = 0.27 s
-NK = 28
+#: the paper's ARX dead time [s]: nk = 28 samples at 100 Hz
+DELAY = 0.27
+#: the delays the delay bank (``--nk auto``) chooses from [s]: nk = 21 .. 39 at 100 Hz
+DELAY_RANGE = (0.20, 0.38)
+
+
+def nk_at(dt: float, delay: float = DELAY) -> int:
+    """The ARX delay in samples for a dead time ``delay`` [s] at sample time ``dt``: the
+    continuous delay is ``(nk - 1) dt``, so the pilot's delay stays the same at any rate.
+
+    >>> nk_at(0.01), nk_at(1 / 60), nk_at(0.01, 0.20)
+    (28, 17, 21)
+    """
+    if not dt > 0.0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    return int(round(delay / dt)) + 1
+
+
+#: the paper's ARX delay [samples] at 100 Hz: tau = (NK - 1) DT = 0.27 s
+NK = nk_at(DT)
 #: the paper's RLS forgetting factor (a memory of about 2.6 s at 100 Hz)
 LAMBDA = 0.99609
 #: the engines of the controlled element (``--engine``; an airframe scenario brings its own)

@@ -36,12 +36,14 @@ class RecordingError(ValueError):
     """A recording cannot be used; the message names the file and, where it applies, the row."""
 
 
-def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 1e-6):
+def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 0.25):
     """Read a CSV recording: returns ``(columns, dt)`` with float arrays for every column.
 
     Checks: the header has the ``required`` columns; every row has as many fields as the header
-    and numeric, finite values in the required columns; ``t`` increases uniformly (within
-    ``rel_tol`` of the median step). Row numbers in errors count the header as row 1.
+    and numeric, finite values in the required columns; ``t`` increases uniformly: every step
+    within ``rel_tol`` of the median step, so that a missing or repeated sample is refused but
+    time stamps rounded when written are not (a 60 Hz recording written to the millisecond steps
+    by 16 or 17 ms). ``dt`` is the mean step. Row numbers in errors count the header as row 1.
     """
     path = Path(path)
     try:

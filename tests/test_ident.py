@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import subprocess
 import sys
@@ -9,6 +10,8 @@ from scipy import signal
 
 from hoid_fsim.ident.d2c import Status, c2d_arx, d2c
 from hoid_fsim.ident.estimator import BatchEstimator, DelayBank, OnlineEstimator
+from hoid_fsim.ident.replay import identify_arrays
+from hoid_fsim.params import nk_at
 from hoid_fsim.pilot.population import nominal_subject
 from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
@@ -220,6 +223,28 @@ def test_delay_bank_finds_the_delay_without_remnant():
     assert np.allclose(tr["Kedot"][:, -1], 0.036, rtol=1e-6)
 
 
+def sixty_hz(taus, remnant=0.0, seed=1):
+    """TI1 flown at 60 Hz by the nominal pilot with each delay in ``taus``."""
+    sc = dataclasses.replace(load_scenario("ti1"), dt=1 / 60)
+    return simulate(
+        [RunSpec(sc, nominal_subject(0, tau=tau), seed=seed, remnant=remnant, drift=False) for tau in taus]
+    )
+
+
+def test_the_default_delay_follows_the_sample_rate():
+    # the paper's nk = 28 is 0.27 s at 100 Hz; at 60 Hz the default is the same 0.27 s (17 samples),
+    # not 28 samples (0.45 s), and the delay bank searches the same delays in seconds
+    r = sixty_hz([16 / 60, 14 / 60])
+    tr, s = identify_arrays(r.t, r["e"][0], r["u"][0], dt=1 / 60)
+    assert s["nk"] == 17
+    for k in ("Ke", "Kedot", "wnm"):
+        assert abs(tr[k][-1] / r[k + "_true"][0, -1] - 1) < 1e-6, k
+    bank = DelayBank(1, dt=1 / 60)
+    assert bank.nks[0] == nk_at(1 / 60, 0.20) and bank.nks[-1] == nk_at(1 / 60, 0.38)
+    tr = bank.run(r["e"][1:], r["u"][1:])
+    assert np.isclose(tr["tau"][0, -1], 14 / 60)  # below the 100 Hz bank's 21 samples at 60 Hz
+
+
 def run_cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "hoid_fsim.cli", *args], capture_output=True, text=True, timeout=300
@@ -245,3 +270,33 @@ def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path
     assert s["median_last_20s"] == s_run["estimates"]["median_last_20s"]
     est = (tmp_path / "id" / "recording.estimates.csv").read_text().splitlines()[0].split(",")
     assert est == ["t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status"]
+
+
+def test_identify_cli_at_60_hz_uses_the_papers_delay_and_lists_every_detection(tmp_path):
+    r = sixty_hz([16 / 60], remnant=0.15, seed=3)
+    csv = tmp_path / "trial60.csv"
+    rows = "\n".join(f"{t:.6f},{e:.9g},{u:.9g}" for t, e, u in zip(r.t, r["e"][0], r["u"][0]))
+    csv.write_text("t,e,u\n" + rows + "\n")
+    p = run_cli("identify", str(csv), "--json", "--detect", "LOOP,MA-Kedot")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["nk"] == 17 and abs(s["tau"] - 16 / 60) < 1e-9
+    assert abs(s["median_last_20s"]["Ke"] / 0.09 - 1) < 0.5  # a remnant: near, not exact
+    for name in ("LOOP", "MA-Kedot"):
+        evs = s["detection_events"][name]
+        assert isinstance(evs, list)
+        assert s["detections"][name] == (evs[0]["t_d"] if evs else None)
+
+
+def test_a_recording_with_rounded_time_stamps_is_read_and_one_with_a_missing_sample_is_not(tmp_path):
+    from hoid_fsim.recording import RecordingError, read_recording
+
+    t = np.arange(600) / 60
+    rounded = tmp_path / "ms.csv"  # time stamps written to the millisecond: steps of 16 or 17 ms
+    rounded.write_text("t,e,u\n" + "".join(f"{x:.3f},{np.sin(x)},{np.cos(x)}\n" for x in t))
+    cols, dt = read_recording(rounded)
+    assert cols["t"].size == 600 and abs(dt - 1 / 60) < 1e-5
+    gap = tmp_path / "gap.csv"
+    gap.write_text("t,e,u\n" + "".join(f"{x:.3f},1,2\n" for i, x in enumerate(t) if i != 300))
+    with pytest.raises(RecordingError, match="row 302: non-uniform time"):
+        read_recording(gap)

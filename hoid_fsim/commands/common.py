@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ..ident.iv import LAMBDA_IV
-from ..params import ESTIMATORS, LAMBDA, NK
+from ..params import DELAY, ESTIMATORS, LAMBDA, NK
 from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 
 
@@ -65,7 +65,10 @@ def population_arg(p) -> None:
 def estimator_args(p) -> None:
     """The online estimator's options, the same for every command that runs one."""
     p.add_argument(
-        "--nk", default=str(NK), help=f"ARX delay in samples, or 'auto' for the delay bank (default {NK})"
+        "--nk",
+        default=None,
+        help=f"ARX delay in samples, or 'auto' for the delay bank (default: the paper's {DELAY} s "
+        f"at the data's rate, {NK} samples at 100 Hz, 17 at 60 Hz)",
     )
     p.add_argument(
         "--lam",

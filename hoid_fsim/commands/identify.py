@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..detect.names import parse_names
+from ..detect.names import NAMES, parse_names
 from ..params import PARAMS
 from . import common
 
@@ -20,8 +20,8 @@ def add(sub) -> None:
     i.add_argument(
         "--detect",
         metavar="NAMES",
-        help="detectors to run, comma-separated: PCUSUM, CUSUM, GLR, "
-        "MA-Kedot, MA-Ke, TICA-Kedot, TICA-Ke; adds detections (t_d) and alarms (t_alarm)",
+        help=f"detectors to run, comma-separated: {', '.join(NAMES)}; adds each one's first "
+        "detection (t_d) and alarm (t_alarm), and every detection (detection_events)",
     )
     i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=main)
@@ -39,7 +39,7 @@ def _forcing_of(cols: dict, estimator: str):
 
 
 def main(a) -> int:
-    from ..detect.registry import detect_on_traces, reference_from_traces
+    from ..detect.registry import reference_from_traces, run_on_traces
     from ..ident.replay import TRACE_COLUMNS, identify_arrays
     from ..monitor import parse_nk
     from ..recording import RecordingError, read_recording, write_columns
@@ -98,12 +98,11 @@ def main(a) -> int:
         )
         s = {"file": str(f), **s}
         if names:
-            det, alarm = detect_on_traces(
-                tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator
-            )
+            dets = run_on_traces(tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator)
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
-            s["detections"] = {k: rnd(v) for k, v in det.items()}
-            s["alarms"] = {k: rnd(v) for k, v in alarm.items()}
+            s["detections"] = {d.name: rnd(d.t_d) for d in dets}
+            s["alarms"] = {d.name: rnd(d.t_alarm) for d in dets}
+            s["detection_events"] = {d.name: [ev.asdict() for ev in d.events] for d in dets}
             s["time_origin"] = "seconds from the file's first sample"
         if out:
             name = (

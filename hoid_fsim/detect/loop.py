@@ -97,7 +97,7 @@ import numpy as np
 from numba import njit
 
 from ..ident.d2c import d2c_arx
-from ..params import PARAMS
+from ..params import DELAY, PARAMS, nk_at
 from .event import DetectionEvent, statistic_view
 
 E_MAX, U_MAX, DU_IDLE = 180.0, 100.0, 1e-9  # the estimator's bounds and idle rule
@@ -127,7 +127,7 @@ class LoopConfig:
     skip: float = 6.0  # [s] ignored at the start (the pilot's run-in)
     wait: float = 5.0  # [s] after an alarm before the new reference starts
     min_rows: float = 0.5  # share of a window's samples that must be regression rows
-    delay: float = 0.27  # [s] the ARX delay (nk - 1) dt
+    delay: float = DELAY  # [s] the ARX delay (nk - 1) dt
     h: float = 10.8  # threshold on the statistic (the registry's: 1 false alarm per hour, seeds 11-12)
 
     def with_(self, **kw) -> LoopConfig:
@@ -141,7 +141,7 @@ class LoopConfig:
             raise ValueError("block must be >= 8 dt, L_min <= L_max and ref_min <= ref")
         return {
             "B": B,
-            "nk": int(round(self.delay / dt)) + 1,
+            "nk": nk_at(dt, self.delay),
             "R": nb(self.ref),
             "R_min": nb(self.ref_min),
             "L_min": nb(self.L_min),

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params import BAND_DT, MA_NS, NK, PARAMS
+from ..params import BAND_DT, MA_NS, PARAMS
 from .band import BandDetector
 from .cusum import CusumConfig, CusumDetector
 from .event import LoopSample
@@ -152,24 +152,24 @@ def source_lam(d_lam: float | None, estimator: str, lam: float) -> float:
     return lam if estimator == "rls" else LAMBDA
 
 
-def detect_on_traces(
+def run_on_traces(
     tr: dict,
     names: list[str],
     dt: float,
     reference: dict | None = None,
     signals: tuple | None = None,
-    nk=NK,
+    nk=None,
     lam: float | None = None,
     estimator: str = "rls",
 ):
-    """Feed recorded estimate traces sample by sample through the named online detectors.
-    Returns ``(detections, alarms)``: t_d and t_alarm [s from the first sample] or None.
+    """Feed recorded estimate traces sample by sample through the named online detectors;
+    returns them, run (``d.events``: every detection, times in s from the first sample).
 
     ``tr`` comes from estimator ``estimator`` with forgetting ``lam`` (default: the paper's
     RLS). Each detector reads the RLS estimate it was tuned on, as in the monitor: the paper's
     (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``. When ``tr`` is not that
-    estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk``. A
-    ``loop`` detector (LOOP) reads ``signals`` itself."""
+    estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk`` (None:
+    the paper's 0.27 s at this ``dt``). A ``loop`` detector (LOOP) reads ``signals`` itself."""
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA
 
@@ -205,4 +205,11 @@ def detect_on_traces(
             for k in _Row.__slots__:
                 setattr(row, k, float(src[k][i]))
             d.update(i * dt, row)
+    return dets
+
+
+def detect_on_traces(tr: dict, names: list[str], dt: float, reference=None, signals=None, **kw):
+    """:func:`run_on_traces`'s first detections: ``(detections, alarms)``, t_d and t_alarm [s
+    from the first sample] or None per detector name."""
+    dets = run_on_traces(tr, names, dt, reference, signals, **kw)
     return ({d.name: d.t_d for d in dets}, {d.name: d.t_alarm for d in dets})

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detect.metrics import T_MAX, classify, counts
-from ..params import LAMBDA, NK
+from ..params import LAMBDA
 
 PAPER_PUSH = {"accuracy_tv": 88.0, "lag_median_TV12F": 5.2, "lag_median_TV12S": 11.4}
 
@@ -63,7 +63,7 @@ def find_recordings(paths) -> list[Path]:
 
 
 def load_run(
-    path: str | Path, detect: list[str] | None = None, nk: int = NK, lam: float = LAMBDA
+    path: str | Path, detect: list[str] | None = None, nk: int | None = None, lam: float = LAMBDA
 ) -> RecordedRun:
     """One recorded run (the last run of the file)."""
     from ..recording import columns_from_log, push_times, scan_log, summary_from_log

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import LAMBDA, NK
+from ..params import DELAY_RANGE, LAMBDA, nk_at
 from .d2c import Status
 from .rls import F_MSPE, F_STATUS, FIELDS, NF, rls_run, rls_update
 
@@ -70,6 +70,7 @@ class BatchEstimator:
     ----------
     n : number of streams.
     nk : ARX delay in samples (scalar or one per stream); continuous delay ``(nk - 1) dt``.
+        None: the paper's 0.27 s at this ``dt`` (:func:`~hoid_fsim.params.nk_at`; 28 at 100 Hz).
     lam : forgetting factor (0.99609: a time constant of about 2.6 s at 100 Hz).
     p0 : initial covariance ``P = p0 I``; ``p_max`` bounds ``tr(P)`` (default ``4 p0``).
     e_max, u_max : samples beyond these magnitudes are rejected as absurd.
@@ -80,7 +81,7 @@ class BatchEstimator:
     def __init__(
         self,
         n: int = 1,
-        nk=NK,
+        nk=None,
         lam: float = LAMBDA,
         dt: float = 0.01,
         p0: float = 1e4,
@@ -95,6 +96,7 @@ class BatchEstimator:
         if not 0.0 < lam_sel < 1.0:
             raise ValueError(f"lam_sel must be in (0, 1), got {lam_sel}")
         self.n = int(n)
+        nk = nk_at(dt) if nk is None else nk
         self.nk = np.broadcast_to(np.asarray(nk, dtype=np.int64), (self.n,)).copy()
         if np.any(self.nk < 1):
             raise ValueError("nk must be >= 1")
@@ -169,7 +171,7 @@ class OnlineEstimator:
     Same parameters as :class:`BatchEstimator` (with ``n = 1``).
     """
 
-    def __init__(self, nk: int = NK, lam: float | None = None, dt: float = 0.01, batch=None, **kw):
+    def __init__(self, nk: int | None = None, lam: float | None = None, dt: float = 0.01, batch=None, **kw):
         """``lam`` None: the estimator's own default (the paper's for the RLS)."""
         if lam is not None:
             kw["lam"] = lam
@@ -228,13 +230,14 @@ class DelayBank:
     on the same data; the output is the model with the smallest recent mean squared one-step
     prediction error (exponential window ``lam_sel``), its ``tau = (nk - 1) dt`` the delay.
 
-    ``n`` streams x ``len(nks)`` delays run as one :class:`BatchEstimator`.
+    ``n`` streams x ``len(nks)`` delays run as one :class:`BatchEstimator`; ``nks`` None: the
+    delays of :data:`~hoid_fsim.params.DELAY_RANGE` at this ``dt`` (21 .. 39 at 100 Hz).
     """
 
     def __init__(
         self,
         n: int = 1,
-        nks=range(21, 40),
+        nks=None,
         lam: float | None = None,
         dt: float = 0.01,
         lam_sel: float | None = None,
@@ -244,6 +247,8 @@ class DelayBank:
         """``batch``: the estimator class of every delay (default the RLS, :class:`BatchEstimator`;
         :class:`~hoid_fsim.ident.iv.IVBatch` for the IV); ``lam``, ``lam_sel`` None: that class's
         defaults."""
+        if nks is None:
+            nks = range(nk_at(dt, DELAY_RANGE[0]), nk_at(dt, DELAY_RANGE[1]) + 1)
         self.nks = np.asarray(list(nks), dtype=np.int64)
         self.n, self.D = int(n), self.nks.size
         kw.update({k: v for k, v in (("lam", lam), ("lam_sel", lam_sel)) if v is not None})

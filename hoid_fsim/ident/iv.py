@@ -75,7 +75,6 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..params import NK
 from ..task.forcing import Forcing
 from .d2c import IDLE, OK, REJ_NONFINITE, REJ_RANGE, WARMUP
 from .estimator import BatchEstimator
@@ -394,7 +393,7 @@ class IVBatch(BatchEstimator):
     def __init__(
         self,
         n: int = 1,
-        nk=NK,
+        nk=None,
         lam: float = LAMBDA_IV,
         dt: float = 0.01,
         freqs=None,

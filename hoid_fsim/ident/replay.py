@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimator import NK, BatchEstimator, DelayBank
+from ..params import nk_at
+from .estimator import BatchEstimator, DelayBank
 from .select import batch_class, default_lam
 from .summary import summarize_traces
 
@@ -12,13 +13,15 @@ TRACE_COLUMNS = ("t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", 
 
 
 def identify_arrays(
-    t, e, u, nk=NK, lam: float | None = None, dt: float | None = None, estimator: str = "rls", freqs=None
+    t, e, u, nk=None, lam: float | None = None, dt: float | None = None, estimator: str = "rls", freqs=None
 ) -> tuple[dict, dict]:
     """Run the online estimator over one recording. Returns ``(traces, summary)``.
 
-    ``nk = 'auto'`` runs the delay bank. ``estimator``: ``rls`` or ``iv`` (with the forcing
-    function's frequencies ``freqs`` [rad/s], default the paper's); ``lam`` None: its own
-    forgetting factor. Times in the output are those of the input.
+    ``nk``: the ARX delay in samples, None for the paper's 0.27 s at the recording's rate
+    (:func:`~hoid_fsim.params.nk_at`: 28 at 100 Hz, 17 at 60 Hz), ``'auto'`` for the delay bank.
+    ``estimator``: ``rls`` or ``iv`` (with the forcing function's frequencies ``freqs`` [rad/s],
+    default the paper's); ``lam`` None: its own forgetting factor. Times in the output are those
+    of the input.
     """
     t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t))) if dt is None else dt
@@ -26,6 +29,8 @@ def identify_arrays(
     lam = default_lam(estimator, lam)
     kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
     est: DelayBank | BatchEstimator
+    if nk is None:
+        nk = nk_at(dt)
     if nk == "auto":
         est = DelayBank(1, lam=lam, dt=dt, batch=batch, **kw)
     else:

@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from ..params import ESTIMATORS, LAMBDA, NK
+from ..params import ESTIMATORS, LAMBDA
 from .estimator import BatchEstimator, OnlineDelayBank, OnlineEstimator
 from .iv import LAMBDA_IV, IVBatch
 
@@ -34,9 +34,10 @@ def default_lam(estimator: str = "rls", lam: float | None = None) -> float:
     return DEFAULT_LAM[estimator] if lam is None else float(lam)
 
 
-def make_estimator(nk=NK, lam: float | None = None, dt: float = 0.01, estimator: str = "rls", **kw):
+def make_estimator(nk=None, lam: float | None = None, dt: float = 0.01, estimator: str = "rls", **kw):
     """The per-sample estimator of one stream: an :class:`OnlineEstimator` with delay ``nk``
-    samples, or with ``nk = "auto"`` an :class:`OnlineDelayBank` (a
+    samples (None: the paper's 0.27 s at this ``dt``), or with ``nk = "auto"`` an
+    :class:`OnlineDelayBank` (a
     :class:`~hoid_fsim.contracts.StreamEstimator` either way), of the kind ``estimator``
     (``kw``: that estimator's options, e.g. the IV's forcing ``freqs``); ``lam`` None: that
     estimator's own default (:func:`default_lam`)."""

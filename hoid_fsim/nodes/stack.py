@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 from ..detect.names import DEFAULT_DETECT
-from ..params import NK
 
 # -P: the current folder is not put on sys.path, so that a source checkout in it does not
 # shadow the installed package (whose scenarios/ and bridge/ are mapped in at install time)
@@ -129,7 +128,7 @@ def run_stack(
     station="s1",
     endpoint=None,
     detect=DEFAULT_DETECT,
-    nk=str(NK),
+    nk=None,
     lam=None,
     estimator="rls",
     bridge_args=None,
@@ -161,8 +160,9 @@ def run_stack(
             raise RuntimeError(f"the hub did not open {endpoint} (see {out}/logs/hub.log)")
         common = ["--station", station]
         lam_arg = () if lam is None else ("--lam", str(lam))  # None: the estimator's own
+        nk_arg = () if nk is None else ("--nk", str(nk))  # None: the paper's delay at the rate
         st.spawn(
-            "monitor", "monitor", "--detect", detect, "--nk", str(nk), *lam_arg, "--estimator", estimator
+            "monitor", "monitor", "--detect", detect, *nk_arg, *lam_arg, "--estimator", estimator
         )  # fmt: skip
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
