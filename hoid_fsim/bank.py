@@ -237,7 +237,10 @@ class MonitorBank:
         self.nk = nk_at(self.dt) if factory.nk is None else int(factory.nk)
         self.names = list(factory.detectors)
         self.cap = max(1, int(capacity))
-        protos = [make_detector(n, self.dt, factory.reference, keep=False) for n in self.names]
+        protos = [
+            make_detector(n, self.dt, factory.reference, keep=False, settings=factory.settings)
+            for n in self.names
+        ]
         self.lams = sorted({self.lam, *(source_lam(d.lam, "rls", self.lam) for d in protos)})
         self.est = {lam: _Estimators(self.nk, lam, self.dt, self.cap) for lam in self.lams}
         self.fast: dict[str, _FastCusum | _FastBand] = {}
@@ -281,7 +284,9 @@ class MonitorBank:
         s.rejected = {r.name: 0 for r in _REJECTED}
         s.detectors = [DetectorSummary(n) for n in self.names]
         s.slow = {
-            n: make_detector(n, self.dt, self.factory.reference, t0=s.t0, keep=False)
+            n: make_detector(
+                n, self.dt, self.factory.reference, t0=s.t0, keep=False, settings=self.factory.settings
+            )
             for n in self.names
             if n not in self.fast and n not in self.loops
         }

@@ -53,6 +53,7 @@ class Monitor:
         reference: dict | None = None,
         estimator: str = "rls",
         freqs=None,
+        settings: dict | None = None,
     ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
         ``reference``). ``nk``: the ARX delay in samples, ``"auto"`` for the delay bank, or
@@ -62,12 +63,15 @@ class Monitor:
         ``iv`` (:mod:`hoid_fsim.ident.iv`, which needs the forcing function's frequencies
         ``freqs`` [rad/s]; default the paper's). ``lam``: the estimator's forgetting factor
         (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`). The detectors read
-        the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`)."""
+        the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`).
+        ``settings``: changes to the detectors' registered configurations, ``{name: {field:
+        value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`)."""
         from .detect.registry import make_detector
         from .ident.select import default_lam
 
         nk = parse_nk(nk)
         self.nk = nk_at(dt) if nk is None else nk
+        self.settings = settings or {}
         self.dt = dt
         self.keep = keep
         self.t0 = float(t0)
@@ -76,7 +80,7 @@ class Monitor:
         kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
         self.est: StreamEstimator = make_estimator(self.nk, self.lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
-            make_detector(n, dt, reference, t0=self.t0, keep=keep) for n in detectors
+            make_detector(n, dt, reference, t0=self.t0, keep=keep, settings=settings) for n in detectors
         ]
         # each detector reads the RLS it was tuned on: the paper's (lam None) or one of its own
         # memory (``d.lam``, e.g. the projected CUSUM's slower detection estimator). It is run
@@ -177,6 +181,8 @@ class Monitor:
         res.summary["estimates"] = s
         res.extra["estimate_traces"] = tr
         if self.detectors:
+            if self.settings:
+                res.summary["detector_settings"] = self.settings
             res.summary["detections"] = {d.name: d.t_d for d in self.detectors}
             res.summary["alarms"] = {d.name: d.t_alarm for d in self.detectors}
             res.summary["detection_events"] = {d.name: detection_events(d) for d in self.detectors}
@@ -211,11 +217,12 @@ class MonitorFactory:
     estimator uses). The settings stay readable (the batched monitor,
     :class:`hoid_fsim.bank.MonitorBank`, builds its shared state from them)."""
 
-    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator):
+    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator, settings=None):
         from .ident.select import default_lam
 
         self.nk, self.lam, self.detectors, self.dt = nk, default_lam(estimator, lam), detectors, dt
         self.keep, self.reference, self.estimator = keep, reference, estimator
+        self.settings = settings or {}
 
     def __call__(self, t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
         return Monitor(
@@ -228,6 +235,7 @@ class MonitorFactory:
             reference=self.reference,
             estimator=self.estimator,
             freqs=freqs,
+            settings=self.settings,
         )
 
 
@@ -239,18 +247,22 @@ def monitor_factory(
     keep: bool = True,
     reference: dict | None = None,
     estimator: str = "rls",
+    settings=(),
 ) -> MonitorFactory:
     """The one way to build monitors: a :class:`MonitorFactory` with these settings.
     ``detectors``: names from :mod:`hoid_fsim.detect.registry`, checked now, so that a bad name
-    fails before any run starts, as does a bad ``estimator``; ``keep=False`` for a long-running
-    bus monitor (no traces)."""
+    fails before any run starts, as does a bad ``estimator`` or a bad ``settings`` entry (``--set``
+    strings ``DETECTOR.FIELD=VALUE`` or a parsed ``{name: {field: value}}``, for detectors in
+    ``detectors`` only); ``keep=False`` for a long-running bus monitor (no traces)."""
     from .detect.names import check_names
+    from .detect.registry import check_settings
     from .ident.select import batch_class
 
     nk = parse_nk(nk)
     names = check_names(detectors)
     batch_class(estimator)  # a ValueError naming the choices
-    return MonitorFactory(nk, lam, tuple(names), dt, keep, reference, estimator)
+    own = check_settings(settings, names, dt)
+    return MonitorFactory(nk, lam, tuple(names), dt, keep, reference, estimator, own)
 
 
 def detection_events(d: Detector) -> list[dict]:

@@ -67,16 +67,17 @@ def faulty_stream(n, seed, start=0):
 
 
 @pytest.mark.parametrize(
-    "names,every",
+    "names,every,settings",
     [
-        (("CUSUM", "MA-Kedot"), 1),
-        (("GLR", "MA-Ke", "CUSUM"), 10),
-        (("PCUSUM", "MA-Kedot"), 3),
-        (("LOOP", "CUSUM"), 1),
+        (("CUSUM", "MA-Kedot"), 1, ()),
+        (("GLR", "MA-Ke", "CUSUM"), 10, ()),
+        (("PCUSUM", "MA-Kedot"), 3, ()),
+        (("LOOP", "CUSUM"), 1, ()),
+        (("LOOP", "CUSUM"), 1, ("LOOP.h=6", "LOOP.L_min=4", "CUSUM.h=300")),  # --set reaches the bank
     ],
 )
-def test_batched_monitor_gives_the_per_sample_messages(names, every):
-    fac = monitor_factory(28, detectors=names, keep=False)
+def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
+    fac = monitor_factory(28, detectors=names, keep=False, settings=settings)
     streams = {f"s{k}": faulty_stream(12000, seed=k, start=100.0 * k) for k in range(3)}
     ref = {}
     for name, payloads in streams.items():

@@ -213,3 +213,47 @@ def test_a_broken_loop_restarts_the_reference_without_an_alarm():
         assert np.all(r.stat[quiet] == 0.0), (t0, r.stat[quiet].max())
         assert r.stat[(t_end > t1 + refill + 0.5) & (t_end < t1 + refill + 5.0)].max() > 0.0
     assert [round(ev.t_d) for ev in r.events] == [180]
+
+
+def test_settings_from_the_command_line_change_the_detector_and_bad_ones_are_refused():
+    from hoid_fsim.detect.registry import check_settings, run_on_traces
+    from hoid_fsim.ident.replay import identify_arrays
+
+    e, u = arx_pilot(200.0, gains=((0.0, 1.0), (100.0, 1.6)), noise=0.02)
+    tr, _ = identify_arrays(np.arange(e.size) * 0.01, e, u, dt=0.01)
+    names = ["LOOP", "CUSUM"]
+
+    def loop_events(items):
+        return run_on_traces(tr, names, 0.01, signals=(e, u), settings=check_settings(items, names))[0].events
+
+    found = loop_events([])
+    assert len(found) == 1 and 100.0 <= found[0].t_d <= 103.0
+    assert loop_events(["LOOP.h=1e9"]) == []  # the setting reaches the detector
+    late = loop_events(["LOOP.skip=120"])  # nothing is tested before 120 + 16 s: the change is old
+    assert all(ev.t_d > 120.0 for ev in late)
+    for bad, why in (
+        ("LOOP.skip", "expected DETECTOR.FIELD=VALUE"),
+        ("skip=15", "expected DETECTOR.FIELD=VALUE"),
+        ("MA-Kedot.delta=1", "has no settings"),
+        ("LOOP.skp=15", "has no setting 'skp'"),
+        ("LOOP.h=abc", "not a number"),
+        ("LOOP.h=nan", "NaN"),
+        ("GLR.n_init=2.5", "whole number"),
+        ("GLR.h=30", "not among the detectors run"),
+        ("LOOP.block=0.01", "LOOP refuses it: block must be"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            check_settings([bad], names)
+
+
+@pytest.mark.slow
+def test_run_records_its_detector_settings():
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine", "native", "--json",
+         "--detect", "LOOP", "--set", "LOOP.h=1e9"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["detector_settings"] == {"LOOP": {"h": 1e9}}
+    assert s["detections"] == {"LOOP": None}  # the README's run finds the change at 50.0 s by default

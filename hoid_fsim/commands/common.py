@@ -79,6 +79,20 @@ def estimator_args(p) -> None:
     estimator_arg(p)
 
 
+def settings_arg(p) -> None:
+    """``--set DETECTOR.FIELD=VALUE``: a change to one registered detector setting."""
+    p.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="DETECTOR.FIELD=VALUE",
+        help="change one setting of a detector run (PCUSUM, CUSUM, GLR, LOOP), e.g. LOOP.skip=15 "
+        "for recordings that begin with a learning phase or LOOP.h=12 for fewer alarms; "
+        "repeatable (README, 'Detector settings')",
+    )
+
+
 def estimator_arg(p) -> None:
     p.add_argument(
         "--estimator",

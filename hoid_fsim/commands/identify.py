@@ -23,6 +23,7 @@ def add(sub) -> None:
         help=f"detectors to run, comma-separated: {', '.join(NAMES)}; adds each one's first "
         "detection (t_d) and alarm (t_alarm), and every detection (detection_events)",
     )
+    common.settings_arg(i)
     i.add_argument("--reference", nargs="+", metavar="FILE", help="time-invariant runs for TICA")
     i.set_defaults(func=main)
 
@@ -39,7 +40,7 @@ def _forcing_of(cols: dict, estimator: str):
 
 
 def main(a) -> int:
-    from ..detect.registry import reference_from_traces, run_on_traces
+    from ..detect.registry import check_settings, reference_from_traces, run_on_traces
     from ..ident.replay import TRACE_COLUMNS, identify_arrays
     from ..monitor import parse_nk
     from ..recording import RecordingError, read_recording, write_columns
@@ -47,6 +48,7 @@ def main(a) -> int:
     try:
         nk = parse_nk(a.nk)
         names = parse_names(a.detect) if a.detect else []
+        settings = check_settings(a.settings, names)
     except ValueError as exc:
         return common.err(str(exc))
     reference = None
@@ -98,11 +100,15 @@ def main(a) -> int:
         )
         s = {"file": str(f), **s}
         if names:
-            dets = run_on_traces(tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator)
+            dets = run_on_traces(
+                tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator, settings
+            )
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
             s["detections"] = {d.name: rnd(d.t_d) for d in dets}
             s["alarms"] = {d.name: rnd(d.t_alarm) for d in dets}
             s["detection_events"] = {d.name: [ev.asdict() for ev in d.events] for d in dets}
+            if settings:
+                s["detector_settings"] = settings
             s["time_origin"] = "seconds from the file's first sample"
         if out:
             name = (

@@ -105,6 +105,7 @@ def add(sub) -> None:
         "station: PCUSUM adds a second estimator)",
     )
     common.estimator_args(mo)
+    common.settings_arg(mo)
     mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
     mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")

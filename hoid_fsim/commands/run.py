@@ -36,6 +36,7 @@ def add(sub) -> None:
         default=DEFAULT_DETECT,
         help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})",
     )
+    common.settings_arg(r)
     common.population_arg(r)
     r.set_defaults(func=main)
 
@@ -58,7 +59,11 @@ def main(a) -> int:
 
         try:
             factory = monitor_factory(
-                nk=a.nk, lam=a.lam, detectors=parse_names(a.detect), estimator=a.estimator
+                nk=a.nk,
+                lam=a.lam,
+                detectors=parse_names(a.detect),
+                estimator=a.estimator,
+                settings=a.settings,
             )
         except ValueError as exc:
             return common.err(str(exc))

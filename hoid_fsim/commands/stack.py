@@ -33,6 +33,7 @@ def add(sub) -> None:
         "--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})"
     )
     common.estimator_args(st)
+    common.settings_arg(st)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
     st.add_argument(
         "--bridge",
@@ -49,11 +50,14 @@ def add(sub) -> None:
 
 def main(a) -> int:
     from ..bus.session import BusError
+    from ..detect.names import parse_names
+    from ..detect.registry import check_settings
     from ..nodes.stack import run_stack
     from ..task.scenario import ScenarioError
 
     try:
         common.scenario(a.scenario)  # fail early on a bad file
+        check_settings(a.settings, parse_names(a.detect))  # and on a bad --set, before any node starts
         out = Path(a.out or "out/stack")
         summ = run_stack(
             a.scenario,
@@ -71,6 +75,7 @@ def main(a) -> int:
             nk=a.nk,
             lam=a.lam,
             estimator=a.estimator,
+            settings=a.settings,
             config_dir=Path(a.secure) if a.secure else None,
             bridge_args=common.bridge_args(a),
             log=lambda m: print(m, file=sys.stderr),

@@ -100,21 +100,94 @@ _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); 
 TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, **{name: _PAPER for name in BANDS}}
 
 
+#: the detectors whose settings ``--set NAME.FIELD=VALUE`` may change: their registered configurations
+CONFIGS: dict[str, Any] = {
+    "PCUSUM": PCUSUM_DEFAULT,
+    "CUSUM": CUSUM_DEFAULT,
+    "GLR": GLR_DEFAULT,
+    "LOOP": LOOP_DEFAULT,
+}
+
+
+def settable(name: str) -> dict:
+    """The numeric settings of detector ``name`` and their registered values."""
+    return {
+        f: v
+        for f, v in CONFIGS[name].__dict__.items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool)
+    }
+
+
+def parse_settings(items) -> dict[str, dict[str, float]]:
+    """``--set`` values ``DETECTOR.FIELD=VALUE`` as ``{detector: {field: value}}``; a ValueError
+    says what is wrong with the first bad one (its form, the detector, the field, the number).
+
+    >>> parse_settings(["LOOP.skip=15", "LOOP.h=12", "GLR.n_init=10"])
+    {'LOOP': {'skip': 15.0, 'h': 12.0}, 'GLR': {'n_init': 10}}
+    """
+    out: dict[str, dict[str, float]] = {}
+    for item in items or ():
+        key, eq, val = str(item).partition("=")
+        name, dot, field = key.strip().rpartition(".")
+        if not eq or not dot:
+            raise ValueError(f"--set {item!r}: expected DETECTOR.FIELD=VALUE, e.g. LOOP.skip=15")
+        if name not in CONFIGS:
+            raise ValueError(f"--set {item!r}: {name!r} has no settings (only {', '.join(CONFIGS)} have)")
+        fields = settable(name)
+        if field not in fields:
+            raise ValueError(
+                f"--set {item!r}: {name} has no setting {field!r} (choose from {', '.join(fields)})"
+            )
+        try:
+            v = float(val)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: {val.strip()!r} is not a number") from None
+        if np.isnan(v):
+            raise ValueError(f"--set {item!r}: NaN is not a setting")
+        if isinstance(fields[field], int):
+            if v != round(v):
+                raise ValueError(f"--set {item!r}: {field} is a whole number")
+            v = int(v)
+        out.setdefault(name, {})[field] = v
+    return out
+
+
+def check_settings(settings, names, dt: float = 0.01) -> dict[str, dict[str, float]]:
+    """``settings`` (``--set`` strings, or already ``{name: {field: value}}``) for the detectors
+    ``names``, checked before anything runs: each must name a detector that is run, and each
+    detector must accept its configuration."""
+    own = dict(settings) if isinstance(settings, dict) else parse_settings(settings)
+    for name in own:
+        if name not in names:
+            raise ValueError(f"--set {name}.*: {name} is not among the detectors run ({', '.join(names)})")
+        try:  # a configuration the detector refuses fails now
+            make_detector(name, dt, settings=own)
+        except (ValueError, TypeError) as exc:
+            given = ", ".join(f"{name}.{k}={v:g}" for k, v in own[name].items())
+            raise ValueError(f"--set {given}: {name} refuses it: {exc}") from None
+    return own
+
+
 def make_detector(
-    name: str, dt: float = 0.01, reference: dict | None = None, t0: float = 0.0, keep: bool = True
+    name: str,
+    dt: float = 0.01,
+    reference: dict | None = None,
+    t0: float = 0.0,
+    keep: bool = True,
+    settings: dict | None = None,
 ):
     """A fresh per-sample detector by name (a :class:`~hoid_fsim.contracts.Detector`); TICA
     needs ``reference[param]`` (a trace). ``t0``: the time of the stream's first sample;
-    ``keep``: store the per-sample history (a long-running monitor does not)."""
+    ``keep``: store the per-sample history (a long-running monitor does not); ``settings``:
+    changes to the registered configurations (:func:`parse_settings`), by detector name."""
     kw: dict[str, Any] = dict(t0=t0, keep=keep)
-    if name == "PCUSUM":
-        return ProjCusumDetector(PCUSUM_DEFAULT, dt, name="PCUSUM", **kw)
-    if name == "CUSUM":
-        return CusumDetector(CUSUM_DEFAULT, dt, name="CUSUM", **kw)
-    if name == "GLR":
-        return GlrDetector(GLR_DEFAULT, dt, name="GLR", **kw)
-    if name == "LOOP":
-        return LoopDetector(LOOP_DEFAULT, dt, name="LOOP", **kw)
+    own = (settings or {}).get(name, {})
+    if name in CONFIGS:
+        cfg = CONFIGS[name].with_(**own)
+        cls = {"PCUSUM": ProjCusumDetector, "CUSUM": CusumDetector, "GLR": GlrDetector, "LOOP": LoopDetector}
+        return cls[name](cfg, dt, name=name, **kw)
+    if own:
+        raise ValueError(f"{name} has no settings (only {', '.join(CONFIGS)} have)")
     if name in BANDS:
         method, p, delta = BANDS[name]
         if method == "MA":
@@ -161,6 +234,7 @@ def run_on_traces(
     nk=None,
     lam: float | None = None,
     estimator: str = "rls",
+    settings: dict | None = None,
 ):
     """Feed recorded estimate traces sample by sample through the named online detectors;
     returns them, run (``d.events``: every detection, times in s from the first sample).
@@ -169,12 +243,13 @@ def run_on_traces(
     RLS). Each detector reads the RLS estimate it was tuned on, as in the monitor: the paper's
     (``lam`` when ``tr`` is an RLS's) or its own memory ``d.lam``. When ``tr`` is not that
     estimate, the detector's is computed from ``signals = (e, u)`` with the same ``nk`` (None:
-    the paper's 0.27 s at this ``dt``). A ``loop`` detector (LOOP) reads ``signals`` itself."""
+    the paper's 0.27 s at this ``dt``). A ``loop`` detector (LOOP) reads ``signals`` itself.
+    ``settings``: changes to the registered configurations (:func:`make_detector`)."""
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA
 
     own = LAMBDA if lam is None else lam  # the forgetting of tr
-    dets = [make_detector(n, dt, reference) for n in names]
+    dets = [make_detector(n, dt, reference, settings=settings) for n in names]
     sources: list[dict | None] = []
     rls: dict[float, dict] = {}
     for d in dets:

@@ -13,6 +13,7 @@ A plan is a TOML file::
     rt_priority = 50             # realtime: SCHED_FIFO priority of the sim's loop (0: none)
     engine = "jsbsim"
     detect = "PCUSUM,CUSUM,MA-Kedot,LOOP"  # the monitor's detectors (default: those of `hoid-fsim run`)
+    settings = ["LOOP.skip=15"]  # changes to their settings, as `--set` (default none)
     pause = "enter"              # between runs: "enter" (wait for the experimenter) or seconds
     training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
     blocks = 3
@@ -74,6 +75,7 @@ class Plan:
     rt_priority: int = 50
     engine: str | None = None
     detect: str = DEFAULT_DETECT
+    settings: list[str] = field(default_factory=list)
     pause: str | float = "enter"
     source: str = ""
 
@@ -146,6 +148,7 @@ _SPEC = {
     "rt_priority": (int, None, 50),
     "engine": (str, None, None),
     "detect": (str, _detect, DEFAULT_DETECT),
+    "settings": (list, None, []),
     "pause": ((str, int, float), _pause, "enter"),
 }
 
@@ -166,6 +169,12 @@ def load_plan(path: str) -> Plan:
     d = take(d, _SPEC, "", src, PlanError)
     if not d["conditions"]:
         raise PlanError(f"{src}: needs at least one condition")
+    from ..detect.registry import check_settings
+
+    try:
+        check_settings([str(x) for x in d["settings"]], parse_names(d["detect"]))
+    except ValueError as exc:
+        raise PlanError(f"{src}: settings: {exc}") from None
     from ..task.scenario import ScenarioError, load_scenario
 
     base = Path(path).parent if path != "paper" else Path(".")
@@ -193,6 +202,7 @@ def load_plan(path: str) -> Plan:
         rt_priority=d["rt_priority"],
         engine=d["engine"],
         detect=d["detect"],
+        settings=[str(x) for x in d["settings"]],
         pause=d["pause"],
         source=src,
     )

@@ -196,7 +196,9 @@ def run_monitor(a) -> int:
     from .monitor import MonitorNode
 
     names = parse_names(a.detect) if a.detect else []
-    factory = monitor_factory(a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator)
+    factory = monitor_factory(
+        a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator, settings=a.settings
+    )
     s = _session(a)
     out = _session(a)  # estimates and alerts go out on their own session (see MonitorNode)
     try:

@@ -80,7 +80,9 @@ def run_session(
         st.spawn("hub", "hub")
         if not wait_port(host, port):
             raise RuntimeError(f"the hub did not open {endpoint} (see {root}/logs/hub.log)")
-        st.spawn("monitor", "monitor", "--detect", plan.detect)
+        st.spawn(
+            "monitor", "monitor", "--detect", plan.detect, *[x for s in plan.settings for x in ("--set", s)]
+        )
         if plan.pilot == "human":
             st.spawn("display", "display", "--station", station, *display_args)
         for k, r in enumerate(todo):

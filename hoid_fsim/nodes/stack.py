@@ -131,6 +131,7 @@ def run_stack(
     nk=None,
     lam=None,
     estimator="rls",
+    settings=(),
     bridge_args=None,
     config_dir=None,
     pilot_args=(),
@@ -161,8 +162,9 @@ def run_stack(
         common = ["--station", station]
         lam_arg = () if lam is None else ("--lam", str(lam))  # None: the estimator's own
         nk_arg = () if nk is None else ("--nk", str(nk))  # None: the paper's delay at the rate
+        set_args = [x for s in settings for x in ("--set", s)]
         st.spawn(
-            "monitor", "monitor", "--detect", detect, *nk_arg, *lam_arg, "--estimator", estimator
+            "monitor", "monitor", "--detect", detect, *nk_arg, *lam_arg, "--estimator", estimator, *set_args
         )  # fmt: skip
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
