@@ -267,6 +267,29 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
         np.testing.assert_array_equal(st.monitor.est.batch.w, paper_frequencies())
 
 
+def test_a_run_is_watched_at_the_sample_time_its_start_event_announces():
+    from hoid_fsim.nodes.monitor import StationBank
+
+    st = StationMonitor("s1", monitor_factory(detectors=["LOOP"]))
+    assert st.on_event({"kind": "start", "run": "r60", "t": 0.0, "dt": 1 / 60}) == []
+    m = st.monitor
+    assert m.dt == 1 / 60 and m.nk == 17  # the paper's 0.27 s delay at 60 Hz
+    assert m.detectors[0].B == 60  # LOOP's 1 s blocks
+    for i in range(3):
+        st.on_loop(loop_msg(i, 0.1 * i, 0.2, run="r60", t=i / 60), now=i / 60)
+    st.on_loop(loop_msg(2000, 0.1, 0.2, run="r60", t=2000 / 60), now=1.0)  # a gap too long to bridge
+    assert st.restarts == 1 and st.monitor is not m and st.monitor.dt == 1 / 60  # restarted at 60 Hz
+    for bad in (None, "fast", True, 0.0, -0.01, 5.0):  # not usable: the monitor's own --dt
+        st.on_event({"kind": "start", "run": f"r{bad!r}", "t": 0.0, "dt": bad})
+        assert st.monitor.dt == 0.01 and st.monitor.nk == 28
+    bank = StationBank(monitor_factory(detectors=["CUSUM"], keep=False))
+    b = bank.station("s2")  # the batched monitor takes every station at its own --dt, and says so
+    out = b.on_event({"kind": "start", "run": "r60", "t": 0.0, "dt": 1 / 60})
+    assert [(t, f["kind"], f["severity"]) for t, f in out] == [("alert", "stream_rate", "warning")]
+    assert "60 Hz" in out[0][1]["text"] and "100 Hz" in out[0][1]["text"]
+    assert b.on_event({"kind": "start", "run": "r100", "t": 0.0, "dt": 0.01}) == []
+
+
 def test_a_re_arming_detector_alerts_every_change_raised_then_settled():
     """GLR re-arms: each of its detections is an adaptation alert with its own id, raised with
     the parameters before and settled 10 s later with the parameters after; a latching detector

@@ -106,7 +106,12 @@ def add(sub) -> None:
     )
     common.estimator_args(mo)
     common.settings_arg(mo)
-    mo.add_argument("--dt", type=float, default=0.01, help="sample time of the streams [s]")
+    mo.add_argument(
+        "--dt",
+        type=float,
+        default=0.01,
+        help="sample time [s] of a run whose start event does not give one (with --batch: of every run)",
+    )
     mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
     mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
     mo.add_argument(

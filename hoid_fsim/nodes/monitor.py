@@ -17,7 +17,10 @@ duplicate seq      dropped (``duplicate``)
 older seq          dropped (``out_of_order``): the ARX regression is causal
 missing seqs       ``missing`` += gap; the estimator refills its history (theta, P kept); a
                    gap longer than ``max_gap`` samples restarts the station's estimator
-new ``run``        a new run: fresh estimator and detectors (``runs`` += 1)
+new ``run``        a new run: fresh estimator and detectors (``runs`` += 1), at the sample time
+                   of the run's start event (``dt``; without one, the monitor's ``--dt``); a
+                   batched monitor runs every station at its ``--dt`` and raises a
+                   ``stream_rate`` warning for a run that announces another
 no sample for      ``stream_lost`` alert (also at once when the sim's or pilot's liveliness
 ``timeout`` s      token goes); ``stream_resumed`` when samples come back
 flood              samples wait in a bounded FIFO (``max_queue``); when it is full the hub feels
@@ -64,9 +67,15 @@ class StationMonitor:
         max_gap: int = 500,
         health_after: float = 2.0,
         estimate_every: int = 1,
+        fixed_dt: float | None = None,
     ):
+        """``fixed_dt``: the one sample time ``make_monitor`` builds for (the batched monitor's);
+        None: each run's monitor takes the sample time its start event announces."""
         self.station = station
-        self.make_monitor = make_monitor  # (t0, freqs=None) -> Monitor: hoid_fsim.monitor.monitor_factory
+        # (t0, freqs=None, dt_=None) -> Monitor: hoid_fsim.monitor.monitor_factory
+        self.make_monitor = make_monitor
+        self.fixed_dt = fixed_dt
+        self.stream_dt: float | None = None  # the run's sample time from its start event
         self.timeout, self.max_gap = float(timeout), int(max_gap)
         self.health_after, self.estimate_every = float(health_after), max(1, int(estimate_every))
         self.rejected = {r: 0 for r in REASONS}
@@ -97,11 +106,17 @@ class StationMonitor:
         self.alerts.extend(f for topic, f in out if topic == "alert")
         return out
 
-    def _new_run(self, run: str, t: float, freqs=None) -> None:
+    def _make(self, t0: float):
+        if self.stream_dt is None:
+            return self.make_monitor(t0, freqs=self.freqs)
+        return self.make_monitor(t0, freqs=self.freqs, dt_=self.stream_dt)
+
+    def _new_run(self, run: str, t: float, freqs=None, dt=None) -> None:
         self.run = run
         self.runs += 1
         self.freqs = freqs
-        self.monitor = self.make_monitor(t, freqs=freqs)
+        self.stream_dt = dt
+        self.monitor = self._make(t)
         self.book = AlertBook(run, self.monitor.dt, settle=self.settle)
         self.last_seq = None
         self.recent.clear()
@@ -170,9 +185,7 @@ class StationMonitor:
                 if gap > self.max_gap:  # too long to bridge: start the estimator again
                     self.restarts += 1
                     m = self.monitor
-                    self.monitor = self.make_monitor(
-                        float(t) if not bad else m.t0 + seq * m.dt, freqs=self.freqs
-                    )
+                    self.monitor = self._make(float(t) if not bad else m.t0 + seq * m.dt)
                 else:
                     self.monitor.skip(gap)
         self.last_seq = seq
@@ -347,10 +360,23 @@ class StationMonitor:
     def on_event(self, msg: dict) -> list:
         out: list = []
         if msg.get("kind") == "start" and msg.get("run") != self.run:
-            self._new_run(msg["run"], float(msg.get("t") or 0.0), _frequencies(msg.get("forcing_w")))
+            dt = _sample_time(msg.get("dt"))
+            fixed = self.fixed_dt
+            if fixed is not None and dt is not None and abs(dt - fixed) > 1e-6 * fixed:
+                self._alert(
+                    out,
+                    "stream_rate",
+                    "warning",
+                    f"run {msg['run']} samples at {1.0 / dt:.4g} Hz; this batched monitor takes every "
+                    f"station at {1.0 / fixed:.4g} Hz (--dt {fixed:g}): its estimates and detections "
+                    "are not valid; watch it with a per-sample monitor",
+                    t=0.0,
+                )
+            own = dt if fixed is None else None
+            self._new_run(msg["run"], float(msg.get("t") or 0.0), _frequencies(msg.get("forcing_w")), own)
         elif msg.get("kind") == "end" and msg.get("run") == self.run:
             self.ended = True
-        return out
+        return self._emitted(out)
 
     def node_left(self, name: str, now: float) -> list:
         """A liveliness token of this station went away."""
@@ -472,6 +498,13 @@ def _frequencies(w) -> list[float] | None:
     return [float(x) for x in w]
 
 
+def _sample_time(dt) -> float | None:
+    """The start event's sample time [s], or None when absent or not a number in [1e-4, 1]."""
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 1e-4 <= dt <= 1.0:
+        return None
+    return float(dt)
+
+
 def _fin(x: float):
     """A finite float, else None (so that the strict JSON encoder takes its fast path)."""
     return x if x - x == 0.0 else None
@@ -549,7 +582,9 @@ class StationBank:
         st = self.stations.get(name)
         if st is None:
             slot = self._slots[name] = self.bank.open()
-            st = StationMonitor(name, lambda t0, freqs=None: self.bank.reset(slot, t0), **self.kw)
+            st = StationMonitor(
+                name, lambda t0, freqs=None: self.bank.reset(slot, t0), fixed_dt=self.bank.dt, **self.kw
+            )
             self.stations[name] = st
         return st
 
