@@ -100,12 +100,13 @@ _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); 
 TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, **{name: _PAPER for name in BANDS}}
 
 
-#: the detectors whose settings ``--set NAME.FIELD=VALUE`` may change: their registered configurations
-CONFIGS: dict[str, Any] = {
-    "PCUSUM": PCUSUM_DEFAULT,
-    "CUSUM": CUSUM_DEFAULT,
-    "GLR": GLR_DEFAULT,
-    "LOOP": LOOP_DEFAULT,
+#: the detectors built from a configuration: their class and registered configuration (what
+#: ``--set NAME.FIELD=VALUE`` changes)
+CONFIGURED: dict[str, tuple[Any, Any]] = {
+    "PCUSUM": (ProjCusumDetector, PCUSUM_DEFAULT),
+    "CUSUM": (CusumDetector, CUSUM_DEFAULT),
+    "GLR": (GlrDetector, GLR_DEFAULT),
+    "LOOP": (LoopDetector, LOOP_DEFAULT),
 }
 
 
@@ -113,7 +114,7 @@ def settable(name: str) -> dict:
     """The numeric settings of detector ``name`` and their registered values."""
     return {
         f: v
-        for f, v in CONFIGS[name].__dict__.items()
+        for f, v in CONFIGURED[name][1].__dict__.items()
         if isinstance(v, (int, float)) and not isinstance(v, bool)
     }
 
@@ -131,8 +132,8 @@ def parse_settings(items) -> dict[str, dict[str, float]]:
         name, dot, field = key.strip().rpartition(".")
         if not eq or not dot:
             raise ValueError(f"--set {item!r}: expected DETECTOR.FIELD=VALUE, e.g. LOOP.skip=15")
-        if name not in CONFIGS:
-            raise ValueError(f"--set {item!r}: {name!r} has no settings (only {', '.join(CONFIGS)} have)")
+        if name not in CONFIGURED:
+            raise ValueError(f"--set {item!r}: {name!r} has no settings (only {', '.join(CONFIGURED)} have)")
         fields = settable(name)
         if field not in fields:
             raise ValueError(
@@ -182,12 +183,11 @@ def make_detector(
     changes to the registered configurations (:func:`parse_settings`), by detector name."""
     kw: dict[str, Any] = dict(t0=t0, keep=keep)
     own = (settings or {}).get(name, {})
-    if name in CONFIGS:
-        cfg = CONFIGS[name].with_(**own)
-        cls = {"PCUSUM": ProjCusumDetector, "CUSUM": CusumDetector, "GLR": GlrDetector, "LOOP": LoopDetector}
-        return cls[name](cfg, dt, name=name, **kw)
+    if name in CONFIGURED:
+        cls, cfg = CONFIGURED[name]
+        return cls(cfg.with_(**own), dt, name=name, **kw)
     if own:
-        raise ValueError(f"{name} has no settings (only {', '.join(CONFIGS)} have)")
+        raise ValueError(f"{name} has no settings (only {', '.join(CONFIGURED)} have)")
     if name in BANDS:
         method, p, delta = BANDS[name]
         if method == "MA":

@@ -37,10 +37,9 @@ def default_lam(estimator: str = "rls", lam: float | None = None) -> float:
 def make_estimator(nk=None, lam: float | None = None, dt: float = 0.01, estimator: str = "rls", **kw):
     """The per-sample estimator of one stream: an :class:`OnlineEstimator` with delay ``nk``
     samples (None: the paper's 0.27 s at this ``dt``), or with ``nk = "auto"`` an
-    :class:`OnlineDelayBank` (a
-    :class:`~hoid_fsim.contracts.StreamEstimator` either way), of the kind ``estimator``
-    (``kw``: that estimator's options, e.g. the IV's forcing ``freqs``); ``lam`` None: that
-    estimator's own default (:func:`default_lam`)."""
+    :class:`OnlineDelayBank` (a :class:`~hoid_fsim.contracts.StreamEstimator` either way), of the
+    kind ``estimator`` (``kw``: that estimator's options, e.g. the IV's forcing ``freqs``); ``lam``
+    None: that estimator's own default (:func:`default_lam`)."""
     batch = batch_class(estimator)
     lam = default_lam(estimator, lam)
     if nk == "auto":
