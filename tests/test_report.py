@@ -155,6 +155,20 @@ def test_report_refuses_bad_input_clearly(tmp_path):
         timeout=60,
     )
     assert p.returncode == 2 and "no recording" in p.stderr
+    # JSON on stdout is strict: a category with no runs (here: no TI run) has a null accuracy
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "ok"), "--out", str(tmp_path / "r"),
+         "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    strict = json.loads(p.stdout, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+    assert strict["table4"]["push"]["TI"] == {"TP": 0, "FP": 0, "FN": 0, "TN": 0, "sum": 0, "acc": None}
+    p = subprocess.run(  # a setting needs the detectors it sets (--detect)
+        [sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "ok"), "--set", "LOOP.h=3"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert p.returncode == 2 and "give them with --detect" in p.stderr
 
 
 @pytest.mark.bus

@@ -117,16 +117,16 @@ class MessageError(ValueError):
         self.reason, self.detail = reason, detail
 
 
-def _clean(v):
+def finite_or_null(v):
     """Non-finite floats -> None, recursively (strict JSON)."""
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
+        return {k: finite_or_null(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
+        return [finite_or_null(x) for x in v]
     if hasattr(v, "item"):  # numpy scalar
-        return _clean(v.item())
+        return finite_or_null(v.item())
     return v
 
 
@@ -166,13 +166,13 @@ def encode(msg: dict) -> bytes:
     """A message dict -> strict JSON bytes (NaN / Inf become null)."""
     if orjson is not None:
         try:
-            return orjson.dumps(msg)  # writes NaN / Inf as null, like _clean
+            return orjson.dumps(msg)  # writes NaN / Inf as null, like finite_or_null
         except TypeError:  # numpy scalars, integers beyond 64 bits...: the standard encoder
             pass
     try:
         return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
     except ValueError:  # a non-finite number somewhere: clean (slower path)
-        return json.dumps(_clean(msg), allow_nan=False, separators=(",", ":")).encode()
+        return json.dumps(finite_or_null(msg), allow_nan=False, separators=(",", ":")).encode()
 
 
 def version_of(schema: str) -> int:

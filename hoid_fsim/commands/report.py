@@ -24,15 +24,18 @@ def add(sub) -> None:
         metavar="NAMES",
         help="run these detectors again on the recorded e, u (default: the monitor's alerts)",
     )
+    common.settings_arg(rp)
     rp.add_argument("--json", action="store_true", help="print Tables 3-4 and the lags as one JSON object")
     rp.set_defaults(func=main)
 
 
 def main(a) -> int:
+    from ..detect.registry import check_settings
     from ..human.report import evaluate, find_recordings, load_run, write_report
 
     try:
         names = parse_names(a.detect) if a.detect else None
+        settings = check_settings(a.settings, names or [])  # --set needs --detect: the rerun's detectors
         files = find_recordings(a.recordings)
     except (ValueError, FileNotFoundError) as exc:
         return common.err(str(exc))
@@ -43,7 +46,7 @@ def main(a) -> int:
     runs, failed = [], 0
     for f in files:
         try:
-            runs.append(load_run(f, names))
+            runs.append(load_run(f, names, settings=settings))
         except (ValueError, OSError) as exc:
             failed += 1
             print(f"hoid-fsim: skipped {f}: {exc}", file=sys.stderr)
@@ -53,7 +56,9 @@ def main(a) -> int:
     out = Path(a.out or "out/report")
     md = write_report(ev, out)
     if a.json:
-        print(json.dumps({k: ev[k] for k in ("table3", "table4", "lags")}))
+        from ..bus.schema import finite_or_null  # an empty category's accuracy (NaN) is null
+
+        print(json.dumps(finite_or_null({k: ev[k] for k in ("table3", "table4", "lags")}), allow_nan=False))
     else:
         t4 = ev["table4"]
         for s in ev["sources"]:

@@ -160,7 +160,8 @@ def check_settings(settings, names, dt: float = 0.01) -> dict[str, dict[str, flo
     own = dict(settings) if isinstance(settings, dict) else parse_settings(settings)
     for name in own:
         if name not in names:
-            raise ValueError(f"--set {name}.*: {name} is not among the detectors run ({', '.join(names)})")
+            run = ", ".join(names) or "none: give them with --detect"
+            raise ValueError(f"--set {name}.*: {name} is not among the detectors run ({run})")
         try:  # a configuration the detector refuses fails now
             make_detector(name, dt, settings=own)
         except (ValueError, TypeError) as exc:

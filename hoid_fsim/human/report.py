@@ -63,9 +63,14 @@ def find_recordings(paths) -> list[Path]:
 
 
 def load_run(
-    path: str | Path, detect: list[str] | None = None, nk: int | None = None, lam: float = LAMBDA
+    path: str | Path,
+    detect: list[str] | None = None,
+    nk: int | None = None,
+    lam: float = LAMBDA,
+    settings: dict | None = None,
 ) -> RecordedRun:
-    """One recorded run (the last run of the file)."""
+    """One recorded run (the last run of the file); with ``detect``, those detectors run again on
+    its e, u (``settings``: changes to their configurations, as ``--set``)."""
     from ..recording import columns_from_log, push_times, scan_log, summary_from_log
 
     path = Path(path)
@@ -93,7 +98,9 @@ def load_run(
         if not np.all(ok):  # a recording with holes: the estimator needs a contiguous stream
             raise ValueError(f"{path}: {np.count_nonzero(~ok)} samples missing; cannot rerun detectors")
         tr, _ = identify_arrays(t, cols["e"], cols["u"], nk=nk, lam=lam, dt=dt)
-        det, alarm = detect_on_traces(tr, detect, dt, signals=(cols["e"], cols["u"]), nk=nk, lam=lam)
+        det, alarm = detect_on_traces(
+            tr, detect, dt, signals=(cols["e"], cols["u"]), nk=nk, lam=lam, settings=settings
+        )
     else:
         det, alarm = summ["detections"], summ["alarms"]
     shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
