@@ -92,6 +92,17 @@ def test_run_cli_reports_what_the_monitor_saw_around_the_event(tmp_path):
     # the pilot doubles its gain after the elevator loss, and the estimate sees it
     assert ar["after"]["Ke_true"] / ar["before"]["Ke_true"] > 1.7
     assert ar["after"]["Ke"] / ar["before"]["Ke"] > 1.4
+    # strict JSON: on the c172 a fit often has no continuous equivalent (Kedot, wnm, zeta_nm NaN),
+    # e.g. LOOP's reference window for subject 3; those parameters are null, never a NaN token
+    p = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "c172-elevator-loss", "--subject", "3", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout, parse_constant=lambda c: pytest.fail(f"{c} in the summary"))
+    assert None in s["detection_events"]["LOOP"][0]["before"].values()
     bad = subprocess.run(
         [sys.executable, "-m", "hoid_fsim.cli", "run", "c172-sas-off", "--engine", "native"],
         capture_output=True,

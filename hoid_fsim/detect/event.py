@@ -19,15 +19,21 @@ class DetectionEvent:
     stat: float | None = None
 
     def asdict(self) -> dict:
+        """The event for JSON: a parameter without a value (no continuous equivalent of the
+        window's fit: NaN) is None, so that summaries stay strict JSON."""
         if self.stat is None and not self.before and not self.after:
             return {"t_d": self.t_d, "t_alarm": self.t_alarm}
         return {
             "t_d": self.t_d,
             "t_alarm": self.t_alarm,
-            "before": self.before,
-            "after": self.after,
-            "stat": self.stat,
+            "before": {k: _finite(v) for k, v in self.before.items()},
+            "after": {k: _finite(v) for k, v in self.after.items()},
+            "stat": _finite(self.stat),
         }
+
+
+def _finite(v):
+    return None if v is None or not math.isfinite(v) else v
 
 
 def latched(t_d: float | None, t_alarm: float | None) -> list[DetectionEvent]:
