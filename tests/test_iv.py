@@ -217,3 +217,21 @@ def test_the_run_summary_names_the_estimator_and_the_rls_bias():
         text = format_summary({**base, "estimates": est})
         assert f"{name.upper()} estimates" in text
         assert ("biased by the remnant" in text) == (name == "rls")
+
+
+def test_the_run_summary_shows_a_missing_estimate_and_counts_the_later_detections():
+    from hoid_fsim.experiment.single import format_summary
+
+    s = {"scenario": "ce-switch-1h", "engine": "native", "subject": 1, "seed": 0, "duration": 3600.0,
+         "n_samples": 360000, "run_in": 5.0, "rms_e": 0.5, "rms_u": 0.1, "wall_time_s": 80.0,
+         "remnant_fraction": {"achieved": 0.15},
+         "estimates": {"estimator": {"name": "rls"}, "median_last_20s": {"Ke": 0.05, "Kedot": None},
+                       "truth_last_20s": {"Ke": 0.06, "Kedot": 0.02}},
+         "detections": {"LOOP": 67.0, "CUSUM": None}, "alarms": {"LOOP": 70.0, "CUSUM": None},
+         "detection_events": {"LOOP": [{"t_d": 67.0}, {"t_d": 160.0}, {"t_d": 250.0}],
+                              "CUSUM": []}}  # fmt: skip
+    lines = format_summary(s).splitlines()
+    assert any(ln.split()[:2] == ["Kedot", "-"] for ln in lines)  # no usable estimate: a dash
+    loop = next(ln for ln in lines if ln.strip().startswith("LOOP"))
+    assert "and 2 more" in loop
+    assert "more" not in next(ln for ln in lines if ln.strip().startswith("CUSUM"))

@@ -130,16 +130,19 @@ def format_summary(s: dict) -> str:
         lines.append(f"  {model.upper()} estimates (median over the last 20 s)  vs truth:")
         for k, v in est.get("median_last_20s", {}).items():
             tr = est.get("truth_last_20s", {}).get(k)
-            lines.append(f"    {k:8s} {v:9.4f}" + (f"   truth {tr:9.4f}" if tr is not None else ""))
+            shown = "        -" if v is None else f"{v:9.4f}"  # None: no usable estimate in the last 20 s
+            lines.append(f"    {k:8s} {shown}" + (f"   truth {tr:9.4f}" if tr is not None else ""))
         if model == "rls":  # the paper's estimator: what a user sees first should say its limit
             lines.append("    (the paper's RLS is biased by the remnant; --estimator iv is not)")
     det = s.get("detections")
     if det is not None:
         for name, td in det.items():
             ta = s.get("alarms", {}).get(name)
+            more = len((s.get("detection_events") or {}).get(name) or ()) - 1
             lines.append(
                 f"  {name:14s} t_d = {'-' if td is None else f'{td:.2f} s'}"
                 f"   t_alarm = {'-' if ta is None else f'{ta:.2f} s'}"
+                + (f"   and {more} more (detection_events in summary.json)" if more > 0 else "")
             )
     lines.append(f"  wall time {s['wall_time_s']:.2f} s")
     return "\n".join(lines)
