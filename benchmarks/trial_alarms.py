@@ -6,8 +6,8 @@ The trials stand in for a laboratory's recordings of people tracking a task that
 one-hour TI1 and TI2 flights of ``benchmarks/continuous_detection.py`` (8 subjects per seed,
 pieces ``--every`` 3 apart so that they do not share a pilot's slow wander), replayed from its
 first sample with a fresh estimator (its warm-up included, as in a file), at ``--rate``. Any
-alarm is a false one. ``--nk 28`` gives the delay in samples that ``identify`` used at every
-rate before it followed the rate (0.45 s at 60 Hz).
+alarm is a false one. ``--nk 28`` fixes the delay at 28 samples whatever the rate (0.45 s at
+60 Hz): what a delay that does not follow the rate does to the detectors that read the RLS.
 
     python benchmarks/trial_alarms.py [--seeds 301] [--rate 60] [--nk 28] [--length 120]
 """

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from ..human.session import Plan, PlannedRun
-from .stack import Stack, endpoint_port, free_port, wait_port
+from .stack import Stack, endpoint_port, free_port, set_args, wait_port
 
 
 def _completed(folder: Path) -> bool:
@@ -80,9 +80,7 @@ def run_session(
         st.spawn("hub", "hub")
         if not wait_port(host, port):
             raise RuntimeError(f"the hub did not open {endpoint} (see {root}/logs/hub.log)")
-        st.spawn(
-            "monitor", "monitor", "--detect", plan.detect, *[x for s in plan.settings for x in ("--set", s)]
-        )
+        st.spawn("monitor", "monitor", "--detect", plan.detect, *set_args(plan.settings))
         if plan.pilot == "human":
             st.spawn("display", "display", "--station", station, *display_args)
         for k, r in enumerate(todo):

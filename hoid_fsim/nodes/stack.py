@@ -114,6 +114,11 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
         s.close()
 
 
+def set_args(settings) -> list[str]:
+    """``--set`` options for a node, one per ``DETECTOR.FIELD=VALUE`` string."""
+    return [x for s in settings for x in ("--set", s)]
+
+
 def run_stack(
     scenario_arg: str,
     out: Path,
@@ -162,9 +167,9 @@ def run_stack(
         common = ["--station", station]
         lam_arg = () if lam is None else ("--lam", str(lam))  # None: the estimator's own
         nk_arg = () if nk is None else ("--nk", str(nk))  # None: the paper's delay at the rate
-        set_args = [x for s in settings for x in ("--set", s)]
         st.spawn(
-            "monitor", "monitor", "--detect", detect, *nk_arg, *lam_arg, "--estimator", estimator, *set_args
+            "monitor", "monitor", "--detect", detect, *nk_arg, *lam_arg, "--estimator", estimator,
+            *set_args(settings),
         )  # fmt: skip
         st.spawn("recorder", "recorder", *common, "--out", str(out))
         pop = ("--population", population) if population else ()
