@@ -109,3 +109,36 @@ def take(table, spec: dict, where: str, file: str, error: type[ValueError] = Con
 
 def _tuple(types) -> tuple:
     return types if isinstance(types, tuple) else (types,)
+
+
+def check_fields(obj, rules: dict) -> None:
+    """A ValueError naming the first field of dataclass ``obj`` whose value a check of ``rules``
+    (``{field: check}``) rejects, e.g. ``h = -1 must be > 0``; a tuple field is checked entry by
+    entry. What a detector's configuration calls on construction, so that ``--set`` and
+    ``with_`` refuse a setting that could not work before anything runs."""
+    for name, check in rules.items():
+        v = getattr(obj, name)
+        for x in v if isinstance(v, tuple) else (v,):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or math.isnan(x):
+                raise ValueError(f"{name} = {x!r} must be a number")
+            reason = check(x)
+            if reason:
+                raise ValueError(f"{name} = {x:g} {reason}")
+
+
+def positive_finite(v):
+    return positive(v) or finite(v)
+
+
+def unit(v):
+    """A share in (0, 1]."""
+    return None if 0 < v <= 1 else "must be in (0, 1]"
+
+
+def forgetting(v):
+    """A forgetting factor in (0, 1)."""
+    return None if 0 < v < 1 else "must be in (0, 1)"
+
+
+def nonneg_finite(v):
+    return nonneg(v) or finite(v)

@@ -237,7 +237,11 @@ def test_settings_from_the_command_line_change_the_detector_and_bad_ones_are_ref
         ("MA-Kedot.delta=1", "has no settings"),
         ("LOOP.skp=15", "has no setting 'skp'"),
         ("LOOP.h=abc", "not a number"),
-        ("LOOP.h=nan", "NaN"),
+        ("LOOP.h=nan", "not a setting"),
+        ("LOOP.h=inf", "not a setting"),
+        ("LOOP.h=-1", "LOOP refuses it: h = -1 must be > 0"),  # alarms before any change otherwise
+        ("LOOP.min_rows=2", "must be in \\(0, 1\\]"),
+        ("CUSUM.Tb=0", "CUSUM refuses it: Tb = 0 must be > 0"),
         ("GLR.n_init=2.5", "whole number"),
         ("GLR.h=30", "not among the detectors run"),
         ("LOOP.block=0.01", "LOOP refuses it: block must be"),
@@ -257,3 +261,13 @@ def test_run_records_its_detector_settings():
     s = json.loads(p.stdout)
     assert s["detector_settings"] == {"LOOP": {"h": 1e9}}
     assert s["detections"] == {"LOOP": None}  # the README's run finds the change at 50.0 s by default
+    text = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine", "native", "--no-monitor"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert "settings" not in text.stdout  # only a changed setting is named
+    bad = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--set", "LOOP.h=-1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "h = -1 must be > 0" in bad.stderr

@@ -66,3 +66,29 @@ def test_the_alert_list_reads_before_and_after():
     text = format_status(st)
     assert "r:GLR:1  settled" in text and "Kedot 0.04 -> 0.08" in text
     assert "r:GLR:2  raised" in text and "Ke 0.07 -> ?" in text
+
+
+def test_status_finds_a_stacks_announced_hub_and_fails_fast_without_one(tmp_path, monkeypatch):
+    # a stack announces its hub (a free port) where clients look first: status needs no --connect
+    monkeypatch.setenv("HOID_FSIM_RUNTIME_DIR", str(tmp_path))
+    from hoid_fsim.bus.session import announce_hub, announced_hub, hub_file, withdraw_hub
+
+    t0 = time.monotonic()
+    r = _status("--timeout", "1")  # nothing announced, nothing on 7447
+    took = time.monotonic() - t0
+    assert r.returncode == 2 and "no hub answered at tcp/127.0.0.1:7447 (the default hub)" in r.stderr
+    assert ".rs:" not in r.stderr and "Traceback" not in r.stderr
+    assert took < 8.0, f"status --timeout 1 took {took:.1f} s without a hub"
+    hub = Hub()
+    try:
+        announce_hub(hub.endpoint)
+        assert announced_hub()["endpoint"] == hub.endpoint
+        r = _status("--station", "s1", "--timeout", "1")  # no monitor: the hub answers, nobody else
+        assert r.returncode == 2 and "no monitor answered for station s1" in r.stderr, r.stderr
+        withdraw_hub(hub.endpoint)
+        assert not hub_file().exists()
+    finally:
+        hub.stop()
+    # an announcement whose process has gone is ignored
+    hub_file().write_text(json.dumps({"endpoint": "tcp/127.0.0.1:1", "pid": 2**22 + 7, "out": ""}))
+    assert announced_hub() is None

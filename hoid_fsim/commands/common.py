@@ -45,7 +45,8 @@ def bus_args(p, station=True) -> None:
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help="zenoh endpoint of the hub (default tcp/127.0.0.1:7447; repeatable)",
+        help="zenoh endpoint of the hub (default: the hub of a running 'hoid-fsim stack', which "
+        "announces it, else tcp/127.0.0.1:7447; repeatable)",
     )
     p.add_argument("--config", metavar="FILE", help="zenoh config file (JSON5), e.g. a secure profile")
     if station:

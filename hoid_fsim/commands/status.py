@@ -13,7 +13,12 @@ def add(sub) -> None:
         "status", help="a running monitor's view of a station: stream, estimate, the flight's alerts"
     )
     common.bus_args(s)
-    s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the answer (default 2)")
+    s.add_argument(
+        "--timeout",
+        type=float,
+        default=2.0,
+        help="seconds to wait for the hub and for the answer, each (default 2)",
+    )
     s.add_argument("--json", action="store_true", help="print the monitor's whole answer as JSON")
     s.set_defaults(func=main)
 
@@ -51,7 +56,7 @@ def main(a) -> int:
 
     try:
         keys.check_station(a.station)
-        s = open_session("client", connect=a.connect, config_file=a.config)
+        s = open_session("client", connect=a.connect, config_file=a.config, timeout=a.timeout)
     except (ValueError, BusError) as exc:
         return common.err(str(exc))
     try:

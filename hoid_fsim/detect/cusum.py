@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from ..validate import check_fields, nonneg_finite, positive, positive_finite
 from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
 
@@ -168,6 +169,10 @@ class CusumConfig:
     freeze: float = 2.0  # the baseline stops learning while a CUSUM exceeds this
     scale: float = 0.0  # > 0: a fixed scale of z (e.g. on log traces); 0: the baseline's own std
     log: bool = False  # run on log(x) (relative changes; for positive parameters)
+
+    def __post_init__(self):
+        pf, nf = positive_finite, nonneg_finite
+        check_fields(self, dict(k=nf, h=positive, Tb=pf, skip=nf, init=pf, freeze=pf, scale=nf))
 
     def with_(self, **kw) -> CusumConfig:
         d = {**self.__dict__, **kw}

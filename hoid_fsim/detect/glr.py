@@ -78,6 +78,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..params import PARAMS
+from ..validate import check_fields, forgetting, in_range, nonneg_finite, positive, positive_finite, unit
 from .event import DetectionEvent, statistic_view
 from .metrics import threshold_for
 
@@ -102,6 +103,30 @@ class GlrConfig:
     median: bool = False  # block medians instead of means (robust to an estimator's spikes)
     h: float = 40.0  # threshold on the statistic
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
+
+    def __post_init__(self):
+        pf, nf = positive_finite, nonneg_finite
+        check_fields(
+            self,
+            dict(
+                block=pf,
+                ref=pf,
+                ref_min=pf,
+                L_min=pf,
+                L_max=pf,
+                skip=nf,
+                wait=nf,
+                Tn=pf,
+                n_init=pf,
+                shrink=in_range(0, 1),
+                min_change=nf,
+                clip=pf,
+                freeze=pf,
+                min_valid=unit,
+                h=positive,
+                lam=forgetting,
+            ),
+        )
 
     def with_(self, **kw) -> GlrConfig:
         return GlrConfig(**{**self.__dict__, **kw})

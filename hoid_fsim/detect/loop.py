@@ -98,6 +98,7 @@ from numba import njit
 
 from ..ident.d2c import d2c_arx
 from ..params import DELAY, PARAMS, nk_at
+from ..validate import check_fields, nonneg_finite, positive, positive_finite, unit
 from .event import DetectionEvent, statistic_view
 
 E_MAX, U_MAX, DU_IDLE = 180.0, 100.0, 1e-9  # the estimator's bounds and idle rule
@@ -129,6 +130,24 @@ class LoopConfig:
     min_rows: float = 0.5  # share of a window's samples that must be regression rows
     delay: float = DELAY  # [s] the ARX delay (nk - 1) dt
     h: float = 10.8  # threshold on the statistic (the registry's: 1 false alarm per hour, seeds 11-12)
+
+    def __post_init__(self):
+        pf, nf = positive_finite, nonneg_finite
+        check_fields(
+            self,
+            dict(
+                block=pf,
+                ref=pf,
+                ref_min=pf,
+                L_min=pf,
+                L_max=pf,
+                skip=nf,
+                wait=nf,
+                min_rows=unit,
+                delay=nf,
+                h=positive,
+            ),
+        )
 
     def with_(self, **kw) -> LoopConfig:
         return LoopConfig(**{**self.__dict__, **kw})

@@ -56,6 +56,16 @@ import numpy as np
 from numba import njit, prange
 
 from ..params import PARAMS
+from ..validate import (
+    check_fields,
+    finite,
+    forgetting,
+    in_range,
+    nonneg,
+    nonneg_finite,
+    positive,
+    positive_finite,
+)
 from .cusum import CusumResult
 from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
@@ -220,6 +230,26 @@ class ProjCusumConfig:
     phi: float = 0.5  # the onset is where the trace crossed this fraction of the change
     lam: float = 0.999  # forgetting factor of the detection estimator this detector reads
     rearm: float = -1.0  # [s] < 0: the first alarm latches; else re-arm this long after each alarm
+
+    def __post_init__(self):
+        pf, nf = positive_finite, nonneg_finite
+        check_fields(
+            self,
+            dict(
+                scales=pf,
+                weights=finite,
+                k=nf,
+                h=positive,
+                Tb=pf,
+                skip=nf,
+                init=pf,
+                freeze=pf,
+                k_onset=nonneg,
+                phi=in_range(0, 1, True, True),
+                lam=forgetting,
+                rearm=finite,
+            ),
+        )
 
     def with_(self, **kw) -> ProjCusumConfig:
         return ProjCusumConfig(**{**self.__dict__, **kw})

@@ -143,8 +143,8 @@ def parse_settings(items) -> dict[str, dict[str, float]]:
             v = float(val)
         except ValueError:
             raise ValueError(f"--set {item!r}: {val.strip()!r} is not a number") from None
-        if np.isnan(v):
-            raise ValueError(f"--set {item!r}: NaN is not a setting")
+        if not np.isfinite(v):
+            raise ValueError(f"--set {item!r}: {v} is not a setting (a finite number is)")
         if isinstance(fields[field], int):
             if v != round(v):
                 raise ValueError(f"--set {item!r}: {field} is a whole number")

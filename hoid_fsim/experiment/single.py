@@ -134,6 +134,16 @@ def format_summary(s: dict) -> str:
             lines.append(f"    {k:8s} {shown}" + (f"   truth {tr:9.4f}" if tr is not None else ""))
         if model == "rls":  # the paper's estimator: what a user sees first should say its limit
             lines.append("    (the paper's RLS is biased by the remnant; --estimator iv is not)")
+    changed = s.get("detector_settings") or {}
+    if changed:  # a user's own --set: say so next to the detections it changes
+        from ..detect.registry import settable
+
+        given = [
+            f"{n}.{k}={v:g} (registered {settable(n)[k]:g})"
+            for n, kv in changed.items()
+            for k, v in kv.items()
+        ]
+        lines.append(f"  detector settings changed (--set): {', '.join(given)}")
     det = s.get("detections")
     if det is not None:
         for name, td in det.items():

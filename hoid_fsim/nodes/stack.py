@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..bus.session import announce_hub, withdraw_hub
 from ..detect.names import DEFAULT_DETECT
 
 # -P: the current folder is not put on sys.path, so that a source checkout in it does not
@@ -164,6 +165,8 @@ def run_stack(
         st.spawn("hub", "hub")
         if not wait_port(host, port):
             raise RuntimeError(f"the hub did not open {endpoint} (see {out}/logs/hub.log)")
+        if config_dir is None:  # status, bridge and other clients find it without --connect
+            announce_hub(endpoint, out)
         common = ["--station", station]
         lam_arg = () if lam is None else ("--lam", str(lam))  # None: the estimator's own
         nk_arg = () if nk is None else ("--nk", str(nk))  # None: the paper's delay at the rate
@@ -225,6 +228,7 @@ def run_stack(
         raise
     finally:
         codes = st.shutdown()
+        withdraw_hub(endpoint)
         signal.signal(signal.SIGINT, prev)
         signal.signal(signal.SIGTERM, prev_term)
     summary = export(out)
