@@ -97,6 +97,36 @@ def test_views_rms_pushes_runs_and_rejects():
     assert v.frame(11.0)["stations"]["s1"]["alerts"] == []
 
 
+def test_an_adaptation_alert_is_one_detection_raised_then_settled():
+    # the page counts the raised alerts that are not settled: the view must keep each alert's
+    # id and state, and an alert delivered twice is one
+    v = Views()
+    v.on_message("s1", "loop", _loop("r1", 0, 0.1), 0.0)
+    for state, n_seq in (("raised", 0), ("raised", 1), ("settled", 2)):  # the raised one twice
+        msg = make(
+            "hoid.alert",
+            n_seq,
+            "r1",
+            None,
+            kind="adaptation",
+            severity="warning",
+            text="LOOP",
+            detector="LOOP",
+            t_d=50.0,
+            t_alarm=54.0,
+            id="r1:LOOP:1",
+            n=1,
+            state=state,
+            before={"Ke": 0.09},
+            **({"after": {"Ke": 0.07}, "t_settled": 64.0} if state == "settled" else {}),
+        )
+        assert v.on_message("s1", "alert", encode(msg), 1.0)
+    alerts = v.snapshot(2.0)["stations"]["s1"]["alerts"]
+    assert [(a["id"], a["state"]) for a in alerts] == [("r1:LOOP:1", "raised"), ("r1:LOOP:1", "settled")]
+    assert alerts[1]["after"] == {"Ke": 0.07} and alerts[1]["t_settled"] == 64.0
+    assert len([a for a in alerts if a["kind"] == "adaptation" and a["state"] != "settled"]) == 1
+
+
 def test_loopback_rule():
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5") and not is_loopback("lab-pc")

@@ -23,6 +23,11 @@ TOPIC_SCHEMA = {
 }
 EST = ESTIMATED
 RMS_WINDOW_S = 10.0
+#: what the page gets of an alert (``hoid.alert``: its lifecycle fields included)
+ALERT_FIELDS = (
+    "kind", "severity", "text", "t", "detector", "t_d", "t_alarm", "stamp",
+    "id", "n", "state", "before", "after", "t_settled",
+)  # fmt: skip
 
 
 def _num(v):
@@ -44,6 +49,7 @@ class StationView:
         ] = {}  # name -> (t, a, b, c): band (center, delta, level), CUSUM (stat, h, alarm)
         self.det_kind: dict[str, str] = {}
         self.alerts: deque = deque(maxlen=500)  # a flight of an hour: every change raised and settled
+        self._alert_keys: set = set()  # (id, state) of the adaptation alerts of this run
         self.events: deque = deque(maxlen=100)
         self.pushes: deque = deque(maxlen=100)
         self._n = n
@@ -74,6 +80,7 @@ class StationView:
         self.run = run
         for q in (self.loop, self.est, self.alerts, self.events, self.pushes):
             q.clear()
+        self._alert_keys.clear()
         self.det.clear()
         self.det_kind.clear()
         self.start, self.scenario, self.last_est = None, None, None
@@ -149,7 +156,14 @@ class StationView:
             }
 
     def _alert(self, m: dict, rx: float) -> None:
-        a = {k: m.get(k) for k in ("kind", "severity", "text", "t", "detector", "t_d", "t_alarm", "stamp")}
+        # an adaptation alert is one id published twice, raised then settled (the page counts
+        # the raised ones); one delivered again (a restarted monitor, a replay) is not a new one
+        key = (m.get("id"), m.get("state"))
+        if key[0] is not None:
+            if key in self._alert_keys:
+                return
+            self._alert_keys.add(key)
+        a = {k: m.get(k) for k in ALERT_FIELDS}
         self.alerts.append(a)
         self.pending["alerts"].append(a)
 
