@@ -45,6 +45,8 @@ def nk_at(dt: float, delay: float = DELAY) -> int:
 NK = nk_at(DT)
 #: the paper's RLS forgetting factor (a memory of about 2.6 s at 100 Hz)
 LAMBDA = 0.99609
+#: the estimators' bounds on a sample: a larger |e| [deg] or |u| is absurd and is dropped
+E_MAX, U_MAX = 180.0, 100.0
 #: the engines of the controlled element (``--engine``; an airframe scenario brings its own)
 ENGINES = ("jsbsim", "native")
 #: the online estimators (``--estimator``): the paper's RLS and the IV of :mod:`hoid_fsim.ident.iv`

@@ -36,11 +36,13 @@ class RecordingError(ValueError):
     """A recording cannot be used; the message names the file and, where it applies, the row."""
 
 
-def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 0.25):
+def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 0.25, samples=("e", "u")):
     """Read a CSV recording: returns ``(columns, dt)`` with float arrays for every column.
 
     Checks: the header has the ``required`` columns; every row has as many fields as the header
-    and numeric, finite values in the required columns; ``t`` increases uniformly: every step
+    and numbers in the required columns, finite in ``t`` (a NaN or Inf in a ``samples`` column
+    is a bad sample, kept as it is: the estimator rejects it alone, as the bus monitor does, and
+    :func:`hoid_fsim.ident.summary.rejections` names its row); ``t`` increases uniformly: every step
     within ``rel_tol`` of the median step, so that a missing or repeated sample is refused but
     time stamps rounded when written are not (a 60 Hz recording written to the millisecond steps
     by 16 or 17 ms). ``dt`` is the mean step. Row numbers in errors count the header as row 1.
@@ -79,7 +81,7 @@ def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 
                 if c in required:
                     raise RecordingError(f"{path}: row {r}: column {c} is not a number: {txt!r}") from None
                 v = math.nan
-            if c in required and not math.isfinite(v):
+            if c in required and c not in samples and not math.isfinite(v):
                 raise RecordingError(f"{path}: row {r}: column {c} is {txt} (NaN / Inf not allowed)")
             data[c].append(v)
     cols = {c: np.asarray(v, dtype=float) for c, v in data.items()}

@@ -257,7 +257,7 @@ def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path
     assert p.returncode == 0, p.stderr
     s_run = json.loads(p.stdout)
     bad = tmp_path / "bad.csv"
-    bad.write_text("t,e,u\n0,1,2\n0.01,nan,3\n0.02,1,1\n")
+    bad.write_text("t,e,u\n0,1,2\n0.01,abc,3\n0.02,1,1\n")
     p = run_cli(
         "identify", str(tmp_path / "run" / "recording.csv"), str(bad), "--json", "--out", str(tmp_path / "id")
     )
@@ -270,6 +270,26 @@ def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path
     assert s["median_last_20s"] == s_run["estimates"]["median_last_20s"]
     est = (tmp_path / "id" / "recording.estimates.csv").read_text().splitlines()[0].split(",")
     assert est == ["t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status"]
+    # a NaN and an absurd value are dropped alike, sample by sample, and named in the terminal
+    rows = (tmp_path / "run" / "recording.csv").read_text().splitlines()
+    for r, v in ((500, "nan"), (900, "1e300")):
+        f = rows[r].split(",")
+        f[1] = v  # e
+        rows[r] = ",".join(f)
+    holes = tmp_path / "holes.csv"
+    holes.write_text("\n".join(rows) + "\n")
+    p = run_cli("identify", str(holes), "--detect", "LOOP")
+    assert p.returncode == 0, p.stderr
+    assert "dropped 1 sample(s), not a finite number: row 501 (e = nan)" in p.stdout
+    assert "dropped 1 sample(s), out of range (|e| > 180 deg or |u| > 100): row 901 (e = 1e+300)" in p.stdout
+    assert "LOOP       1 detection(s): t_d 50.00 s" in p.stdout  # detections without --json too
+    js = json.loads(run_cli("identify", str(holes), "--json").stdout)
+    assert js["rejected_rows"] == {"REJECTED_NONFINITE": [501], "REJECTED_RANGE": [901]}
+    # a file with nothing to identify says why, and is a failure
+    idle = tmp_path / "idle.csv"
+    idle.write_text("t,e,u\n" + "".join(f"{i * 0.01:.2f},0.5,0\n" for i in range(2000)))
+    p = run_cli("identify", str(idle))
+    assert p.returncode == 1 and "no estimate: the stick or the display error never moved" in p.stdout
 
 
 def test_identify_cli_at_60_hz_uses_the_papers_delay_and_lists_every_detection(tmp_path):

@@ -42,6 +42,7 @@ def _forcing_of(cols: dict, estimator: str):
 def main(a) -> int:
     from ..detect.registry import check_settings, reference_from_traces, run_on_traces
     from ..ident.replay import TRACE_COLUMNS, identify_arrays
+    from ..ident.summary import no_estimate_reason, rejections
     from ..monitor import parse_nk
     from ..recording import RecordingError, read_recording, write_columns
 
@@ -99,6 +100,12 @@ def main(a) -> int:
             cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator, freqs=freqs
         )
         s = {"file": str(f), **s}
+        dropped = rejections(tr["status"])
+        s["rejected_rows"] = {k: [i + 2 for i in v] for k, v in dropped.items() if v}  # CSV rows
+        why = no_estimate_reason(s, dt)
+        if why:
+            s["error"] = why
+            failed += 1
         if names:
             dets = run_on_traces(
                 tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator, settings
@@ -122,10 +129,37 @@ def main(a) -> int:
         if a.json:
             print(json.dumps(s))
         else:
-            m = s["median_last_20s"]
-            fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
-            print(
-                f"{f}: {s['n_samples']} samples, tau {s['tau']:.2f} s;  median of the last 20 s: "
-                + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS)
-            )
+            print(format_file(s, cols))
     return 1 if failed else 0
+
+
+def format_file(s: dict, cols: dict) -> str:
+    """The terminal lines of one identified file: its estimates (or why there are none), the
+    samples dropped, and each detector's detections."""
+    from ..ident.summary import REJECTION_REASONS, bad_column
+
+    fmt = lambda v, nd=4: "-" if v is None else f"{v:.{nd}g}"  # noqa: E731
+    head = f"{s['file']}: {s['n_samples']} samples"
+    if s.get("error"):
+        lines = [f"{head}: no estimate: {s['error']}"]
+    else:
+        m = s["median_last_20s"]
+        lines = [
+            f"{head}, tau {s['tau']:.2f} s;  median of the last 20 s: "
+            + "  ".join(f"{k} {fmt(m[k])}" for k in PARAMS)
+        ]
+    for name, rows in s.get("rejected_rows", {}).items():
+        col = {r: bad_column(cols["e"][r - 2], cols["u"][r - 2]) for r in rows[:5]}
+        shown = ", ".join(f"row {r} ({col[r]} = {cols[col[r]][r - 2]:g})" for r in rows[:5])
+        more = f" and {len(rows) - 5} more" if len(rows) > 5 else ""
+        lines.append(f"  dropped {len(rows)} sample(s), {REJECTION_REASONS[name]}: {shown}{more}")
+    for name, evs in (s.get("detection_events") or {}).items():
+        if not evs:
+            lines.append(f"  {name:10s} no detection")
+            continue
+        shown = ", ".join(f"t_d {ev['t_d']:.2f} s (alarm {ev['t_alarm']:.2f} s)" for ev in evs[:4])
+        more = f" and {len(evs) - 4} more (--json lists every one)" if len(evs) > 4 else ""
+        lines.append(f"  {name:10s} {len(evs)} detection(s): {shown}{more}")
+    if s.get("detection_events") is not None:
+        lines.append("  (times in s from the file's first sample)")
+    return "\n".join(lines)

@@ -97,11 +97,11 @@ import numpy as np
 from numba import njit
 
 from ..ident.d2c import d2c_arx
-from ..params import DELAY, PARAMS, nk_at
+from ..params import DELAY, E_MAX, PARAMS, U_MAX, nk_at
 from ..validate import check_fields, nonneg_finite, positive, positive_finite, unit
 from .event import DetectionEvent, statistic_view
 
-E_MAX, U_MAX, DU_IDLE = 180.0, 100.0, 1e-9  # the estimator's bounds and idle rule
+DU_IDLE = 1e-9  # the estimator's idle rule (its bounds: params.E_MAX, U_MAX)
 PIVOT = 1e-12  # a window's M is singular when a Cholesky pivot falls below PIVOT * its diagonal
 
 # one block's statistics in a row of 24: M (16, row-major), c (4), s, n, alpha = c' M^-1 c (the

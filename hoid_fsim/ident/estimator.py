@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import DELAY_RANGE, LAMBDA, nk_at
+from ..params import DELAY_RANGE, E_MAX, LAMBDA, U_MAX, nk_at
 from .d2c import Status
 from .rls import F_MSPE, F_STATUS, FIELDS, NF, rls_run, rls_update
 
@@ -86,8 +86,8 @@ class BatchEstimator:
         dt: float = 0.01,
         p0: float = 1e4,
         p_max: float | None = None,
-        e_max: float = 180.0,
-        u_max: float = 100.0,
+        e_max: float = E_MAX,
+        u_max: float = U_MAX,
         du_idle: float = 1e-9,
         lam_sel: float = 0.999,
     ):
