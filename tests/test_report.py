@@ -98,8 +98,8 @@ def test_report_reproduces_the_paper_push_logic(tmp_path):
     for (name, (_tv, _pushes, _alerts, want_push, want_cusum)), row in zip(cases.items(), ev["runs"]):
         assert row["labels"]["push"] == want_push, name
         assert row["labels"]["CUSUM"] == want_cusum, name
-        if pushes:  # window time, first push
-            assert row["t_push"] == pytest.approx(pushes[0] - RUN_IN), name
+        if pushes:  # run time, first push
+            assert row["t_push"] == pytest.approx(pushes[0]), name
             assert len(row["pushes"]) == len(pushes), name  # a 0.3 s hold is one push
     labels = [c[3] for c in cases.values()]
     t4 = ev["table4"]["push"]
@@ -184,8 +184,8 @@ def test_pushes_over_the_bus_land_on_their_sample(tmp_path):
     r = load_run(tmp_path / "a" / "bus.jsonl")
     summ = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summ["pushes"] == pytest.approx([1.0 + 3.0 + 1.37])  # run time: run-in 1 s + M + lag
-    assert r.M == pytest.approx(3.0)
-    assert r.pushes == pytest.approx([3.0 + 1.37])
+    assert r.M == pytest.approx(1.0 + 3.0) and r.t0_window == pytest.approx(1.0)  # run time
+    assert r.pushes == pytest.approx([1.0 + 3.0 + 1.37])
     assert evaluate([r])["runs"][0]["labels"]["push"] == "TP"
 
 
@@ -304,3 +304,28 @@ def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
     assert p.returncode == 0, p.stderr
     t4 = json.loads(p.stdout)["table4"]
     assert t4["PCUSUM"]["all"]["sum"] == 3 and t4["CUSUM"]["all"]["sum"] == 3
+
+
+@pytest.mark.slow
+def test_report_reads_what_run_writes(tmp_path):
+    run = subprocess.run(
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--engine", "native", "--out",
+         str(tmp_path / "tv12f-t5"), "--json", "--detect", "LOOP,CUSUM"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    s = json.loads(run.stdout)
+    for arg in (tmp_path, tmp_path / "tv12f-t5" / "recording.csv"):  # the folder, or the file itself
+        p = subprocess.run(
+            [sys.executable, "-m", "hoid_fsim.cli", "report", str(arg), "--out", str(tmp_path / "rep")],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        assert "LOOP" in p.stdout and "CUSUM" in p.stdout
+    ev = json.loads((tmp_path / "rep" / "report.json").read_text())
+    row = ev["runs"][0]
+    assert row["M"] == s["M"] and row["t"]["LOOP"] == s["detections"]["LOOP"]  # one time origin
+    assert row["labels"]["LOOP"] == "TP" and ev["table4"]["LOOP"]["TV"]["TP"] == 1
+    empty = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "report", str(tmp_path / "rep")],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert empty.returncode == 2 and "no recordings in" in empty.stderr

@@ -16,7 +16,8 @@ def add(sub) -> None:
         "recordings",
         nargs="+",
         metavar="RECORDING",
-        help="recorder files (bus.jsonl) or folders searched for them",
+        help="recorder files (bus.jsonl), 'hoid-fsim run' recordings (recording.csv with its "
+        "summary.json), or folders searched for either",
     )
     rp.add_argument("--out", metavar="DIR", help="report folder (default out/report)")
     rp.add_argument(
@@ -42,7 +43,10 @@ def main(a) -> int:
     if names and any(n.startswith("TICA") for n in names):
         return common.err("TICA needs reference runs; report --detect takes the reference-free detectors")
     if not files:
-        return common.err("no bus.jsonl recordings found")
+        where = ", ".join(a.recordings)
+        return common.err(
+            f"no recordings in {where} (a bus.jsonl, or a run's recording.csv with its summary.json)"
+        )
     runs, failed = [], 0
     for f in files:
         try:

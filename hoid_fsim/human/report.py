@@ -1,9 +1,12 @@
 """Subjective (button push) and objective (detector) detection on recorded runs, evaluated as
 in the seed paper (Sec. III.E, Tables 3-4, Figs. 9 and 13). No bus, no window: input is the
-recorder's ``bus.jsonl`` (one run per file; a folder is searched for them).
+recorder's ``bus.jsonl`` or a ``hoid-fsim run`` folder's ``recording.csv`` with its
+``summary.json`` (one run per file; a folder is searched for them).
 
-Times in the tables are seconds from the start of the measurement window (t_m = t - run_in),
-as in the paper; ``M`` is the CE change in the same time base (40.96 s in the paper's runs).
+Times are seconds from the run start, as ``run``, ``identify`` and the bus give them; ``M`` is
+the CE change in the same time base. The paper's rules count from the start of its measurement
+window (``t0_window`` = the run-in): there ``M`` is 40.96 s and a detection must come before
+60 s, i.e. before ``t0_window + 60 s`` of run time.
 
 - Pushes (t_push: the first sample of each press, from the loop's ``button`` column). The first
   push of a run is its answer: on a time-varying run TP if ``t_push > M``, FP if earlier, FN
@@ -37,11 +40,11 @@ class RecordedRun:
     condition: str
     time_varying: bool
     t0_window: float  # run time of the measurement window's start [s]
-    M: float | None  # CE change, window time [s]
-    pushes: list[float]  # window time of each press [s]
+    M: float | None  # CE change [s from the run start]
+    pushes: list[float]  # run time of each press [s]
     rms_e: float | None  # over the measurement window [deg]
     samples: int
-    detections: dict[str, float | None] = field(default_factory=dict)  # window time
+    detections: dict[str, float | None] = field(default_factory=dict)  # run time [s]
     alarms: dict[str, float | None] = field(default_factory=dict)
 
     @property
@@ -50,11 +53,15 @@ class RecordedRun:
 
 
 def find_recordings(paths) -> list[Path]:
-    """``bus.jsonl`` files: given directly, or searched for under each folder (sorted)."""
+    """Recordings given directly, or searched for under each folder (sorted): ``bus.jsonl``
+    files, and ``recording.csv`` files (of ``hoid-fsim run``) in folders without a bus.jsonl."""
     found: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            found += sorted(p.rglob("bus.jsonl"))
+            logs = sorted(p.rglob("bus.jsonl"))
+            have = {f.parent for f in logs}
+            runs = [f for f in sorted(p.rglob("recording.csv")) if f.parent not in have]
+            found += sorted(logs + runs)
         elif p.is_file():
             found.append(p)
         else:
@@ -74,6 +81,8 @@ def load_run(
     from ..recording import columns_from_log, push_times, scan_log, summary_from_log
 
     path = Path(path)
+    if path.suffix == ".csv":
+        return _load_csv_run(path, detect, nk, lam, settings)
     scan = scan_log(path)
     cols = columns_from_log(scan)
     summ = summary_from_log(scan)
@@ -84,26 +93,16 @@ def load_run(
     t0w = int(start.get("i_window") or 0) * dt
     M_abs = start.get("M")
     t = cols["t"]
-    pushes = [p - t0w for p in push_times(t, cols["button"])]
+    pushes = push_times(t, cols["button"])
     n_win = start.get("n_window")
     i0 = int(start.get("i_window") or 0)
     e = cols["e"][i0 : i0 + int(n_win)] if n_win else cols["e"]
     e = e[np.isfinite(e)]
     rms = float(np.sqrt(np.mean(e**2))) if e.size else None
     if detect:
-        from ..detect.registry import detect_on_traces
-        from ..ident.replay import identify_arrays
-
-        ok = np.isfinite(cols["e"]) & np.isfinite(cols["u"])
-        if not np.all(ok):  # a recording with holes: the estimator needs a contiguous stream
-            raise ValueError(f"{path}: {np.count_nonzero(~ok)} samples missing; cannot rerun detectors")
-        tr, _ = identify_arrays(t, cols["e"], cols["u"], nk=nk, lam=lam, dt=dt)
-        det, alarm = detect_on_traces(
-            tr, detect, dt, signals=(cols["e"], cols["u"]), nk=nk, lam=lam, settings=settings
-        )
+        det, alarm = _rerun(path, cols, dt, detect, nk, lam, settings)
     else:
         det, alarm = summ["detections"], summ["alarms"]
-    shift = lambda v: None if v is None else float(v) - t0w  # noqa: E731
     station = scan.station
     return RecordedRun(
         path=str(path),
@@ -113,19 +112,72 @@ def load_run(
         condition=str(start.get("condition") or start.get("scenario")),
         time_varying=M_abs is not None,
         t0_window=t0w,
-        M=None if M_abs is None else float(M_abs) - t0w,
+        M=None if M_abs is None else float(M_abs),
         pushes=pushes,
         rms_e=rms,
         samples=int(np.count_nonzero(np.isfinite(cols["e"]))),
-        detections={k: shift(v) for k, v in det.items()},
-        alarms={k: shift(v) for k, v in alarm.items()},
+        detections={k: _num(v) for k, v in det.items()},
+        alarms={k: _num(v) for k, v in alarm.items()},
+    )
+
+
+def _num(v) -> float | None:
+    return None if v is None else float(v)
+
+
+def _rerun(path, cols, dt, detect, nk, lam, settings):
+    """The detectors ``detect`` run again on a recording's e, u: ``(detections, alarms)``."""
+    from ..detect.registry import detect_on_traces
+    from ..ident.replay import identify_arrays
+
+    ok = np.isfinite(cols["e"]) & np.isfinite(cols["u"])
+    if not np.all(ok):  # a recording with holes: the estimator needs a contiguous stream
+        raise ValueError(f"{path}: {np.count_nonzero(~ok)} samples missing; cannot rerun detectors")
+    tr, _ = identify_arrays(cols["t"], cols["e"], cols["u"], nk=nk, lam=lam, dt=dt)
+    return detect_on_traces(tr, detect, dt, signals=(cols["e"], cols["u"]), nk=nk, lam=lam, settings=settings)
+
+
+def _load_csv_run(path: Path, detect, nk, lam, settings) -> RecordedRun:
+    """A ``hoid-fsim run`` folder's ``recording.csv`` and the ``summary.json`` beside it (the
+    scenario, M, the window and the monitor's detections)."""
+    from ..recording import RecordingError, push_times, read_recording
+
+    sj = path.with_name("summary.json")
+    if not sj.is_file():
+        raise ValueError(f"{path}: no summary.json beside it (the run's scenario and M are there)")
+    try:
+        summ = json.loads(sj.read_text())
+        cols, dt = read_recording(path)
+    except (ValueError, RecordingError) as exc:
+        raise ValueError(str(exc)) from None
+    M_abs = summ.get("M")
+    t0w = float((summ.get("window") or [summ.get("run_in", 0.0)])[0])
+    if detect:
+        det, alarm = _rerun(path, cols, dt, detect, nk, lam, settings)
+    else:
+        det, alarm = summ.get("detections") or {}, summ.get("alarms") or {}
+    return RecordedRun(
+        path=str(path),
+        run=f"{summ.get('scenario')}/s{summ.get('subject')}/seed{summ.get('seed')}",
+        station=None,
+        scenario=str(summ.get("scenario")),
+        condition=str(summ.get("scenario")),
+        time_varying=M_abs is not None,
+        t0_window=t0w,
+        M=None if M_abs is None else float(M_abs),
+        pushes=push_times(cols["t"], cols["button"]) if "button" in cols else [],
+        rms_e=summ.get("rms_e"),
+        samples=int(cols["t"].size),
+        detections={k: _num(v) for k, v in det.items()},
+        alarms={k: _num(v) for k, v in alarm.items()},
     )
 
 
 def _label(t: float | None, run: RecordedRun, t_max: float) -> str:
+    """The paper's label of a detection at run time ``t``, by its rules in window time."""
     tv = run.time_varying
-    M = run.M if tv else 0.0
-    return str(classify(np.nan if t is None else t, tv, M=M, t_max=t_max))
+    M = run.M - run.t0_window if tv and run.M is not None else 0.0
+    return str(classify(np.nan if t is None else t - run.t0_window, tv, M=M, t_max=t_max))
 
 
 def evaluate(runs: list[RecordedRun]) -> dict:
@@ -141,6 +193,7 @@ def evaluate(runs: list[RecordedRun]) -> dict:
             "condition": r.condition,
             "time_varying": r.time_varying,
             "M": r.M,
+            "t0_window": r.t0_window,
             "rms_e": r.rms_e,
             "t_push": r.t_push,
             "pushes": r.pushes,
@@ -173,6 +226,7 @@ def evaluate(runs: list[RecordedRun]) -> dict:
             if v:
                 lags[s][c] = {"n": len(v), "median": float(np.median(v)), "lags": v}
     return {
+        "time_origin": "seconds from the run start (the paper's measurement window starts at t0_window)",
         "runs": per_run,
         "sources": sources,
         "conditions": conditions,
@@ -230,9 +284,10 @@ def write_report(ev: dict, out: Path) -> Path:
     L = [
         "# Detection report: button pushes and detectors on recorded runs",
         "",
-        f"{len(ev['runs'])} runs. Times are seconds from the start of the measurement window; "
-        "a push is a TP when it comes after the change M (the first push of a run counts); a "
-        f"detector's t_d when M < t_d < {T_MAX:.0f} s.",
+        f"{len(ev['runs'])} runs. Times are seconds from the run start (as `hoid-fsim run`, "
+        "`identify` and the bus give them). A push is a TP when it comes after the change M (the "
+        f"first push of a run counts); a detector's t_d when M < t_d < {T_MAX:.0f} s of the "
+        "paper's measurement window, i.e. before the run-in + 60 s of run time.",
         "",
         "## Table 3 analogue: button pushes per scenario",
         "",
@@ -273,7 +328,7 @@ def write_report(ev: dict, out: Path) -> Path:
         "## Runs",
         "",
         "| run | condition | M [s] | first push [s] | RMS(e) [deg] | "
-        + " | ".join(s for s in ev["sources"] if s != "push")
+        + " | ".join(f"{s} t_d [s]" for s in ev["sources"] if s != "push")
         + " |",
         "|---|---|---|---|---|" + "---|" * (len(ev["sources"]) - 1),
     ]
