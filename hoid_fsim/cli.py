@@ -4,27 +4,80 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
 
 from .commands import MODULES
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends in its default unless the text already says it."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        d = action.default
+        if (
+            action.option_strings
+            and "default" not in h.lower()
+            and not any(d is x for x in (None, False, True, argparse.SUPPRESS))
+            and d not in ([], ())
+        ):
+            h += " (default %(default)s)"
+        return h
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as v
+
+    try:
+        return v("hoid-fsim")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hoid-fsim",
-        description="Online identification of a pilot's manual control and detection of adaptation.",
+        description="Online identification of a pilot's manual control and detection of adaptation. "
+        "Start with 'hoid-fsim run tv12f-t5 --out out/tv12f-t5'; 'hoid-fsim COMMAND --help' for each.",
+        formatter_class=HelpFormatter,
     )
-    sub = p.add_subparsers(dest="cmd", required=True)
+    p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+    sub = p.add_subparsers(
+        dest="cmd",
+        metavar="COMMAND",
+        parser_class=functools.partial(argparse.ArgumentParser, formatter_class=HelpFormatter),
+    )
     for name in MODULES:
         importlib.import_module(f".commands.{name}", __package__).add(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    if a.cmd is None:  # bare ``hoid-fsim``: what there is to do
+        parser.print_help(sys.stderr)
+        return 2
     _stack_dumps_on_sigusr1()
-    return a.func(a)
+    try:
+        code = a.func(a)
+        sys.stdout.flush()
+    except BrokenPipeError:  # the reader left (``hoid-fsim run ... | head -3``): stop quietly
+        return _closed_pipe()
+    return code
+
+
+def _closed_pipe() -> int:
+    """What a closed stdout ends in: nothing more is written to it (not even at exit), and the
+    status of a program stopped by SIGPIPE (128 + 13), as the shell's own tools give."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return 141
 
 
 def _stack_dumps_on_sigusr1() -> None:

@@ -27,12 +27,20 @@ def add(sub) -> None:
         help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
         "tuned a detector or calibrated the population is refused",
     )
-    b.add_argument("--detect", default=",".join(NAMES), help="detectors (default: every registered one)")
+    b.add_argument(
+        "--detect",
+        default=",".join(NAMES),
+        metavar="NAMES",
+        help=f"detectors, comma-separated (default: every registered one, {', '.join(NAMES)})",
+    )
     b.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)"
     )
     b.add_argument(
-        "--out", default="out/benchmark", help="folder for benchmark.md, .json, .png (default out/benchmark)"
+        "--out",
+        default="out/benchmark",
+        metavar="DIR",
+        help="folder for benchmark.md, .json, .png (default out/benchmark)",
     )
     b.add_argument(
         "--allow-tuned-seeds",

@@ -53,6 +53,47 @@ def bus_args(p, station=True) -> None:
         p.add_argument("--station", default="s1", help="station id (default s1)")
 
 
+def scenario_arg(p) -> None:
+    """The ``SCENARIO`` positional, as every command that flies one takes it."""
+    p.add_argument(
+        "scenario",
+        help="scenario file (.toml), or the name of an installed one ('hoid-fsim scenarios' lists "
+        "them: ti1, ti2, tv12s-t5 ... tv12f-t15, c172-sas-off, ce-switch-1h, ...)",
+    )
+
+
+def pilot_args(p) -> None:
+    """``--subject`` and ``--seed`` of the simulated pilot."""
+    p.add_argument(
+        "--subject",
+        type=int,
+        default=1,
+        help="simulated subject 1-8 of the population, 0 = Zaal's nominal pilot",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the population and of the run")
+
+
+def engine_arg(p) -> None:
+    p.add_argument(
+        "--engine",
+        choices=("jsbsim", "native"),
+        default=None,
+        help="CE engine (default: the scenario's, else jsbsim; an airframe scenario flies its own)",
+    )
+
+
+def detect_arg(p, default: str, what: str = "detectors run") -> None:
+    """``--detect NAMES``, listing the names."""
+    from ..detect.names import NAMES
+
+    p.add_argument(
+        "--detect",
+        default=default,
+        metavar="NAMES",
+        help=f"{what}, comma-separated, from {', '.join(NAMES)} (default {default or 'none'})",
+    )
+
+
 def population_arg(p) -> None:
     p.add_argument(
         "--population",

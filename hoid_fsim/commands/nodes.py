@@ -16,9 +16,9 @@ def add(sub) -> None:
     h.set_defaults(func=main)
 
     sm = sub.add_parser("sim", help="node: the scenario's plant and forcing function on the bus")
-    sm.add_argument("scenario")
+    common.scenario_arg(sm)
     common.bus_args(sm)
-    sm.add_argument("--engine", choices=("jsbsim", "native"), default=None)
+    common.engine_arg(sm)
     mode = sm.add_mutually_exclusive_group()
     mode.add_argument(
         "--lockstep",
@@ -27,7 +27,9 @@ def add(sub) -> None:
         help="wait for each stick sample: deterministic (default)",
     )
     mode.add_argument("--realtime", action="store_true", help="pace the loop on the wall clock (100 Hz)")
-    sm.add_argument("--speed", type=float, default=1.0, help="realtime: wall-clock speed factor")
+    sm.add_argument(
+        "--speed", type=float, default=1.0, help="realtime: wall-clock speed factor (2: twice as fast)"
+    )
     sm.add_argument(
         "--rt-priority",
         type=int,
@@ -36,16 +38,27 @@ def add(sub) -> None:
         help="realtime: run the loop with SCHED_FIFO priority P (1-99; needs root or CAP_SYS_NICE)",
     )
     sm.add_argument("--periods", metavar="FILE", help="realtime: write every tick period [ms] to FILE")
-    sm.add_argument("--retry", type=float, default=0.25, help="lockstep: re-send a display after this many s")
+    sm.add_argument(
+        "--retry",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="lockstep: re-send a display unanswered for S s",
+    )
     sm.add_argument("--wait-for", default="pilot", help="nodes to wait for before starting (default pilot)")
-    sm.add_argument("--wait-timeout", type=float, default=None, help="give up waiting after this many s")
+    sm.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up waiting after S s (default: wait)",
+    )
     sm.set_defaults(func=main)
 
     pl = sub.add_parser("pilot", help="node: the simulated pilot answering the display with the stick")
-    pl.add_argument("scenario")
+    common.scenario_arg(pl)
     common.bus_args(pl)
-    pl.add_argument("--subject", type=int, default=1)
-    pl.add_argument("--seed", type=int, default=0)
+    common.pilot_args(pl)
     common.population_arg(pl)
     pl.add_argument(
         "--push-after",
@@ -98,12 +111,7 @@ def add(sub) -> None:
     mo = sub.add_parser("monitor", help="node: estimator + detectors for every station on the bus")
     common.bus_args(mo, station=False)
     mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
-    mo.add_argument(
-        "--detect",
-        default=BUS_DETECT,
-        help=f"detectors (default {BUS_DETECT}; see the README for what each costs per "
-        "station: PCUSUM adds a second estimator)",
-    )
+    common.detect_arg(mo, BUS_DETECT, "detectors per station (PCUSUM adds a second estimator each)")
     common.estimator_args(mo)
     common.settings_arg(mo)
     mo.add_argument(
@@ -112,8 +120,16 @@ def add(sub) -> None:
         default=0.01,
         help="sample time [s] of a run whose start event does not give one (with --batch: of every run)",
     )
-    mo.add_argument("--timeout", type=float, default=1.0, help="stream-lost alert after this many s")
-    mo.add_argument("--estimate-every", type=int, default=1, help="publish every Nth estimate")
+    mo.add_argument(
+        "--timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="a stream_lost alert after S s without samples",
+    )
+    mo.add_argument(
+        "--estimate-every", type=int, default=1, metavar="N", help="publish every Nth estimate (1: every one)"
+    )
     mo.add_argument(
         "--group",
         help="share the stations with the other monitors of this group (any host of the mesh): "
@@ -136,9 +152,11 @@ def add(sub) -> None:
 
     rc = sub.add_parser("recorder", help="node: every key of a station to OUT/bus.jsonl")
     common.bus_args(rc)
-    rc.add_argument("--out", default="out/recording", help="folder (default out/recording)")
+    rc.add_argument("--out", default="out/recording", metavar="DIR", help="folder (default out/recording)")
     rc.add_argument("--exit-on-end", action="store_true", help="stop after the run's end event")
-    rc.add_argument("--drain", type=float, default=0.5, help="seconds to keep recording after the end")
+    rc.add_argument(
+        "--drain", type=float, default=0.5, metavar="S", help="keep recording S s after the run's end event"
+    )
     rc.set_defaults(func=main)
 
 

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..detect.names import parse_names
+from ..detect.names import NAMES, parse_names
 from . import common
 
 
@@ -23,7 +23,8 @@ def add(sub) -> None:
     rp.add_argument(
         "--detect",
         metavar="NAMES",
-        help="run these detectors again on the recorded e, u (default: the monitor's alerts)",
+        help=f"run these detectors again on the recorded e, u, comma-separated, from {', '.join(NAMES)} "
+        "but TICA (default: the monitor's alerts)",
     )
     common.settings_arg(rp)
     rp.add_argument("--json", action="store_true", help="print Tables 3-4 and the lags as one JSON object")

@@ -11,15 +11,9 @@ from . import common
 
 def add(sub) -> None:
     r = sub.add_parser("run", help="fly one scenario headless with a simulated pilot and the monitor")
-    r.add_argument("scenario", help="scenario file, or the name of an installed one (e.g. tv12f-t5)")
-    r.add_argument(
-        "--engine",
-        choices=("jsbsim", "native"),
-        default=None,
-        help="CE engine (default: the scenario's, else jsbsim)",
-    )
-    r.add_argument("--subject", type=int, default=1, help="simulated subject 1-8, 0 = nominal (default 1)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the population and the run (default 0)")
+    common.scenario_arg(r)
+    common.engine_arg(r)
+    common.pilot_args(r)
     r.add_argument("--out", metavar="DIR", help="write recording.csv, summary.json and run.png here")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument(
@@ -31,11 +25,7 @@ def add(sub) -> None:
     )
     common.estimator_args(r)
     r.add_argument("--no-monitor", action="store_true", help="closed loop only, no estimator")
-    r.add_argument(
-        "--detect",
-        default=DEFAULT_DETECT,
-        help=f"detectors in the monitor, comma-separated (default {DEFAULT_DETECT})",
-    )
+    common.detect_arg(r, DEFAULT_DETECT, "detectors in the monitor")
     common.settings_arg(r)
     common.population_arg(r)
     r.set_defaults(func=main)

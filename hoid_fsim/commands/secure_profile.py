@@ -9,7 +9,7 @@ def add(sub) -> None:
         help="write TLS certificates, passwords, ACL and zenoh "
         "configs for a secure bus (one --config file per role)",
     )
-    sp.add_argument("folder")
+    sp.add_argument("folder", help="where to write the CA, certificates, passwords, ACL and configs")
     sp.add_argument("--port", type=int, default=7448, help="the hub's TLS port (default 7448)")
     sp.set_defaults(func=main)
 

@@ -12,14 +12,17 @@ from . import common
 
 def add(sub) -> None:
     st = sub.add_parser("stack", help="hub, sim, pilot, monitor and recorder as processes, for one run")
-    st.add_argument("scenario")
-    st.add_argument("--out", metavar="DIR", help="default out/stack")
-    st.add_argument("--seed", type=int, default=0)
-    st.add_argument("--subject", type=int, default=1)
+    common.scenario_arg(st)
+    st.add_argument(
+        "--out", metavar="DIR", help="bus.jsonl, recording.csv, summary.json, logs/ (default out/stack)"
+    )
+    common.pilot_args(st)
     common.population_arg(st)
-    st.add_argument("--engine", choices=("jsbsim", "native"), default=None)
+    common.engine_arg(st)
     st.add_argument("--realtime", action="store_true", help="wall-clock loop instead of lockstep")
-    st.add_argument("--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor")
+    st.add_argument(
+        "--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor (2: twice as fast)"
+    )
     st.add_argument(
         "--web",
         nargs="?",
@@ -27,11 +30,9 @@ def add(sub) -> None:
         metavar="HOST:PORT",
         help="also start the monitoring station (default 127.0.0.1:8765)",
     )
-    st.add_argument("--station", default="s1")
+    st.add_argument("--station", default="s1", help="station id of the run on the bus")
     st.add_argument("--listen", metavar="ENDPOINT", help="hub endpoint (default: a free port on 127.0.0.1)")
-    st.add_argument(
-        "--detect", default=DEFAULT_DETECT, help=f"the monitor's detectors (default {DEFAULT_DETECT})"
-    )
+    common.detect_arg(st, DEFAULT_DETECT, "the monitor's detectors")
     common.estimator_args(st)
     common.settings_arg(st)
     st.add_argument("--secure", metavar="DIR", help="a secure profile from 'hoid-fsim secure-profile DIR'")
@@ -44,7 +45,7 @@ def add(sub) -> None:
     )
     st.add_argument("--signing-key", metavar="FILE", help="bridge: MAVLink 2 signing passphrase file")
     st.add_argument("--tlog", metavar="FILE", help="bridge: write a tlog of everything sent")
-    st.add_argument("--json", action="store_true")
+    st.add_argument("--json", action="store_true", help="print the run's summary as one JSON object")
     st.set_defaults(func=main)
 
 

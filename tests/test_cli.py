@@ -1,0 +1,72 @@
+"""The command line as a whole: help for every option, the version, bare ``hoid-fsim``, a closed
+output pipe, the scenario list."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+
+import pytest
+
+from hoid_fsim.cli import build_parser
+from hoid_fsim.detect.names import NAMES
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "hoid_fsim.cli", *args], capture_output=True, text=True,
+                          timeout=120, **kw)  # fmt: skip
+
+
+def _commands():
+    p = build_parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+@pytest.mark.parametrize("name", list(_commands()))
+def test_every_argument_has_help_and_the_placeholders_agree(name):
+    sp = _commands()[name]
+    for a in sp._actions:
+        if isinstance(a, argparse._HelpAction) or a.help == argparse.SUPPRESS:
+            continue
+        what = f"{name} {'/'.join(a.option_strings) or a.dest}"
+        assert a.help, f"{what} has no help"
+        if a.dest == "detect":
+            assert a.metavar == "NAMES" and all(n in a.help for n in NAMES), what
+        if a.dest == "out" and a.option_strings:
+            assert a.metavar == "DIR", what
+    text = sp.format_help()
+    for a in sp._actions:  # a default is shown wherever one is set
+        d = a.default
+        if isinstance(a, argparse._HelpAction) or a.help == argparse.SUPPRESS:
+            continue
+        if a.option_strings and isinstance(d, (int, float, str)) and not isinstance(d, bool) and d != "":
+            assert "default" in (a.help or "").lower() or str(d) in text, f"{name} {a.option_strings}"
+
+
+def test_version_and_bare_command():
+    v = cli("--version")
+    assert v.returncode == 0 and v.stdout.startswith("hoid-fsim ")
+    bare = cli()
+    assert bare.returncode == 2 and "COMMAND" in bare.stderr and "run" in bare.stderr
+
+
+def test_a_closed_output_pipe_ends_quietly():
+    # the reader has gone before the first line (``... | head -3``): no traceback, status 141
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run([sys.executable, "-m", "hoid_fsim.cli", "scenarios"], stdout=w,
+                           stderr=subprocess.PIPE, text=True, timeout=60)  # fmt: skip
+    finally:
+        os.close(w)
+    assert p.returncode == 141 and "Traceback" not in p.stderr, p.stderr
+
+
+def test_the_scenario_list_names_every_installed_scenario():
+    from hoid_fsim.task.scenario import builtin_scenarios
+
+    out = cli("scenarios").stdout.splitlines()
+    assert sorted(line.split()[0] for line in out) == sorted(builtin_scenarios())
