@@ -67,11 +67,14 @@ def test_regress_passes_fails_and_writes_junit(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "PASS" in p.stdout and "FAIL" not in p.stdout
     junit = tmp_path / "r.xml"
-    p = subprocess.run([*cmd, str(good), str(bad), "--jobs", "2", "--junit", str(junit)],
+    p = subprocess.run([*cmd, str(good), str(bad), "--jobs", "1", "--junit", str(junit)],
                        capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 1, p.stderr
     suite = ET.parse(junit).getroot()
     assert suite.get("tests") == "4" and suite.get("failures") == "1"
+    # one job: the cases' times add up to the suite's (each check has its share of its flight)
+    cases = sum(float(c.get("time")) for c in suite.iter("testcase"))
+    assert 0.5 * float(suite.get("time")) < cases <= float(suite.get("time"))
     failed = [c for c in suite.iter("testcase") if c.find("failure") is not None]
     assert [c.get("name") for c in failed] == ["detect_within[45.96 s]"]
     assert "expected PCUSUM alarm in [45.96, 46.96] s" in failed[0].find("failure").get("message")

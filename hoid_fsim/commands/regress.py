@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -17,7 +18,12 @@ def add(sub) -> None:
     )
     g.add_argument("paths", nargs="+", metavar="PATH", help="scenario files, or folders of *.toml")
     g.add_argument("--junit", metavar="FILE", help="also write a JUnit XML report here")
-    g.add_argument("--jobs", type=int, default=1, help="scenarios flown in parallel (default 1)")
+    g.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help=f"scenarios flown in parallel (default: one per core, {os.cpu_count() or 1} here)",
+    )
     g.add_argument("--json", action="store_true", help="one JSON object per check")
     g.set_defaults(func=main)
 

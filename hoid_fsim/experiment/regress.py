@@ -86,7 +86,7 @@ def check_scenario(path: str) -> list[Check]:
     out = []
 
     def add(name, expected, got, ok):
-        out.append(Check(sc.name, path, name, expected, got, bool(ok), round(secs, 2)))
+        out.append((name, expected, got, bool(ok)))
 
     if exp.detect_within is not None:
         for tc in changes:
@@ -129,7 +129,8 @@ def check_scenario(path: str) -> list[Check]:
                 got,
                 rel <= exp.estimates_within,
             )
-    return out
+    share = round(secs / max(1, len(out)), 3)  # the flight's time shared by its checks
+    return [Check(sc.name, path, *c, seconds=share) for c in out]
 
 
 def run_regress(paths, jobs: int = 1, progress=None) -> list[Check]:
@@ -158,13 +159,15 @@ def run_regress(paths, jobs: int = 1, progress=None) -> list[Check]:
 
 
 def junit_xml(results: list[Check], seconds: float) -> str:
-    """A JUnit XML report: one test suite, one test case per check (class = scenario)."""
+    """A JUnit XML report: one test suite, one test case per check (class = scenario). A case's
+    time is its share of its scenario's flight, so the cases add up to the flights' time (with
+    ``--jobs N`` up to N times the suite's wall time ``seconds``)."""
     fails = sum(not r.ok for r in results)
     suite = ET.Element("testsuite", name="hoid-fsim regress", tests=str(len(results)),
                        failures=str(fails), errors="0", time=f"{seconds:.2f}")  # fmt: skip
     for r in results:
         case = ET.SubElement(suite, "testcase", classname=r.scenario, name=r.name, file=r.file,
-                             time=f"{r.seconds:.2f}")  # fmt: skip
+                             time=f"{r.seconds:.3f}")  # fmt: skip
         if not r.ok:
             f = ET.SubElement(case, "failure", message=f"expected {r.expected}, got {r.got}")
             f.text = f"{r.scenario} ({r.file}): {r.name}: expected {r.expected}, got {r.got}"
