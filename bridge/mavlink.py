@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from pathlib import Path
 
 from hoid_fsim.bus.schema import view_kind
@@ -102,15 +103,36 @@ def read_key_file(path: str | Path) -> bytes:
 
 def chunks(text: str, msg_id: int) -> list[tuple[bytes, int, int]]:
     """``(text_bytes, id, chunk_seq)`` for STATUSTEXT: one chunk with id 0 when the text fits
-    50 bytes; else 50-byte chunks with ``id = msg_id`` (1..65535) and a terminating shorter (or
-    empty) chunk so that the receiver knows the end."""
+    50 bytes; else chunks with ``id = msg_id`` (1..65535), split after a ``,`` or ``:`` (else
+    between words) and padded with spaces to 50 bytes, then a shorter (or empty) last chunk,
+    which tells a receiver the end.
+
+    A ground station that shows each chunk alone shows whole phrases (``Ke 0.0832->0.0197,``);
+    one that joins them shows the text with more spaces. Only a word longer than a chunk is cut.
+    """
     b = text.encode("utf-8", "replace")
     if len(b) <= CHUNK:
         return [(b, 0, 0)]
-    out = [(b[i : i + CHUNK], msg_id, k) for k, i in enumerate(range(0, len(b), CHUNK))]
-    if len(out[-1][0]) == CHUNK:
-        out.append((b"", msg_id, len(out)))
-    return out
+    parts: list[bytes] = []
+    cur = b""
+    for phrase in re.findall(r"[^,:]+[,:]?", " ".join(text.split())):
+        words = [phrase] if len(phrase.encode()) <= CHUNK else re.findall(r"\S+\s*", phrase)
+        for word in words:
+            wb = word.encode("utf-8", "replace")
+            if cur and len(cur) + len(wb.rstrip()) > CHUNK:  # it goes to the next chunk
+                parts.append(cur.ljust(CHUNK))
+                cur = b""
+            while len(cur) + len(wb) > CHUNK:  # a word longer than a chunk: cut it
+                cut = CHUNK - len(cur)
+                while cut > 0 and (wb[cut] & 0xC0) == 0x80:  # not inside a UTF-8 character
+                    cut -= 1
+                parts.append((cur + wb[:cut]).ljust(CHUNK))
+                cur, wb = b"", wb[cut:]
+            cur += wb
+    parts.append(cur)
+    if len(parts[-1]) == CHUNK:
+        parts.append(b"")
+    return [(t, msg_id, k) for k, t in enumerate(parts)]
 
 
 def _num(v) -> float:
@@ -126,10 +148,17 @@ def _ratio(view: dict) -> float:
 class BridgeCore:
     """What to send, from bus messages; the node supplies the clock and the link."""
 
-    def __init__(self, station: str, rate: float = 4.0, debug_array: bool = False):
+    def __init__(
+        self, station: str, rate: float = 4.0, debug_array: bool = False, adaptation: str | None = None
+    ):
+        """``adaptation``: the severity of a raised adaptation alert (default the alert's own,
+        warning; ``error`` or above makes QGroundControl pop it up)."""
         if not 0 < rate <= 50:
             raise ValueError(f"--rate must be in (0, 50] Hz, got {rate}")
+        if adaptation is not None and adaptation not in SEVERITY:
+            raise ValueError(f"unknown severity {adaptation!r} (choose from {', '.join(SEVERITY)})")
         self.station, self.period, self.debug_array = station, 1.0 / rate, debug_array
+        self.adaptation = adaptation
         self.latest: dict | None = None
         self.next_values = 0.0
         self._id = 0
@@ -154,6 +183,8 @@ class BridgeCore:
             if key[1] == "raised":
                 self.adaptations += 1
         sev = SEVERITY.get(str(msg.get("severity", "info")).lower(), SEVERITY["info"])
+        if self.adaptation and msg.get("kind") == "adaptation" and msg.get("state", "raised") == "raised":
+            sev = SEVERITY[self.adaptation]
         text = f"{self.station}: {msg.get('text', msg.get('kind', 'alert'))}"
         self._id = self._id % 65535 + 1
         return [

@@ -50,9 +50,10 @@ class BridgeNode(Node):
         debug_array: bool = False,
         sysid: int = 1,
         compid: int = 191,
+        adaptation_severity: str | None = None,
     ):
         super().__init__(session, station)
-        self.core = BridgeCore(station, rate, debug_array)
+        self.core = BridgeCore(station, rate, debug_array, adaptation_severity)
         mavutil = mavlink2()
         if not url.startswith(("udpout:", "udp:", "tcp:", "udpbcast:")):
             raise ValueError(f"--mavlink must be udpout:HOST:PORT (or udp:/tcp:), got {url!r}")
@@ -178,6 +179,7 @@ def run_bridge(a) -> int:
         debug_array=a.debug_array,
         sysid=a.sysid,
         compid=a.compid,
+        adaptation_severity=a.adaptation_severity,
     )
     stop_on_signals(node.stop)
     print(

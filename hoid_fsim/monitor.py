@@ -168,6 +168,7 @@ class Monitor:
         s = summarize_traces(tr["t"], tr)
         tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
         s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in TRUTH.items()}
+        s["status_codes"] = {int(st): st.name for st in Status}  # the recording's status_est column
         s["estimator"] = {
             "model": ESTIMATOR_MODELS[self.estimator],
             "name": self.estimator,
@@ -214,26 +215,34 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
 class MonitorFactory:
     """Builds monitors with fixed settings: ``make(t0=0.0, dt=None, freqs=None) -> Monitor``
     (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which the IV
-    estimator uses). The settings stay readable (the batched monitor,
+    estimator uses: a run without them gets the paper's RLS, :meth:`estimator_for`). The
+    settings stay readable (the batched monitor,
     :class:`hoid_fsim.bank.MonitorBank`, builds its shared state from them)."""
 
-    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator, settings=None):
+    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator, settings=None, needs_freqs=True):
         from .ident.select import default_lam
 
         self.nk, self.lam, self.detectors, self.dt = nk, default_lam(estimator, lam), detectors, dt
         self.keep, self.reference, self.estimator = keep, reference, estimator
         self.settings = settings or {}
+        self.needs_freqs = needs_freqs  # False: an IV without frequencies assumes the paper's
+
+    def estimator_for(self, freqs) -> str:
+        """The estimator of a run whose forcing frequencies are ``freqs``: the IV needs them (its
+        instruments), so a run that does not announce them gets the paper's RLS."""
+        return "rls" if self.estimator == "iv" and freqs is None and self.needs_freqs else self.estimator
 
     def __call__(self, t0: float = 0.0, dt_: float | None = None, freqs=None) -> Monitor:
+        est = self.estimator_for(freqs)
         return Monitor(
             nk=self.nk,
-            lam=self.lam,
+            lam=self.lam if est == self.estimator else None,
             dt=self.dt if dt_ is None else dt_,
             detectors=self.detectors,
             keep=self.keep,
             t0=t0,
             reference=self.reference,
-            estimator=self.estimator,
+            estimator=est,
             freqs=freqs,
             settings=self.settings,
         )

@@ -53,8 +53,31 @@ def test_chunks_and_names():
     assert [k for _, _, k in c] == [0, 1, 2]
     c = chunks("y" * 100, 3)  # an exact multiple gets an empty terminating chunk
     assert [len(t) for t, _, _ in c] == [50, 50, 0]
+    # a settled alert's text: each chunk readable alone (no number cut), 50 bytes but the last
+    text = "s1: LOOP adaptation #2 settled: Ke 0.0832->0.0197, Kedot 0.0361->0.0841, wnm 11.2->10.9"
+    c = chunks(text, 4)
+    assert [t.decode().strip() for t, _, _ in c] == [
+        "s1: LOOP adaptation #2 settled: Ke 0.0832->0.0197,",
+        "Kedot 0.0361->0.0841, wnm 11.2->10.9",
+    ]
+    assert len(c[0][0]) == 50 and len(c[-1][0]) < 50
+    assert b"".join(t for t, _, _ in c).decode() == text  # joined: the text itself
+    c = chunks("é" * 40, 5)  # a word longer than a chunk is cut, never inside a character
+    assert b"".join(t for t, _, _ in c).decode() == "é" * 40 and all(t.decode() for t, _, _ in c)
     assert all(len(n) <= 10 for n in VALUE_NAMES.values())
     assert passphrase_key("lab secret") == hashlib.sha256(b"lab secret").digest()
+
+
+def test_a_raised_adaptation_alert_can_be_sent_at_a_severity_that_pops_up():
+    raised = {"kind": "adaptation", "severity": "warning", "text": "LOOP adaptation", "id": "r:LOOP:1",
+              "state": "raised", "run": "r"}  # fmt: skip
+    assert BridgeCore("s1").on_alert(dict(raised))[0][1]["severity"] == 4  # WARNING: listed by QGC
+    core = BridgeCore("s1", adaptation="error")
+    assert core.on_alert(dict(raised))[0][1]["severity"] == 3  # ERROR: QGC pops it up
+    settled = {**raised, "state": "settled", "severity": "info"}
+    assert core.on_alert(settled)[0][1]["severity"] == 6  # the settled one stays INFO
+    with pytest.raises(ValueError, match="unknown severity"):
+        BridgeCore("s1", adaptation="loud")
 
 
 def test_key_file(tmp_path):
@@ -291,7 +314,8 @@ def test_stack_with_bridge_to_pymavlink_and_tlog(tmp_path):
         logged.append(m)
     logged = _joined(logged)
     bus_alerts = [f"s1: {a['text']}" for a in summ["alerts"]]
-    assert bus_alerts and logged == bus_alerts
+    words = lambda ts: [" ".join(t.split()) for t in ts]  # noqa: E731 (chunks are padded with spaces)
+    assert bus_alerts and words(logged) == words(bus_alerts)
     assert texts == logged  # and every one arrived as a datagram
 
 
@@ -405,8 +429,8 @@ def test_mavproxy_shows_each_alert_of_a_flight_once(tmp_path, hub):
         out = _mavproxy_output(mp)
     for a in raised[:2] + settled[:2]:
         # MAVProxy prints each STATUSTEXT once: "AP: s1: <text>" (long texts are chunked: check
-        # the first 40 characters, which one chunk holds)
-        head = f"s1: {a['text']}"[:40]
+        # the first chunk)
+        head = chunks(f"s1: {a['text']}", 1)[0][0].decode().strip()
         assert out.count(head) == 1, (head, out[-3000:])
 
 

@@ -262,9 +262,15 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
     st = StationMonitor("s1", monitor_factory(28, detectors=[], estimator="iv"))
     st.on_event({"kind": "start", "run": "r1", "t": 0.0, "forcing_w": [0.5, 1.5, 4.0]})
     np.testing.assert_array_equal(st.monitor.est.batch.w, [0.5, 1.5, 4.0])
-    for bad in ([0.5, -1.0], "fast", [True], None):  # not usable: the paper's forcing function
+    assert st.monitor.estimator == "iv"
+    for bad in ([0.5, -1.0], "fast", [True], None):  # not usable: the IV has no instruments, so the RLS
         st.on_event({"kind": "start", "run": f"r{bad!r}", "t": 0.0, "forcing_w": bad})
-        np.testing.assert_array_equal(st.monitor.est.batch.w, paper_frequencies())
+        assert st.monitor.estimator == "rls" and not hasattr(st.monitor.est.batch, "w")
+    # an IV that may assume the paper's forcing function (needs_freqs False) takes its frequencies
+    paper = StationMonitor("s1", monitor_factory(28, detectors=[], estimator="iv"))
+    paper.make_monitor.needs_freqs = False
+    paper.on_event({"kind": "start", "run": "r2", "t": 0.0})
+    np.testing.assert_array_equal(paper.monitor.est.batch.w, paper_frequencies())
 
 
 def test_a_run_is_watched_at_the_sample_time_its_start_event_announces():

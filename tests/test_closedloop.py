@@ -104,3 +104,35 @@ def test_run_cli_bad_scenario_is_a_clear_error(tmp_path):
     p = run_cli("run", str(bad))
     assert p.returncode == 2
     assert "bad.toml: run.dt" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.slow
+def test_the_run_figure_shows_every_line_and_every_detection():
+    import matplotlib.pyplot as plt
+
+    from hoid_fsim.experiment.plots import run_figure
+    from hoid_fsim.experiment.single import run_scenario
+    from hoid_fsim.monitor import monitor_factory
+    from hoid_fsim.task.scenario import load_scenario, with_duration
+
+    sc = with_duration(load_scenario("ce-switch-1h"), 400.0)  # three changes: LOOP re-arms
+    res = run_scenario(sc, engine="native", monitor_factory=monitor_factory(detectors=["LOOP", "CUSUM"]))
+    fig = run_figure(res)
+    try:
+        ce, gains, nms, lanes = fig.axes[2], fig.axes[3], fig.axes[4], fig.axes[5]
+        kc, wc = (line.get_ydata() for line in ce.get_lines()[:2])
+        assert np.all(kc != wc)  # on one log axis: Kc and wc never lie on each other
+        labels = [t.get_text() for t in nms.get_legend().get_texts()]
+        assert "zeta_nm est" in labels and "wnm est" in labels  # the twin axis is in the legend
+        assert [t.get_text() for t in lanes.get_yticklabels()] == ["LOOP", "CUSUM"]  # a lane each
+        events = res.summary["detection_events"]
+        assert len(events["LOOP"]) >= 2
+        onsets = [ln for ln in lanes.get_lines() if ln.get_marker() == ">"]
+        assert len(onsets) == sum(len(v) for v in events.values())  # every event, not the first
+        lo, hi = gains.get_ylim()  # nothing hidden: samples beyond the limits are drawn on the edge
+        est = res.extra["estimate_traces"]
+        beyond = np.count_nonzero((est["Ke"] > hi) | (est["Ke"] < lo))
+        edge = sum(ln.get_xdata().size for ln in gains.get_lines() if ln.get_marker() in ("^", "v"))
+        assert beyond == 0 or edge > 0
+    finally:
+        plt.close(fig)

@@ -304,9 +304,9 @@ def test_human_realtime_run_records_stick_and_push(hub, tmp_path):
     assert np.max(np.abs(u)) <= 0.4 * 0.5 / 1.0 + 1e-9 + 0.4 * 0.02  # |raw| <= 0.5 -> |u| <= ~0.2
     run = load_run(tmp_path / "rec" / "bus.jsonl")
     assert len(run.pushes) == 1
-    t_push_run = run.pushes[0] + run.t0_window
+    t_push_run = run.pushes[0]  # run time, as the sim gives it
     assert abs(t_push_run - started["push"]) < 0.25, (t_push_run, started["push"])
-    assert run.M == pytest.approx(3.0) and run.pushes[0] > run.M
+    assert run.M - run.t0_window == pytest.approx(3.0) and run.pushes[0] > run.M  # M: run time
     assert rms_shown == pytest.approx(run.rms_e, rel=1e-9)
     assert lines[0] == "Run complete" and f"{run.rms_e:.2f}" in lines[1]
     print(

@@ -253,14 +253,14 @@ def run_cli(*args):
 
 @pytest.mark.slow
 def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path):
-    p = run_cli("run", "tv12f-t5", "--engine", "native", "--out", str(tmp_path / "run"), "--json")
+    p = run_cli("run", "tv12f-t5", "--engine", "native", "--out", str(tmp_path / "run"), "--json",
+                "--estimator", "rls")  # fmt: skip
     assert p.returncode == 0, p.stderr
     s_run = json.loads(p.stdout)
     bad = tmp_path / "bad.csv"
     bad.write_text("t,e,u\n0,1,2\n0.01,abc,3\n0.02,1,1\n")
-    p = run_cli(
-        "identify", str(tmp_path / "run" / "recording.csv"), str(bad), "--json", "--out", str(tmp_path / "id")
-    )
+    rec = str(tmp_path / "run" / "recording.csv")
+    p = run_cli("identify", rec, str(bad), "--json", "--out", str(tmp_path / "id"), "--estimator", "rls")
     assert p.returncode == 1  # one bad file
     lines = [json.loads(x) for x in p.stdout.splitlines()]
     assert "row 3" in lines[1]["error"] and "bad.csv" in lines[1]["error"]
@@ -270,6 +270,12 @@ def test_identify_cli_reproduces_online_estimates_and_reports_bad_files(tmp_path
     assert s["median_last_20s"] == s_run["estimates"]["median_last_20s"]
     est = (tmp_path / "id" / "recording.estimates.csv").read_text().splitlines()[0].split(",")
     assert est == ["t", "Ke", "Kedot", "wnm", "zeta_nm", "tau", "a1", "a2", "b0", "b1", "status"]
+    # by default the IV, its instruments' frequencies found in the ft column: close to the truth
+    js = json.loads(run_cli("identify", str(tmp_path / "run" / "recording.csv"), "--json").stdout)
+    truth = s_run["estimates"]["truth_last_20s"]
+    assert js["estimator"] == "iv"
+    for k in ("wnm", "zeta_nm", "Kedot"):
+        assert abs(js["median_last_20s"][k] / truth[k] - 1) < 0.3, k
     # a NaN and an absurd value are dropped alike, sample by sample, and named in the terminal
     rows = (tmp_path / "run" / "recording.csv").read_text().splitlines()
     for r, v in ((500, "nan"), (900, "1e300")):

@@ -203,7 +203,10 @@ def test_identify_with_the_iv_needs_the_forcing_function_column(tmp_path):
     assert lines[0]["estimator"] == "iv" and lines[0]["median_last_20s"]["wnm"] == pytest.approx(
         np.median(r["wnm_true"][0, w][-2000:]), rel=0.3
     )
-    assert "needs the forcing function: a column ft" in lines[1]["error"]
+    assert "needs the forcing function, a column ft" in lines[1]["error"]
+    # not asked for by name, the IV falls back to the RLS on a file without the forcing function
+    p = subprocess.run([*cmd[:-3], "--json", str(bare)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and json.loads(p.stdout)["estimator"] == "rls"
 
 
 def test_the_run_summary_names_the_estimator_and_the_rls_bias():

@@ -90,6 +90,7 @@ GOOD = {"name": "x", "run": {"dt": 0.01, "run_in": 5.0}, "ce": {"Kc1": 90.0, "wc
         ({"run": {"dt": "fast"}}, ["run.dt", "number"]),
         ({"run": {"speed": 1.0}}, ["unknown key", "run.speed"]),
         ({"colour": "red"}, ["unknown key", "colour"]),
+        ({"forcng": {"shift": 1.0}}, ["unknown key or table forcng", "tables: [run], [forcing]"]),
         ({"run": {"run_in": 100.0, "duration": 50.0}}, ["run_in", "not shorter"]),
         ({"ce": {"Kc1": 90.0, "wc1": 6.0, "Kc2": 30.0, "wc2": 0.2, "G": 0.0, "M": 40.0}}, ["ce.G", "> 0"]),
         ({"ce": {"Kc1": 90.0, "wc1": 6.0, "Kc2": 30.0, "wc2": 0.2, "G": -1.0, "M": 40.0}}, ["ce.G"]),

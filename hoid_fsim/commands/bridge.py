@@ -22,6 +22,13 @@ def add(sub) -> None:
     br.add_argument("--tlog", metavar="FILE", help="append every packet sent to this tlog")
     br.add_argument("--rate", type=float, default=4.0, help="NAMED_VALUE_FLOAT sets per second (default 4)")
     br.add_argument("--debug-array", action="store_true", help="also send DEBUG_FLOAT_ARRAY 'hoid_est'")
+    br.add_argument(
+        "--adaptation-severity",
+        choices=("emergency", "alert", "critical", "error", "warning", "notice", "info"),
+        default=None,
+        help="STATUSTEXT severity of a raised adaptation alert (default warning: QGroundControl lists "
+        "it; error or above pops it up, critical or above is also spoken)",
+    )
     br.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     br.add_argument("--compid", type=int, default=191, help="component id (default 191, onboard computer)")
     br.set_defaults(func=main)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..ident.iv import LAMBDA_IV
@@ -13,6 +14,40 @@ from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
 def err(msg: str) -> int:
     print(f"hoid-fsim: error: {msg}", file=sys.stderr)
     return 2
+
+
+def note(msg: str) -> None:
+    """A line for the user on stderr, at once (stdout stays the result's)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def compile_notice() -> None:
+    """Say so when the compiled kernels are not in numba's cache yet: the first run after an
+    install compiles them, which takes about half a minute."""
+    from ..kernels import cache_dir, uncached
+
+    missing = uncached()
+    if missing:
+        note(
+            f"compiling {len(missing)} numerical kernels once (about 30 s; the first run after an install "
+            f"or an update; cached in {cache_dir() or 'numba cache'})"
+        )
+
+
+@contextmanager
+def progress_bar(total: int, what: str):
+    """``progress(i, n)`` for a long loop: a bar on stderr when it is a terminal, else nothing."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit=" samples", desc=what, file=sys.stderr, leave=False, mininterval=0.5) as bar:
+
+        def progress(i: int, n: int) -> None:
+            bar.update(i - bar.n)
+
+        yield progress
 
 
 def expand_inputs(items: list[str]) -> list[Path]:
@@ -104,7 +139,7 @@ def population_arg(p) -> None:
     )
 
 
-def estimator_args(p) -> None:
+def estimator_args(p, default: str | None = "iv", note: str | None = None) -> None:
     """The online estimator's options, the same for every command that runs one."""
     p.add_argument(
         "--nk",
@@ -118,7 +153,7 @@ def estimator_args(p) -> None:
         default=None,
         help=f"the estimator's forgetting factor (default: rls {LAMBDA}, the paper's; iv {LAMBDA_IV})",
     )
-    estimator_arg(p)
+    estimator_arg(p, default, note)
 
 
 def settings_arg(p) -> None:
@@ -135,12 +170,20 @@ def settings_arg(p) -> None:
     )
 
 
-def estimator_arg(p) -> None:
+def estimator_arg(p, default: str | None = "iv", note: str | None = None) -> None:
+    """``--estimator``: whose estimates a user sees (the detectors read the RLS they were tuned on
+    whichever is chosen). ``default`` None: the command resolves it, as ``note`` says."""
+    if note is not None:
+        d = note
+    elif default == "iv":
+        d = "default iv: the run's forcing function is known (the scenario's, or its start event's)"
+    else:
+        d = f"default {default}: the paper's reproduction"
     p.add_argument(
         "--estimator",
         choices=ESTIMATORS,
-        default="rls",
-        help="rls: the paper's recursive least squares (biased by the remnant); iv: recursive "
-        "instrumental variables with forcing-function instruments (unbiased; needs the forcing "
-        "function: the scenario's, or an ft column for identify)",
+        default=default,
+        help="iv: recursive instrumental variables with forcing-function instruments (unbiased); "
+        "rls: the paper's recursive least squares (biased by the remnant: wnm, zeta_nm several "
+        f"times the truth). The detectors read the RLS they were tuned on either way ({d})",
     )

@@ -25,7 +25,7 @@ def add(sub) -> None:
         "--json", action="store_true", help="print the Table-5 analogue and lags as one JSON object"
     )
     common.population_arg(x)
-    common.estimator_arg(x)
+    common.estimator_arg(x, "rls")
     x.set_defaults(func=main)
 
 

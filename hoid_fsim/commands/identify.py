@@ -14,7 +14,9 @@ from . import common
 def add(sub) -> None:
     i = sub.add_parser("identify", help="replay recorded e, u through the online estimator")
     i.add_argument("files", nargs="+", help="CSV files with a header containing t, e, u; or folders")
-    common.estimator_args(i)
+    common.estimator_args(
+        i, None, "default iv for a recording with an ft column (its frequencies are found there), else rls"
+    )
     i.add_argument("--out", metavar="DIR", help="write FILE.estimates.csv per input here")
     i.add_argument("--json", action="store_true", help="one JSON object per input file per line")
     i.add_argument(
@@ -28,15 +30,24 @@ def add(sub) -> None:
     i.set_defaults(func=main)
 
 
-def _forcing_of(cols: dict, estimator: str):
-    """The forcing frequencies the IV needs, from the recording's ``ft`` column (None for RLS)."""
+def _forcing_of(cols: dict, estimator: str, explicit: bool):
+    """``(estimator, freqs)`` for one recording: the IV with the forcing frequencies of its ``ft``
+    column, or the RLS (None). Without a usable ``ft`` column the IV falls back to the RLS,
+    unless it was asked for by name (``explicit``), which is then an error."""
     if estimator != "iv":
-        return None
-    if "ft" not in cols:
-        raise ValueError("the iv estimator needs the forcing function: a column ft (or use --estimator rls)")
+        return estimator, None
     from ..ident.iv import forcing_frequencies
 
-    return forcing_frequencies(cols["t"], cols["ft"])
+    try:
+        if "ft" not in cols:
+            raise ValueError("no ft column")
+        return "iv", forcing_frequencies(cols["t"], cols["ft"])
+    except ValueError as exc:
+        if explicit:
+            raise ValueError(
+                f"the iv estimator needs the forcing function, a column ft ({exc}); or use --estimator rls"
+            ) from None
+        return "rls", None
 
 
 def main(a) -> int:
@@ -46,6 +57,8 @@ def main(a) -> int:
     from ..monitor import parse_nk
     from ..recording import RecordingError, read_recording, write_columns
 
+    explicit = a.estimator is not None  # asked for by name: no quiet fall-back to the RLS
+    a.estimator = a.estimator or "iv"
     try:
         nk = parse_nk(a.nk)
         names = parse_names(a.detect) if a.detect else []
@@ -63,13 +76,13 @@ def main(a) -> int:
         try:
             reference = reference_from_traces(
                 [
-                    identify_arrays(
-                        c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator,
-                        freqs=_forcing_of(c, a.estimator),
-                    )[0]
+                    identify_arrays(c["t"], c["e"], c["u"], nk=nk, lam=a.lam, dt=dt, estimator=est, freqs=fr)[
+                        0
+                    ]
                     for c, dt in refs
+                    for est, fr in [_forcing_of(c, a.estimator, explicit)]
                 ]
-            )  # fmt: skip
+            )
         except ValueError as exc:
             return common.err(f"reference: {exc}")
     files = common.expand_inputs(a.files)
@@ -89,7 +102,7 @@ def main(a) -> int:
                 print(json.dumps({"file": str(f), "error": str(exc)}))
             continue
         try:
-            freqs = _forcing_of(cols, a.estimator)
+            estimator, freqs = _forcing_of(cols, a.estimator, explicit)
         except ValueError as exc:
             failed += 1
             print(f"hoid-fsim: error: {f}: {exc}", file=sys.stderr)
@@ -97,8 +110,9 @@ def main(a) -> int:
                 print(json.dumps({"file": str(f), "error": str(exc)}))
             continue
         tr, s = identify_arrays(
-            cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam, dt=dt, estimator=a.estimator, freqs=freqs
-        )
+            cols["t"], cols["e"], cols["u"], nk=nk, lam=a.lam if estimator == a.estimator else None,
+            dt=dt, estimator=estimator, freqs=freqs,
+        )  # fmt: skip
         s = {"file": str(f), **s}
         dropped = rejections(tr["status"])
         s["rejected_rows"] = {k: [i + 2 for i in v] for k, v in dropped.items() if v}  # CSV rows
@@ -108,7 +122,7 @@ def main(a) -> int:
             failed += 1
         if names:
             dets = run_on_traces(
-                tr, names, dt, reference, (cols["e"], cols["u"]), nk, a.lam, a.estimator, settings
+                tr, names, dt, reference, (cols["e"], cols["u"]), nk, s["lam"], estimator, settings
             )
             rnd = lambda v: None if v is None else round(v, 6)  # noqa: E731
             s["detections"] = {d.name: rnd(d.t_d) for d in dets}
@@ -139,7 +153,7 @@ def format_file(s: dict, cols: dict) -> str:
     from ..ident.summary import REJECTION_REASONS, bad_column
 
     fmt = lambda v, nd=4: "-" if v is None else f"{v:.{nd}g}"  # noqa: E731
-    head = f"{s['file']}: {s['n_samples']} samples"
+    head = f"{s['file']}: {s['n_samples']} samples, {s['estimator'].upper()}"
     if s.get("error"):
         lines = [f"{head}: no estimate: {s['error']}"]
     else:

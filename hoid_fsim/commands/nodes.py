@@ -112,7 +112,11 @@ def add(sub) -> None:
     common.bus_args(mo, station=False)
     mo.add_argument("--stations", default="*", help="station pattern (default *: every station)")
     common.detect_arg(mo, BUS_DETECT, "detectors per station (PCUSUM adds a second estimator each)")
-    common.estimator_args(mo)
+    common.estimator_args(
+        mo,
+        None,
+        "default iv, or rls for a run whose start event gives no forcing frequencies, and with --batch",
+    )
     common.settings_arg(mo)
     mo.add_argument(
         "--dt",

@@ -16,7 +16,12 @@ def add(sub) -> None:
         "regress",
         help="fly scenarios that carry an [expect] table and check every expectation (JUnit XML)",
     )
-    g.add_argument("paths", nargs="+", metavar="PATH", help="scenario files, or folders of *.toml")
+    g.add_argument(
+        "paths",
+        nargs="+",
+        metavar="PATH",
+        help="scenario files, folders of *.toml, names of installed scenarios, or 'installed' for every one",
+    )
     g.add_argument("--junit", metavar="FILE", help="also write a JUnit XML report here")
     g.add_argument(
         "--jobs",

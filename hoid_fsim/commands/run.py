@@ -43,6 +43,10 @@ def main(a) -> int:
         return common.err(str(exc))
     if sc.engine == "airframe" and a.engine not in (None, "airframe"):
         return common.err(f"{sc.path}: an airframe scenario runs on its own engine, not --engine {a.engine}")
+    who = (
+        "Zaal's nominal pilot" if a.subject == 0 else f"subject {a.subject} of the {a.population} population"
+    )
+    common.note(f"run: {sc.name}, {sc.duration:.1f} s of flight, {who}, seed {a.seed}")
     factory = None
     if not a.no_monitor:
         from ..monitor import monitor_factory
@@ -57,10 +61,13 @@ def main(a) -> int:
             )
         except ValueError as exc:
             return common.err(str(exc))
+        common.compile_notice()
     try:
-        res = run_scenario(
-            sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory, variant=a.population
-        )
+        with common.progress_bar(sc.n_samples, "flight") as bar:
+            res = run_scenario(
+                sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory,
+                variant=a.population, progress=bar,
+            )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         return common.err(str(exc))
     if a.out:

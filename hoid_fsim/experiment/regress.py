@@ -33,15 +33,25 @@ class Check:
 
 
 def find_scenarios(paths) -> list[Path]:
-    """Scenario files: given directly, or every ``*.toml`` under a folder (sorted)."""
+    """Scenario files: given directly, every ``*.toml`` under a folder (sorted), the name of an
+    installed scenario (``tv12f-t5``), or ``installed`` for all of them."""
+    from ..task.scenario import builtin_scenarios
+
+    installed = builtin_scenarios()
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
             out += sorted(p.glob("*.toml"))
         elif p.is_file():
             out.append(p)
+        elif str(p) == "installed":
+            out += [Path(str(installed[k])) for k in sorted(installed)]
+        elif str(p) in installed:
+            out.append(Path(str(installed[str(p)])))
         else:
-            raise FileNotFoundError(f"no scenario file or folder at {p}")
+            raise FileNotFoundError(
+                f"no scenario file or folder at {p} (nor an installed scenario of that name)"
+            )
     return out
 
 
@@ -137,7 +147,9 @@ def run_regress(paths, jobs: int = 1, progress=None) -> list[Check]:
     """Every check of every scenario in ``paths`` (files, or folders of ``*.toml``). Scenarios
     are loaded and checked first (errors before any run); then flown on ``jobs`` processes."""
     files = find_scenarios(paths)
-    explicit = {Path(p) for p in paths if Path(p).is_file()}
+    explicit = {
+        f for p in paths if not Path(p).is_dir() and str(p) != "installed" for f in find_scenarios([p])
+    }
     todo = [str(f) for f in files if load_checked(f, f in explicit) is not None]
     if not todo:
         raise ScenarioError("no scenario with an [expect] table among " + ", ".join(map(str, paths)))

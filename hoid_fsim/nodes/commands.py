@@ -196,8 +196,9 @@ def run_monitor(a) -> int:
     from .monitor import MonitorNode
 
     names = parse_names(a.detect) if a.detect else []
+    estimator = a.estimator or ("rls" if a.batch else "iv")  # the batched monitor runs the RLS only
     factory = monitor_factory(
-        a.nk, a.lam, names, dt=a.dt, keep=False, estimator=a.estimator, settings=a.settings
+        a.nk, a.lam, names, dt=a.dt, keep=False, estimator=estimator, settings=a.settings
     )
     s = _session(a)
     out = _session(a)  # estimates and alerts go out on their own session (see MonitorNode)

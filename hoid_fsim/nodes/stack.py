@@ -115,6 +115,18 @@ def query_status(endpoint: str, station: str, config=None, timeout: float = 2.0)
         s.close()
 
 
+def kept(out: Path) -> str:
+    """What an interrupted stack leaves in ``out``, for its last line."""
+    files = []
+    for name, what in (("bus.jsonl", "everything the bus carried until the stop"),
+                       ("recording.csv", "its samples, exported by the recorder")):  # fmt: skip
+        f = out / name
+        if f.is_file():
+            files.append(f"{f} ({f.stat().st_size / 1e6:.1f} MB: {what})")
+    logs = out / "logs"
+    return (", ".join(files) or "no recording") + f"; logs in {logs}"
+
+
 def set_args(settings) -> list[str]:
     """``--set`` options for a node, one per ``DETECTOR.FIELD=VALUE`` string."""
     return [x for s in settings for x in ("--set", s)]
@@ -225,6 +237,7 @@ def run_stack(
     except KeyboardInterrupt:
         log("stack: interrupted, stopping every node")
         st.shutdown()
+        log("stack: stopped; " + kept(out))
         raise
     finally:
         codes = st.shutdown()

@@ -285,8 +285,14 @@ def with_duration(sc: Scenario, duration: float) -> Scenario:
 
 def parse_scenario(data: dict, file: str = "<scenario>") -> Scenario:
     """Validate the parsed TOML ``data`` and build a :class:`Scenario`."""
-    sections = {"run", "forcing", "ce", "airframe", "event", "pilot", "expect"}
+    sections = ("run", "forcing", "ce", "airframe", "event", "pilot", "expect")
     top = {k: v for k, v in data.items() if k not in sections}
+    unknown = sorted(set(top) - set(_TOP))
+    if unknown:  # a misspelt table lands here: name the tables too
+        raise ScenarioError(
+            f"{file}: unknown key or table {unknown[0]!s} (keys: {', '.join(sorted(_TOP))}; tables: "
+            f"{', '.join(f'[{t}]' for t in sections if t != 'event')}, [[event]])"
+        )
     top = _take(top, _TOP, "", file)
     run = _take(data.get("run", {}), _RUN, "run", file)
     forcing = _take(data.get("forcing", {}), _FORCING, "forcing", file)
