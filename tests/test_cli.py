@@ -70,3 +70,17 @@ def test_the_scenario_list_names_every_installed_scenario():
 
     out = cli("scenarios").stdout.splitlines()
     assert sorted(line.split()[0] for line in out) == sorted(builtin_scenarios())
+
+
+def test_a_cold_kernel_cache_is_noticed(tmp_path, capsys, monkeypatch):
+    # an empty numba cache (a new install, an empty HOME): every kernel is missing from it, and
+    # run says it compiles them instead of being silent for half a minute
+    code = "from hoid_fsim.kernels import uncached; print(len(uncached()))"
+    cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path)))  # fmt: skip
+    assert int(cold.stdout) >= 20, cold.stderr
+    from hoid_fsim.commands import common
+
+    monkeypatch.setattr("hoid_fsim.kernels.uncached", lambda: ["hoid_fsim.ident.rls.rls_run"])
+    common.compile_notice()
+    assert "compiling 1 numerical kernels once (about 30 s" in capsys.readouterr().err
