@@ -73,14 +73,18 @@ def test_the_scenario_list_names_every_installed_scenario():
 
 
 def test_a_cold_kernel_cache_is_noticed(tmp_path, capsys, monkeypatch):
-    # an empty numba cache (a new install, an empty HOME): every kernel is missing from it, and
-    # run says it compiles them instead of being silent for half a minute
-    code = "from hoid_fsim.kernels import uncached; print(len(uncached()))"
-    cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                          env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path)))  # fmt: skip
-    assert int(cold.stdout) >= 20, cold.stderr
+    # an empty numba cache (a new install, an empty HOME): run says it compiles the kernels
+    # instead of being silent for half a minute, until a run has compiled them
+    from hoid_fsim import kernels
     from hoid_fsim.commands import common
 
-    monkeypatch.setattr("hoid_fsim.kernels.uncached", lambda: ["hoid_fsim.ident.rls.rls_run"])
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert kernels.cold()
     common.compile_notice()
-    assert "compiling 1 numerical kernels once (about 30 s" in capsys.readouterr().err
+    assert "compiling the numerical kernels once (about 30 s" in capsys.readouterr().err
+    kernels.mark_compiled()
+    assert not kernels.cold()
+    common.compile_notice()
+    assert capsys.readouterr().err == ""
+    # the marker names this version's kernel sources: another version's does not count
+    assert kernels.marker().name.startswith("hoid-fsim-kernels-") and len(list(tmp_path.iterdir())) == 1

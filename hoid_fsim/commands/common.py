@@ -22,15 +22,14 @@ def note(msg: str) -> None:
 
 
 def compile_notice() -> None:
-    """Say so when the compiled kernels are not in numba's cache yet: the first run after an
-    install compiles them, which takes about half a minute."""
-    from ..kernels import cache_dir, uncached
+    """Say so when this version's compiled kernels are not in numba's cache yet: the first run
+    after an install or an update compiles them, which takes about half a minute."""
+    from ..kernels import cache_dir, cold
 
-    missing = uncached()
-    if missing:
+    if cold():
         note(
-            f"compiling {len(missing)} numerical kernels once (about 30 s; the first run after an install "
-            f"or an update; cached in {cache_dir() or 'numba cache'})"
+            "compiling the numerical kernels once (about 30 s, the first run after an install or an "
+            f"update; cached in {cache_dir()})"
         )
 
 

@@ -70,6 +70,10 @@ def main(a) -> int:
             )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         return common.err(str(exc))
+    if factory is not None:
+        from ..kernels import mark_compiled
+
+        mark_compiled()
     if a.out:
         paths = res.write(Path(a.out))
         res.summary["files"] = [str(p) for p in paths]
