@@ -11,16 +11,9 @@ import numpy as np
 import pytest
 
 from hoid_fsim.detect.limit import cusum_alarms, lai_delay, mean_llr, whitening_filter, whittle_rate
-from hoid_fsim.experiment.bound import (
-    PilotModel,
-    ce_response,
-    information,
-    information_mc,
-    pilot_model,
-    remnant_gain,
-    scenario_bounds,
-)
+from hoid_fsim.experiment.bound import information, information_mc, pilot_model, scenario_bounds
 from hoid_fsim.pilot.population import nominal_subject, population
+from hoid_fsim.sim.spectra import PilotModel, ce_response, remnant_gain
 from hoid_fsim.task.forcing import Forcing
 
 DT = 0.01
@@ -49,9 +42,9 @@ def test_the_cepstral_whitening_filter_of_first_order_noise_is_its_inverse():
 
 def test_the_responses_are_the_simulators_own_steps():
     # Y(z) = H(z) U(z) exactly for sequences that start at rest, at any |z| > 1 (the sums converge)
-    from hoid_fsim.experiment.bound import pilot_response
     from hoid_fsim.pilot.model import PilotTruth, SimulatedPilot
     from hoid_fsim.plant.native import NativeCE
+    from hoid_fsim.sim.spectra import pilot_response
 
     N = 400
     u = np.random.default_rng(0).standard_normal(N)

@@ -62,11 +62,6 @@ def lai_delay(rate: float, dt: float, per_hour: float = 1.0) -> float:
     return float(np.log(gamma) / rate * dt) if rate > 0 else float("inf")
 
 
-def midpoint_grid(n: int) -> np.ndarray:
-    """``n`` frequencies [rad per sample] at the midpoints of a uniform grid of ``(0, pi)``."""
-    return (np.arange(n) + 0.5) * np.pi / n
-
-
 def whitening_filter(phi_full: np.ndarray) -> tuple[np.ndarray, float]:
     """The causal whitening filter of a spectrum given on the full FFT grid ``2 pi k / N``,
     ``k = 0 .. N - 1``: its impulse response ``g`` (``g[0] = 1``, monic) and the one-step

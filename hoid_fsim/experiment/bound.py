@@ -37,133 +37,61 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ..detect.limit import (
-    HOUR,
-    innovations,
-    lai_delay,
-    line_rate,
-    mean_llr,
-    midpoint_grid,
-    whitening_filter,
-    whittle_rate,
-)
-from ..lti import nms_zoh
+from ..detect.limit import HOUR, innovations, lai_delay, line_rate, whitening_filter, whittle_rate
 from ..pilot.population import Subject, behaviour_state_of
-from ..pilot.remnant import REMNANT_CLIP
-from ..plant.native import ce_zoh_gains
+from ..sim.spectra import PilotModel, closed_loop, midpoint_grid, remnant_gain, remnant_response
 from ..task.forcing import Forcing
-
-#: frequency grid of the Whittle integral (midpoints of (0, pi))
-GRID = 1 << 15
-
-
-@dataclass(frozen=True)
-class PilotModel:
-    """One behaviour state of a simulated pilot as the simulator flies it (constant)."""
-
-    Ke: float
-    Kedot: float
-    wnm: float
-    zeta_nm: float
-    tau: float  # [s], a multiple of dt
-    Kn: float  # remnant gain
-    remnant_tau: float  # [s]
-    observe: bool = False  # the remnant enters at the perceived error, not the stick
-
-    def with_kn(self, Kn: float) -> PilotModel:
-        return replace(self, Kn=float(Kn))
-
-
-def _z(w: np.ndarray) -> np.ndarray:
-    return np.exp(1j * np.asarray(w))
-
-
-def ce_response(w, Kc: float, wc: float, dt: float) -> np.ndarray:
-    """``y / u`` of the controlled element's exact ZOH step at ``w`` [rad per sample]."""
-    E, g1, g2 = (float(x) for x in ce_zoh_gains(wc, dt))
-    z = _z(w)
-    # y[k+1] = y + g1 y' + Kc g2 u ;  y'[k+1] = E y' + Kc g1 u
-    yd = Kc * g1 / (z - E)
-    return (g1 * yd + Kc * g2) / (z - 1.0)
-
-
-def nms_response(w, m: PilotModel, dt: float) -> np.ndarray:
-    """``[Ke, Kedot] (zI - Ad)^-1 Bd``: the pilot's lead and NMS, without the delay."""
-    Ad, Bd = nms_zoh(m.wnm, m.zeta_nm, dt)
-    z = _z(w)
-    a, b, c, d = Ad[0, 0], Ad[0, 1], Ad[1, 0], Ad[1, 1]
-    det = (z - a) * (z - d) - b * c
-    x0 = ((z - d) * Bd[0] + b * Bd[1]) / det
-    x1 = (c * Bd[0] + (z - a) * Bd[1]) / det
-    return m.Ke * x0 + m.Kedot * x1
-
-
-def pilot_response(w, m: PilotModel, dt: float) -> np.ndarray:
-    """``H_p``: ``u / e`` of the noise-free pilot."""
-    d = int(round(m.tau / dt))
-    return nms_response(w, m, dt) * _z(w) ** (-d)
-
-
-def remnant_response(w, m: PilotModel, dt: float) -> np.ndarray:
-    """``N``: the stick's response to the unit white noise behind the remnant."""
-    a = np.exp(-dt / m.remnant_tau)
-    r = m.Kn * np.sqrt(1.0 - a * a) / (1.0 - a / _z(w))
-    return r * nms_response(w, m, dt) if m.observe else r
-
-
-@dataclass
-class Loop:
-    """One pilot model in one vehicle's closed loop, at frequencies ``w`` [rad per sample]."""
-
-    S: np.ndarray  # sensitivity 1 / (1 + H_c H_p)
-    T: np.ndarray  # f -> u
-    N: np.ndarray  # w -> u (the stochastic part): S times the remnant's response
-    Hc: np.ndarray
-
-    @property
-    def phi(self) -> np.ndarray:
-        """The spectrum of the stick's stochastic part."""
-        return np.abs(self.N) ** 2
-
-
-def closed_loop(w, m: PilotModel, Kc: float, wc: float, dt: float) -> Loop:
-    Hc = ce_response(w, Kc, wc, dt)
-    S = 1.0 / (1.0 + Hc * pilot_response(w, m, dt))
-    return Loop(S, S * pilot_response(w, m, dt), S * remnant_response(w, m, dt), Hc)
-
-
-def remnant_gain(m: PilotModel, frac: float, Kc: float, wc: float, forcing: Forcing, dt: float) -> float:
-    """The remnant gain that makes the remnant ``frac`` of the stick's variance (of the error's
-    for an observation remnant) in this loop, in closed form (steady state): ``var = P_f + Kn^2
-    P_n``; clipped as the simulator clips it (:data:`~hoid_fsim.pilot.remnant.REMNANT_CLIP`)."""
-    if frac <= 0:
-        return 0.0
-    unit = m.with_kn(1.0)
-    w = midpoint_grid(GRID)
-    wl = forcing.omega * dt
-    cl, lines = closed_loop(w, unit, Kc, wc, dt), closed_loop(wl, unit, Kc, wc, dt)
-    A = forcing.amplitude
-    if m.observe:  # e = S f - H_c S N w
-        P_f = float(np.sum(A**2 / 2 * np.abs(lines.S) ** 2))
-        P_n = float(np.mean(np.abs(cl.Hc * cl.N) ** 2))
-    else:
-        P_f = float(np.sum(A**2 / 2 * np.abs(lines.T) ** 2))
-        P_n = float(np.mean(cl.phi))
-    frac = min(frac, REMNANT_CLIP / P_n)  # var(r) = 1: the most the loop can reach is 1 / P_n
-    return float(np.sqrt(frac * P_f / (1.0 - frac * P_n)))
 
 
 def information(pre: PilotModel, post: PilotModel, Kc: float, wc: float, forcing: Forcing, dt: float) -> dict:
     """The KL rate [nats per sample] of ``post`` against ``pre`` in the post-change vehicle
     ``Kc / (s^2 + wc s)``, from spectra: ``whittle`` (the stochastic part) + ``lines`` (the
     forcing function)."""
-    w = midpoint_grid(GRID)
+    w = midpoint_grid()
     c1, c0 = closed_loop(w, post, Kc, wc, dt), closed_loop(w, pre, Kc, wc, dt)
     wl = forcing.omega * dt
     l1, l0 = closed_loop(wl, post, Kc, wc, dt), closed_loop(wl, pre, Kc, wc, dt)
     stoch = whittle_rate(c1.phi, c0.phi)
     lines = line_rate(forcing.amplitude, l1.T, l0.T, l0.phi)
     return {"rate": stoch + lines, "whittle": stoch, "lines": lines}
+
+
+def truth_of(models: list[PilotModel], N: int, dt: float, remnant: np.ndarray | None = None):
+    """The simulator's :class:`~hoid_fsim.pilot.model.PilotTruth` of constant pilot models over
+    ``N`` samples (``remnant``: the unit remnant (n, N); None: none)."""
+    from ..pilot.model import PilotTruth
+
+    col = lambda k: np.array([[getattr(m, k)] for m in models], float) * np.ones((1, N))  # noqa: E731
+    obs = np.array([m.observe for m in models])
+    r = np.zeros((len(models), N)) if remnant is None else remnant
+    tau = np.array([m.tau for m in models])
+    kn = np.array([m.Kn for m in models], float)
+    return PilotTruth(
+        col("Ke"), col("Kedot"), col("wnm"), col("zeta_nm"), tau, dt, r, kn, obs if obs.any() else None
+    )
+
+
+def model_answers(models: list[PilotModel], e: np.ndarray, dt: float) -> np.ndarray:
+    """Each noise-free pilot model's stick answer (n, N) to its row of the recorded error ``e``:
+    the simulator's own pilot stepped over it (what the model predicts of ``u`` given ``e``)."""
+    from ..pilot.model import SimulatedPilot
+
+    e = np.atleast_2d(e)
+    det = SimulatedPilot(truth_of(models, e.shape[1], dt), remnant=False)
+    out = np.empty_like(e)
+    for i in range(e.shape[1]):
+        out[:, i] = det.act(i, e[:, i])
+    return out
+
+
+def conditional_loglik(m: PilotModel, u: np.ndarray, answer: np.ndarray, dt: float) -> np.ndarray:
+    """Per sample, the log density (less ``ln 2 pi / 2``) of the stick ``u`` under model ``m``
+    given the error, from the innovations of ``u - answer`` (``answer``: :func:`model_answers`)."""
+    nfft = 1 << int(np.ceil(np.log2(min(4 * u.size, 1 << 18))))
+    wf = 2 * np.pi * np.arange(nfft) / nfft
+    g, s2 = whitening_filter(np.abs(remnant_response(wf, m, dt)) ** 2)
+    eps = innovations(u - answer, g)
+    return -0.5 * np.log(s2) - eps**2 / (2.0 * s2)
 
 
 def information_mc(
@@ -181,37 +109,21 @@ def information_mc(
     conditional innovations on ``seconds`` of post-change flight from the simulator's own loop
     (:func:`hoid_fsim.sim.loop.loop`, :class:`~hoid_fsim.pilot.model.SimulatedPilot`), after
     ``burn`` s of settling."""
-    from ..pilot.model import PilotTruth, SimulatedPilot
+    from ..pilot.model import SimulatedPilot
     from ..pilot.population import ou
     from ..plant.native import NativeCE
     from ..sim.loop import loop
 
     N = int(round(seconds / dt))
-    rng = np.random.default_rng(seed)
-    r = ou(rng, N, dt, post.remnant_tau)
-
-    def truth(m: PilotModel, Kn: float) -> PilotTruth:
-        full = lambda v: np.full((1, N), float(v))  # noqa: E731
-        obs = np.array([m.observe]) if m.observe else None
-        return PilotTruth(full(m.Ke), full(m.Kedot), full(m.wnm), full(m.zeta_nm), np.array([m.tau]), dt,
-                          r[None, :], np.array([Kn]), obs)  # fmt: skip
-
-    t = np.arange(N) * dt
-    f = forcing(t)[None, :]
+    r = ou(np.random.default_rng(seed), N, dt, post.remnant_tau)
+    f = forcing(np.arange(N) * dt)[None, :]
+    full = lambda v: np.full((1, N), float(v))  # noqa: E731
     e, u, _ = loop(
-        NativeCE(1, dt), SimulatedPilot(truth(post, post.Kn)), f, np.full((1, N), Kc), np.full((1, N), wc)
+        NativeCE(1, dt), SimulatedPilot(truth_of([post], N, dt, r[None, :])), f, full(Kc), full(wc)
     )
-    nfft = 1 << int(np.ceil(np.log2(4 * N)))
-    wf = 2 * np.pi * np.arange(nfft) / nfft
     k0 = int(round(burn / dt))
-    parts = []
-    for m in (post, pre):
-        det = SimulatedPilot(truth(m, 0.0), remnant=False)
-        up = np.array([det.act(i, e[:, i])[0] for i in range(N)])  # the model's own answer to e
-        g, s2 = whitening_filter(np.abs(remnant_response(wf, m, dt)) ** 2)
-        parts.append((innovations(u[0] - up, g)[k0:], s2))
-    (e1, s1), (e0, s0) = parts
-    return mean_llr(e1, s1, e0, s0)
+    ll = [conditional_loglik(m, u[0], model_answers([m], e, dt)[0], dt)[k0:] for m in (post, pre)]
+    return float(np.mean(ll[0] - ll[1]))
 
 
 @dataclass

@@ -1,0 +1,128 @@
+"""The closed tracking loop in the frequency domain (numerics only): the responses of the
+controlled element, the simulated pilot and its remnant exactly as :mod:`hoid_fsim.plant.native`
+and :class:`~hoid_fsim.pilot.model.SimulatedPilot` step them, sample by sample (the ZOH of the CE
+and of the NMS, the delay in samples, the remnant's discrete filter), and what follows from them
+in closed form: the spectra and forcing-line responses of a loop, and the remnant gain that
+gives a share of the stick's variance (:func:`remnant_gain`). Frequencies ``w`` are in rad per
+sample (``omega dt``); a complex ``w`` evaluates off the unit circle (``z = e^(j w)``).
+
+The simulator's loop, per sample: ``e = f - y``; ``u = [Ke, Kedot] x + n``;
+``x[i+1] = Ad x[i] + Bd (e[i - d] (+ n))``; ``y[i+1]`` from the CE's exact step with ``u[i]``.
+So ``u = T f + S N w`` with ``S = 1 / (1 + H_c H_p)``, ``T = S H_p`` and ``N`` the remnant's
+response to unit white noise ``w``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..lti import nms_zoh
+from ..pilot.remnant import REMNANT_CLIP
+from ..plant.native import ce_zoh_gains
+from ..task.forcing import Forcing
+
+#: frequency grid of the integrals over (0, pi) (midpoints)
+GRID = 1 << 15
+
+
+def midpoint_grid(n: int = GRID) -> np.ndarray:
+    """``n`` frequencies [rad per sample] at the midpoints of a uniform grid of ``(0, pi)``."""
+    return (np.arange(n) + 0.5) * np.pi / n
+
+
+@dataclass(frozen=True)
+class PilotModel:
+    """One behaviour state of a simulated pilot as the simulator flies it (constant)."""
+
+    Ke: float
+    Kedot: float
+    wnm: float
+    zeta_nm: float
+    tau: float  # [s], a multiple of dt
+    Kn: float  # remnant gain
+    remnant_tau: float  # [s]
+    observe: bool = False  # the remnant enters at the perceived error, not the stick
+
+    def with_kn(self, Kn: float) -> PilotModel:
+        return replace(self, Kn=float(Kn))
+
+
+def _z(w: np.ndarray) -> np.ndarray:
+    return np.exp(1j * np.asarray(w))
+
+
+def ce_response(w, Kc: float, wc: float, dt: float) -> np.ndarray:
+    """``y / u`` of the controlled element's exact ZOH step at ``w`` [rad per sample]."""
+    E, g1, g2 = (float(x) for x in ce_zoh_gains(wc, dt))
+    z = _z(w)
+    # y[k+1] = y + g1 y' + Kc g2 u ;  y'[k+1] = E y' + Kc g1 u
+    yd = Kc * g1 / (z - E)
+    return (g1 * yd + Kc * g2) / (z - 1.0)
+
+
+def nms_response(w, m: PilotModel, dt: float) -> np.ndarray:
+    """``[Ke, Kedot] (zI - Ad)^-1 Bd``: the pilot's lead and NMS, without the delay."""
+    Ad, Bd = nms_zoh(m.wnm, m.zeta_nm, dt)
+    z = _z(w)
+    a, b, c, d = Ad[0, 0], Ad[0, 1], Ad[1, 0], Ad[1, 1]
+    det = (z - a) * (z - d) - b * c
+    x0 = ((z - d) * Bd[0] + b * Bd[1]) / det
+    x1 = (c * Bd[0] + (z - a) * Bd[1]) / det
+    return m.Ke * x0 + m.Kedot * x1
+
+
+def pilot_response(w, m: PilotModel, dt: float) -> np.ndarray:
+    """``H_p``: ``u / e`` of the noise-free pilot."""
+    d = int(round(m.tau / dt))
+    return nms_response(w, m, dt) * _z(w) ** (-d)
+
+
+def remnant_response(w, m: PilotModel, dt: float) -> np.ndarray:
+    """``N``: the stick's response to the unit white noise behind the remnant."""
+    a = np.exp(-dt / m.remnant_tau)
+    r = m.Kn * np.sqrt(1.0 - a * a) / (1.0 - a / _z(w))
+    return r * nms_response(w, m, dt) if m.observe else r
+
+
+@dataclass
+class Loop:
+    """One pilot model in one vehicle's closed loop, at frequencies ``w`` [rad per sample]."""
+
+    S: np.ndarray  # sensitivity 1 / (1 + H_c H_p)
+    T: np.ndarray  # f -> u
+    N: np.ndarray  # w -> u (the stochastic part): S times the remnant's response
+    Hc: np.ndarray
+
+    @property
+    def phi(self) -> np.ndarray:
+        """The spectrum of the stick's stochastic part."""
+        return np.abs(self.N) ** 2
+
+
+def closed_loop(w, m: PilotModel, Kc: float, wc: float, dt: float) -> Loop:
+    Hc = ce_response(w, Kc, wc, dt)
+    S = 1.0 / (1.0 + Hc * pilot_response(w, m, dt))
+    return Loop(S, S * pilot_response(w, m, dt), S * remnant_response(w, m, dt), Hc)
+
+
+def remnant_gain(m: PilotModel, frac: float, Kc: float, wc: float, forcing: Forcing, dt: float) -> float:
+    """The remnant gain that makes the remnant ``frac`` of the stick's variance (of the error's
+    for an observation remnant) in this loop, in closed form (steady state): ``var = P_f + Kn^2
+    P_n``; clipped as the simulator clips it (:data:`~hoid_fsim.pilot.remnant.REMNANT_CLIP`)."""
+    if frac <= 0:
+        return 0.0
+    unit = m.with_kn(1.0)
+    w = midpoint_grid()
+    wl = forcing.omega * dt
+    cl, lines = closed_loop(w, unit, Kc, wc, dt), closed_loop(wl, unit, Kc, wc, dt)
+    A = forcing.amplitude
+    if m.observe:  # e = S f - H_c S N w
+        P_f = float(np.sum(A**2 / 2 * np.abs(lines.S) ** 2))
+        P_n = float(np.mean(np.abs(cl.Hc * cl.N) ** 2))
+    else:
+        P_f = float(np.sum(A**2 / 2 * np.abs(lines.T) ** 2))
+        P_n = float(np.mean(cl.phi))
+    frac = min(frac, REMNANT_CLIP / P_n)  # var(r) = 1: the most the loop can reach is 1 / P_n
+    return float(np.sqrt(frac * P_f / (1.0 - frac * P_n)))
