@@ -73,7 +73,7 @@ def test_identical_models_carry_no_information():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["paper", "observation-remnant"])
+@pytest.mark.parametrize("variant", ["paper", "observation-remnant", "sweep-rem-tau04-o2"])
 def test_the_spectral_rate_agrees_with_the_log_likelihood_ratio_on_simulated_flight(variant):
     sub = population(301, variant=variant)[1]
     s1, s2 = sub.state(1), sub.state(2)

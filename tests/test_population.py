@@ -146,3 +146,42 @@ def test_benchmark_cli_writes_its_files_and_flags_tuned_seeds(tmp_path):
     assert s["ti_runs"] == 48 and s["fp_before"] + s["fp_after"] <= s["FP"] - s["ti_false_alarms"]
     assert "WARNING" in (tmp_path / "benchmark.md").read_text()
     assert (tmp_path / "benchmark.png").stat().st_size > 10_000
+
+
+def test_the_sweep_points_vary_one_mechanism_and_stay_in_control():
+    from hoid_fsim.pilot.names import SWEEP_NAMES, SWEEP_TRAIN_NAMES
+    from hoid_fsim.pilot.population import SWEEP, get_variant
+
+    assert tuple(SWEEP) == SWEEP_NAMES + SWEEP_TRAIN_NAMES and not set(SWEEP) & set(VARIANTS)
+    none, ind = population(301, variant="sweep-none"), population(301, variant="sweep-ind-20-T10")
+    assert all(s.drift == 0 and s.common_wander == 0 and s.lapse_rate == 0 and s.Ke_wander == 0 for s in none)
+    assert all(s.drift == 0.2 and s.drift_T == 10.0 and s.common_wander == 0 for s in ind)
+    assert [s.Ke1 for s in none] == [s.Ke1 for s in ind]  # the same pilots, only the wander differs
+    with pytest.raises(ValueError, match="or a sweep point"):
+        get_variant("sweep-nope")
+
+
+def test_a_second_order_remnant_has_unit_variance_and_a_smoother_spectrum():
+    from hoid_fsim.pilot.population import ou, remnant_unit
+
+    r1 = ou(np.random.default_rng(0), 200_000, 0.01, 0.3)
+    r2 = remnant_unit(r1, 0.01, 0.3, 2)
+    assert r2.var() == pytest.approx(1.0, rel=0.05)
+    lag = 30  # 0.3 s: the second-order noise is more correlated there
+    c1, c2 = (np.corrcoef(x[:-lag], x[lag:])[0, 1] for x in (r1, r2))
+    assert c2 > c1 > 0
+    assert remnant_unit(r1, 0.01, 0.3, 1) is r1
+
+
+def test_a_constant_remnant_level_does_not_follow_the_adaptation():
+    from hoid_fsim.experiment.flights import switching_scenario
+
+    sc = switching_scenario(11)
+    sub_c = population(11, variant="sweep-level-constant")[0]
+    sub_p = population(11, variant="sweep-ind-10-T5")[0]
+    r = simulate([RunSpec(sc, sub_c, seed=11), RunSpec(sc, sub_p, seed=11)])
+    kn = r.truth.Kn
+    assert np.ptp(kn[0]) == 0.0  # one level in both CEs
+    assert kn[1].max() > 1.2 * kn[1].min()  # the phase rule: a larger level in H_c2
+    # in H_c1 both give the share asked for (the constant one in closed form, within sampling)
+    assert kn[0, 2000] == pytest.approx(kn[1, 2000], rel=0.15)

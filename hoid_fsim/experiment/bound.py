@@ -110,12 +110,14 @@ def information_mc(
     (:func:`hoid_fsim.sim.loop.loop`, :class:`~hoid_fsim.pilot.model.SimulatedPilot`), after
     ``burn`` s of settling."""
     from ..pilot.model import SimulatedPilot
-    from ..pilot.population import ou
+    from ..pilot.population import ou, remnant_unit
     from ..plant.native import NativeCE
     from ..sim.loop import loop
 
     N = int(round(seconds / dt))
-    r = ou(np.random.default_rng(seed), N, dt, post.remnant_tau)
+    r = remnant_unit(
+        ou(np.random.default_rng(seed), N, dt, post.remnant_tau), dt, post.remnant_tau, post.remnant_order
+    )
     f = forcing(np.arange(N) * dt)[None, :]
     full = lambda v: np.full((1, N), float(v))  # noqa: E731
     e, u, _ = loop(
@@ -157,6 +159,18 @@ def pilot_model(sub: Subject, state: dict, Kn: float) -> PilotModel:
         Kn=float(Kn),
         remnant_tau=float(sub.remnant_tau),
         observe=sub.remnant_at == "observation",
+        remnant_order=int(sub.remnant_order),
+    )
+
+
+def state_gain(sub: Subject, ce: tuple[float, float], forcing: Forcing, dt: float) -> float:
+    """The remnant gain the simulator gives ``sub`` in the CE ``(Kc, wc)``, in closed form: the
+    share ``sub.remnant`` of that CE's control variance, or of H_c1's for a pilot whose remnant
+    keeps one level (``remnant_level = "constant"``)."""
+    if sub.remnant_level == "constant":
+        ce = (90.0, 6.0)
+    return remnant_gain(
+        pilot_model(sub, sub.state(behaviour_state_of(*ce)), 1.0), sub.remnant, *ce, forcing, dt
     )
 
 
@@ -187,8 +201,7 @@ def scenario_bounds(
                 continue
             s0 = sub.state(behaviour_state_of(*before))
             s1 = sub.state(behaviour_state_of(*after))
-            kn0 = remnant_gain(pilot_model(sub, s0, 1.0), sub.remnant, *before, sc.forcing, dt)
-            kn1 = remnant_gain(pilot_model(sub, s1, 1.0), sub.remnant, *after, sc.forcing, dt)
+            kn0, kn1 = (state_gain(sub, ce, sc.forcing, dt) for ce in (before, after))
             pre = pilot_model(sub, s0, kn0)
             post, post_eq = pilot_model(sub, s1, kn1), pilot_model(sub, s1, kn0)
             sim = information(pre, post, *after, sc.forcing, dt)

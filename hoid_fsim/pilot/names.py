@@ -11,6 +11,16 @@ The seed protocol keeps tuning and reporting apart:
 """
 
 VARIANT_NAMES = ("clean", "paper", "high-remnant", "high-wander", "observation-remnant")
+#: the sweep of pilots no detector is tuned on (:data:`hoid_fsim.pilot.population.SWEEP`): one
+#: mechanism of a pilot's own variation at a time, at the edges of what is reported of people
+SWEEP_NAMES = (
+    "sweep-none", "sweep-ind-10-T5", "sweep-ind-20-T2", "sweep-ind-20-T10", "sweep-tog-20-T2",
+    "sweep-tog-20-T10", "sweep-both-20-T5", "sweep-lapses", "sweep-rem-tau01", "sweep-rem-tau04-o2",
+    "sweep-rem-05", "sweep-rem-35", "sweep-level-constant",
+)  # fmt: skip
+#: the sweep's training points: other values of the same mechanisms, for a threshold's tuning
+SWEEP_TRAIN_NAMES = ("train-ind-15-T3", "train-tog-15-T7", "train-lapses", "train-rem-25-o2")
+ALL_VARIANT_NAMES = VARIANT_NAMES + SWEEP_NAMES + SWEEP_TRAIN_NAMES
 DEFAULT_VARIANT = "paper"
 #: seeds the ``paper`` variant's mechanisms were calibrated on (never report on them)
 CALIBRATION_SEEDS = tuple(range(1001, 1011))

@@ -26,7 +26,13 @@ import numpy as np
 from scipy.special import expit
 
 from .model import PilotTruth
-from .names import CALIBRATION_SEEDS, DEFAULT_VARIANT, VARIANT_NAMES  # noqa: F401 (re-exported)
+from .names import (  # noqa: F401 (re-exported)
+    CALIBRATION_SEEDS,
+    DEFAULT_VARIANT,
+    SWEEP_NAMES,
+    SWEEP_TRAIN_NAMES,
+    VARIANT_NAMES,
+)
 
 REMNANT_TAU = 0.2  # [s] remnant filter Kn / (0.2 s + 1)
 
@@ -50,7 +56,11 @@ class Subject:
     drift_T: float = 8.0  # [s] time constant of the drift
     # realism mechanisms of the non-clean population variants (see VARIANTS); 0 = off
     remnant_tau: float = 0.2  # [s] remnant filter time constant
+    remnant_order: int = 1  # 1 or 2 first-order filters of that time constant in cascade
     remnant_at: str = "output"  # "output": noise on u, a share of var(u); "observation": on e
+    # "phase": the remnant is a share of each CE's control variance (its level follows the
+    # adaptation); "constant": the level that share gives in H_c1, kept in every CE
+    remnant_level: str = "phase"
     nms_wander: float = 0.0  # relative std of the wander of wnm and zeta_nm
     tau_wander: float = 0.0  # [s] std of the wander of the delay (held on the 10 ms grid)
     common_wander: float = 0.0  # relative std of a wander common to Ke and Kedot (overall gain)
@@ -128,6 +138,8 @@ class Variant:
     remnant: tuple = (0.05, 0.25)
     remnant_at: str = "output"
     remnant_tau: tuple = (0.2, 0.2)
+    remnant_order: int = 1
+    remnant_level: str = "phase"
     lag: tuple = (0.3, 1.5)
     G_max: tuple = (1.5, 4.0)
     drift: tuple = (0.03, 0.07)
@@ -197,11 +209,117 @@ VARIANTS: dict[str, Variant] = {
 assert tuple(VARIANTS) == VARIANT_NAMES
 
 
+def _sweep(name: str, doc: str, **kw) -> Variant:
+    """A sweep point: the paper variant's spread between pilots and its adaptation (lag, rate,
+    size), a remnant of 15 % through a 0.2 s first-order filter, and no variation within a run
+    but the mechanisms ``kw`` sets (each range (v, v): every pilot has the same)."""
+    base: dict[str, Any] = dict(
+        remnant=(0.15, 0.15), remnant_tau=(0.2, 0.2), lag=_PAPER["lag"], G_max=_PAPER["G_max"],
+        drift=(0.0, 0.0), drift_T=(5.0, 5.0), Ke2_spread=_PAPER["Ke2_spread"],
+        Kedot2_spread=_PAPER["Kedot2_spread"], min_margin=30.0,
+    )  # fmt: skip
+    fixed = {k: (v, v) if isinstance(v, float) else v for k, v in kw.items()}
+    return Variant(name, doc, **{**base, **fixed})
+
+
+_IND10 = dict(drift=0.10, drift_T=5.0)
+#: the sweep of DESIGN.md's "Realism anchor" and issue #30: a pilot's own variation one mechanism
+#: at a time. Wander "independent" is of Ke and Kedot apart (the drift), "together" one factor
+#: on both (the common wander); T is its time constant. None of these tuned a detector.
+SWEEP: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        _sweep("sweep-none", "no variation within a run"),
+        _sweep("sweep-ind-10-T5", "Ke and Kedot wander 10 % apart, T = 5 s", **_IND10),
+        _sweep("sweep-ind-20-T2", "Ke and Kedot wander 20 % apart, T = 2 s", drift=0.20, drift_T=2.0),
+        _sweep("sweep-ind-20-T10", "Ke and Kedot wander 20 % apart, T = 10 s", drift=0.20, drift_T=10.0),
+        _sweep(
+            "sweep-tog-20-T2", "both gains wander 20 % together, T = 2 s", common_wander=0.20, drift_T=2.0
+        ),
+        _sweep(
+            "sweep-tog-20-T10", "both gains wander 20 % together, T = 10 s", common_wander=0.20, drift_T=10.0
+        ),
+        _sweep(
+            "sweep-both-20-T5",
+            "20 % apart and 20 % together, T = 5 s",
+            drift=0.20,
+            common_wander=0.20,
+            drift_T=5.0,
+        ),  # fmt: skip
+        _sweep(
+            "sweep-lapses",
+            "10 % apart (T = 5 s), and lapses: 1.5 a minute, both gains down 50 % for ~1 s",
+            lapse_rate=1.5,
+            lapse_depth=0.5,
+            **_IND10,
+        ),  # fmt: skip
+        _sweep("sweep-rem-tau01", "10 % apart (T = 5 s), remnant filter 0.1 s", remnant_tau=0.1, **_IND10),
+        _sweep(
+            "sweep-rem-tau04-o2",
+            "10 % apart (T = 5 s), remnant filter 0.4 s, second order",
+            remnant_tau=0.4,
+            remnant_order=2,
+            **_IND10,
+        ),  # fmt: skip
+        _sweep(
+            "sweep-rem-05",
+            "10 % apart (T = 5 s), remnant 5 % of the control variance",
+            remnant=0.05,
+            **_IND10,
+        ),
+        _sweep(
+            "sweep-rem-35",
+            "10 % apart (T = 5 s), remnant 35 % of the control variance",
+            remnant=0.35,
+            **_IND10,
+        ),
+        _sweep(
+            "sweep-level-constant",
+            "10 % apart (T = 5 s), the remnant's level that of H_c1 in every CE "
+            "(it does not follow the adaptation)",
+            remnant_level="constant",
+            **_IND10,
+        ),  # fmt: skip
+        # training points: other values of the same mechanisms
+        _sweep(
+            "train-ind-15-T3", "training: Ke and Kedot wander 15 % apart, T = 3 s", drift=0.15, drift_T=3.0
+        ),
+        _sweep(
+            "train-tog-15-T7",
+            "training: both gains wander 15 % together, T = 7 s",
+            common_wander=0.15,
+            drift_T=7.0,
+        ),  # fmt: skip
+        _sweep(
+            "train-lapses",
+            "training: 10 % apart (T = 4 s) and lapses 1 a minute, 35 % deep",
+            drift=0.10,
+            drift_T=4.0,
+            lapse_rate=1.0,
+            lapse_depth=0.35,
+        ),  # fmt: skip
+        _sweep(
+            "train-rem-25-o2",
+            "training: 10 % apart (T = 6 s), remnant 25 % through a 0.3 s second-order filter",
+            drift=0.10,
+            drift_T=6.0,
+            remnant=0.25,
+            remnant_tau=0.3,
+            remnant_order=2,
+        ),  # fmt: skip
+    )
+}
+assert tuple(SWEEP) == SWEEP_NAMES + SWEEP_TRAIN_NAMES
+
+
 def get_variant(name: str) -> Variant:
     try:
-        return VARIANTS[name]
+        return VARIANTS[name] if name in VARIANTS else SWEEP[name]
     except KeyError:
-        raise ValueError(f"unknown population variant {name!r} (choose from {', '.join(VARIANTS)})") from None
+        raise ValueError(
+            f"unknown population variant {name!r} (choose from {', '.join(VARIANTS)}, or a sweep point: "
+            f"{', '.join(SWEEP)})"
+        ) from None
 
 
 def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> list[Subject]:
@@ -241,6 +359,8 @@ def population(seed: int = 0, n: int = 8, variant: str = DEFAULT_VARIANT) -> lis
             kw.update(
                 drift_T=U(v.drift_T),
                 remnant_tau=U(v.remnant_tau),
+                remnant_order=v.remnant_order,
+                remnant_level=v.remnant_level,
                 remnant_at=v.remnant_at,
                 common_wander=U(v.common_wander),
                 Ke_wander=U(v.Ke_wander),
@@ -275,6 +395,25 @@ def ou(rng: np.random.Generator, n: int, dt: float, T: float) -> np.ndarray:
 
     z[1:] = lfilter([b], [1.0, -a], w[1:], zi=[a * z[0]])[0]
     return z
+
+
+def remnant_unit(r1: np.ndarray, dt: float, T: float, order: int = 1) -> np.ndarray:
+    """The unit-variance remnant of ``order`` first-order filters of time constant ``T`` in
+    cascade, from the first one's stationary output ``r1`` (:func:`ou`): order 2 filters it
+    once more, ``r2[i] = a r2[i-1] + b r1[i]`` (``a = exp(-dt / T)``, ``b = sqrt(1 - a^2)``),
+    started stationary, and scales it by ``sqrt((1 - a^2) / (1 + a^2))`` (its variance is
+    ``(1 + a^2) / (1 - a^2)``)."""
+    if order == 1:
+        return r1
+    if order != 2:
+        raise ValueError(f"remnant_order must be 1 or 2, got {order}")
+    from scipy.signal import lfilter
+
+    a = np.exp(-dt / T)
+    b = np.sqrt(1.0 - a * a)
+    s = np.sqrt((1.0 - a * a) / (1.0 + a * a))
+    x0 = r1[0] / s  # a start on the stationary distribution's scale (the first sample's draw)
+    return s * lfilter([b], [1.0, -a], r1, zi=[a * x0])[0]
 
 
 def behaviour_state_of(Kc: float, wc: float) -> int:
@@ -325,7 +464,7 @@ def truth_for(
     # three come first, each further one only when its mechanism is on
     z_ke = ou(rng, N, dt, subject.drift_T)
     z_kd = ou(rng, N, dt, subject.drift_T)
-    r = ou(rng, N, dt, subject.remnant_tau)
+    r = remnant_unit(ou(rng, N, dt, subject.remnant_tau), dt, subject.remnant_tau, subject.remnant_order)
     params["tau"] = subject.tau
     if drift:
         _wander(params, subject, rng, N, dt, (z_ke, z_kd))

@@ -190,9 +190,31 @@ def prepare(specs: list[RunSpec]) -> Prepared:
     w = slice(i0, min(N, i0 + specs[0].scenario.n_window))
     if np.any(frac > 0):  # on the whole flight after the run-in (a long one: every CE it flies)
         truth.Kn, clipped = _calibrate_remnant(specs, truth, f, Kc, wc, frac, slice(i0, N), dt)
+        truth.Kn = _constant_levels(specs, truth.Kn, frac, dt)
     else:
         clipped = np.zeros(n, dtype=bool)
     return Prepared(t, f, Kc, wc, truth, frac, clipped, w)
+
+
+def _constant_levels(specs: list[RunSpec], Kn: np.ndarray, frac: np.ndarray, dt: float) -> np.ndarray:
+    """The remnant gain of a CE run whose pilot keeps one remnant level (``remnant_level =
+    "constant"``): the share asked for in H_c1, in closed form (:func:`.spectra.remnant_gain`),
+    in every CE it flies, so that the level does not follow the adaptation."""
+    from .spectra import PilotModel, remnant_gain
+
+    const = [
+        k for k, s in enumerate(specs) if s.subject.remnant_level == "constant" and s.scenario.ce is not None
+    ]
+    if not const:
+        return Kn
+    Kn = np.array(Kn, float)
+    for k in const:
+        sub, sc = specs[k].subject, specs[k].scenario
+        s1 = sub.state(1)
+        m = PilotModel(s1["Ke"], s1["Kedot"], s1["wnm"], s1["zeta_nm"], sub.tau, 1.0, sub.remnant_tau,
+                       sub.remnant_at == "observation", sub.remnant_order)  # fmt: skip
+        Kn[k] = remnant_gain(m, float(frac[k]), 90.0, 6.0, sc.forcing, dt)
+    return Kn
 
 
 def transition_weight(specs: list[RunSpec], Kc: np.ndarray) -> np.ndarray:

@@ -44,6 +44,7 @@ class PilotModel:
     Kn: float  # remnant gain
     remnant_tau: float  # [s]
     observe: bool = False  # the remnant enters at the perceived error, not the stick
+    remnant_order: int = 1  # first-order filters of remnant_tau in cascade
 
     def with_kn(self, Kn: float) -> PilotModel:
         return replace(self, Kn=float(Kn))
@@ -83,6 +84,8 @@ def remnant_response(w, m: PilotModel, dt: float) -> np.ndarray:
     """``N``: the stick's response to the unit white noise behind the remnant."""
     a = np.exp(-dt / m.remnant_tau)
     r = m.Kn * np.sqrt(1.0 - a * a) / (1.0 - a / _z(w))
+    if m.remnant_order == 2:  # :func:`hoid_fsim.pilot.population.remnant_unit`
+        r = r * np.sqrt(1.0 - a * a) / (1.0 - a / _z(w)) * np.sqrt((1.0 - a * a) / (1.0 + a * a))
     return r * nms_response(w, m, dt) if m.observe else r
 
 
