@@ -74,6 +74,7 @@ def faulty_stream(n, seed, start=0):
         (("PCUSUM", "MA-Kedot"), 3, ()),
         (("LOOP", "CUSUM"), 1, ()),
         (("LOOP", "CUSUM"), 1, ("LOOP.h=6", "LOOP.L_min=4", "CUSUM.h=300")),  # --set reaches the bank
+        (("LOOP-W", "CUSUM"), 1, ("LOOP-W.h=5",)),  # its null measured in the compiled call too
     ],
 )
 def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
@@ -108,9 +109,9 @@ def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
         sa, sb = ref[name + ":status"], bank.stations[name].status()
         assert json.dumps(sa, sort_keys=True) == json.dumps(sb, sort_keys=True)  # NaN == NaN here
     assert sum(sa["rejected"].values()) > 0 and sa["restarts"] >= 1 and sa["runs"] == 2
-    if "LOOP" in names:  # the comparison covered a re-arming detector's later detections too
+    for loop in {"LOOP", "LOOP-W"} & set(names):  # the comparison covered later detections too
         by = [f.get("detector") for name in streams for t, f in ref[name] if t == "alert"]
-        assert by.count("LOOP") >= 2, by
+        assert by.count(loop) >= 2, by
 
 
 def test_slots_are_reused_and_grow():

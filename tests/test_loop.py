@@ -33,7 +33,7 @@ def arx_pilot(seconds, dt=0.01, gains=((0.0, 1.0),), noise=0.01, colour=0.0, see
          zip(pairs, [*pairs[1:], (seconds, 0.0)])]
     )  # fmt: skip
     w = steps(noise if isinstance(noise, tuple) else ((0.0, noise),)) * col(rng.normal(size=T))
-    g = steps(gains)
+    g = gains if isinstance(gains, np.ndarray) else steps(gains)  # a trace, or (t, g) steps
     u = np.zeros(T)
     for i in range(nk + 2, T):
         u[i] = -A1 * u[i - 1] - A2 * u[i - 2] + g[i] * B0 * (e[i - nk] + 0.5 * e[i - nk - 1]) + w[i]
@@ -271,3 +271,43 @@ def test_run_records_its_detector_settings():
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert bad.returncode == 2 and "h = -1 must be > 0" in bad.stderr
+
+
+def wandering_pilot(seconds, sigma, T, seed=0):
+    """``arx_pilot`` whose gain wanders as exp(sigma z), z unit Ornstein-Uhlenbeck of time
+    constant ``T``: no change of its mean."""
+    from hoid_fsim.pilot.population import ou
+
+    z = ou(np.random.default_rng(seed + 100), int(round(seconds / 0.01)), 0.01, T)
+    return arx_pilot(seconds, gains=np.exp(sigma * z), noise=0.01, colour=0.9, seed=seed)
+
+
+def test_loop_w_takes_the_pilots_own_wander_as_its_null():
+    from hoid_fsim.detect.registry import LOOP_DEFAULT, LOOP_W_DEFAULT
+
+    # a gain wandering 30 % (T = 8 s) around a constant mean for 20 minutes: LOOP alarms on it,
+    # LOOP-W, whose null is that variation measured on its reference, far less often
+    e, u = wandering_pilot(1200.0, 0.3, 8.0)
+    n_loop = len(loop_run(e, u, LOOP_DEFAULT).events)
+    n_w = len(loop_run(e, u, LOOP_W_DEFAULT).events)
+    assert n_loop >= 3 and n_w <= n_loop // 3, (n_loop, n_w)
+    # and it still finds a real change of the mean (the gain x1.6 at 150 s)
+    e2, u2 = arx_pilot(300.0, gains=((0.0, 1.0), (150.0, 1.6)), noise=0.01, colour=0.9)
+    found = loop_run(e2, u2, LOOP_W_DEFAULT).events
+    assert found and 148.0 <= found[0].t_d <= 156.0 and found[0].t_alarm < 162.0
+
+
+def test_loop_w_sees_the_equation_errors_level_and_runs_alike_per_sample():
+    from hoid_fsim.detect.registry import LOOP_DEFAULT, LOOP_W_DEFAULT
+
+    e, u = arx_pilot(240.0, noise=((0.0, 0.01), (120.0, 0.03)), colour=0.5)  # the level x3 at 120 s
+    ev = loop_run(e, u, LOOP_W_DEFAULT).events
+    assert ev and 118.0 <= ev[0].t_d <= 124.0 and ev[0].t_alarm <= 128.0
+    # the per-sample detector makes the same decisions, bit for bit, as the recorded run
+    d, stats = per_sample(e, u, LOOP_W_DEFAULT)
+    r = loop_run(e, u, LOOP_W_DEFAULT)
+    assert [(x.t_d, x.t_alarm) for x in d.events] == [(x.t_d, x.t_alarm) for x in r.events]
+    np.testing.assert_array_equal(stats[r.block_end], r.stat)
+    # without wander and level it is LOOP
+    same = LOOP_W_DEFAULT.with_(wander=False, level=False, wait=LOOP_DEFAULT.wait, h=LOOP_DEFAULT.h)
+    np.testing.assert_array_equal(loop_run(e, u, same).stat, loop_run(e, u, LOOP_DEFAULT).stat)

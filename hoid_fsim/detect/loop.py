@@ -54,6 +54,27 @@ the same regressor and delay as the RLS), per window rather than recursively::
    distributed even with ``kappa`` (its tail comes from the pilots' wander and lapses): ``h`` is
    set empirically for a false-alarm rate per hour on training pilots.
 
+2b. **The pilot's own variation as the null** (``wander``, ``level``; the registry's ``LOOP-W``).
+   The test above assumes constant parameters and a coloured error; a pilot's gains wander
+   around a constant mean (tens of percent, over seconds), and a threshold set on one
+   population's wander false-alarms on pilots who wander more. So the detector measures the
+   wander on its own reference: per group of ``group`` s of the reference its own fit
+   ``theta_g`` and equation-error level ``ln sigma_g^2``, and from them (``min_groups`` at least;
+   else the last measurement is kept, across re-arms)::
+
+       Omega  = mean_g (theta_g - theta_R)(theta_g - theta_R)' - kappa sigma_R^2 (mean_g M_g^-1 - M_R^-1)
+       V     += M_L Omega M_L                            (negative directions of Omega clipped)
+       vard   = max(var_g ln sigma_g^2, 0.01) (1 + 1 / m)
+
+   a random-coefficient model (Swamy 1970): the groups' spread beyond their noise is the
+   wander, at the groups' scale (conservative for longer windows, where it averages). With
+   ``level`` the statistic also tests the equation error's level, ``d = ln(sigma_L^2 /
+   sigma_R^2)``, against that variation: ``g_L = (z' V^-1 z + d^2 / vard) / 5``. The level
+   follows the adaptation when the remnant is a share of the control activity (the simulator's
+   rule; Levison's observation-noise model makes it so too): a detector that leans on it says so,
+   and the benchmark shows it also on pilots whose level does not follow
+   (``sweep-level-constant``).
+
 3. **A broken loop.** A block with fewer than ``min_rows`` of its samples as regression rows (a
    gap, a stick let go or held by a stalled transport, rejected samples) restarts the reference
    after it, without an alarm: the loop's behaviour around an interruption is not the pilot's
@@ -98,7 +119,7 @@ from numba import njit
 
 from ..ident.d2c import d2c_arx
 from ..params import DELAY, E_MAX, PARAMS, U_MAX, nk_at
-from ..validate import check_fields, nonneg_finite, positive, positive_finite, unit
+from ..validate import check_fields, in_range, nonneg_finite, positive, positive_finite, unit
 from .event import DetectionEvent, statistic_view
 
 DU_IDLE = 1e-9  # the estimator's idle rule (its bounds: params.E_MAX, U_MAX)
@@ -110,9 +131,11 @@ _M, _C, _S, _N, _A, _F, NB = 0, 16, 20, 21, 22, 23, 24
 # a stream's integer state: samples taken, samples of the current block, blocks stepped, first
 # block of the current reference; its float state: the statistic, kappa of the last best window
 I_I, I_J, I_K, I_ARM = 0, 1, 2, 3
-F_STAT, F_KAPPA = 0, 1
+# ... and the pilot's own variation last measured on a reference (``wander``, ``level``): the
+# wander covariance of theta (16), the variance of the log equation-error level (1), whether set
+F_STAT, F_KAPPA, F_OMEGA, F_VARD, F_NULL, NF_LOOP = 0, 1, 2, 18, 19, 20
 # the configuration in samples and blocks, as the kernels read it
-C_B, C_NK, C_R, C_RMIN, C_LMIN, C_LMAX, C_W, C_WAIT, C_SKIP = range(9)
+C_B, C_NK, C_R, C_RMIN, C_LMIN, C_LMAX, C_W, C_WAIT, C_SKIP, C_G, C_MG, C_WANDER, C_LEVEL = range(13)
 # one detection: stream, index of the block's last sample, test-window blocks of the onset, the
 # statistic, theta of the reference and of the test window
 EV = 12
@@ -130,6 +153,11 @@ class LoopConfig:
     min_rows: float = 0.5  # share of a window's samples that must be regression rows
     delay: float = DELAY  # [s] the ARX delay (nk - 1) dt
     h: float = 10.8  # threshold on the statistic (the registry's: 1 false alarm per hour, seeds 11-12)
+    # the null of a pilot whose behaviour wanders around a constant mean (step 2b of the docstring)
+    wander: bool = False  # add the wander of theta measured on the reference's groups
+    level: bool = False  # also test the equation error's level against its own variation
+    group: float = 6.0  # [s] the reference's groups those are measured on
+    min_groups: int = 3  # groups needed for a measurement (else the last one is used)
 
     def __post_init__(self):
         pf, nf = positive_finite, nonneg_finite
@@ -146,6 +174,8 @@ class LoopConfig:
                 min_rows=unit,
                 delay=nf,
                 h=positive,
+                group=pf,
+                min_groups=in_range(2, 1000),
             ),
         )
 
@@ -167,15 +197,17 @@ class LoopConfig:
             "L_max": nb(self.L_max),
             "skip": nb(self.skip),
             "wait": int(round(self.wait / self.block)),
+            "G": nb(self.group),
         }
 
     def kernel_args(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(ci, cf)``: the configuration as the kernels read it."""
         b = self.blocks(dt)
-        ci = np.zeros(9, np.int64)
+        ci = np.zeros(13, np.int64)
         ci[C_B], ci[C_NK], ci[C_R], ci[C_RMIN] = b["B"], b["nk"], b["R"], b["R_min"]
         ci[C_LMIN], ci[C_LMAX], ci[C_W] = b["L_min"], b["L_max"], b["R"] + b["L_max"]
-        ci[C_WAIT], ci[C_SKIP] = b["wait"], b["skip"]
+        ci[C_WAIT], ci[C_SKIP], ci[C_G], ci[C_MG] = b["wait"], b["skip"], b["G"], self.min_groups
+        ci[C_WANDER], ci[C_LEVEL] = int(self.wander), int(self.level)
         return ci, np.array([self.min_rows, self.h])
 
 
@@ -186,7 +218,7 @@ def fresh_state(cfg: LoopConfig, dt: float, n: int = 1) -> list[np.ndarray]:
     hn = int(ci[C_NK]) + 1
     ist = np.zeros((n, 4), np.int64)
     ist[:, I_ARM] = ci[C_SKIP]
-    fst = np.zeros((n, 2))
+    fst = np.zeros((n, NF_LOOP))
     fst[:, F_KAPPA] = 1.0
     buf = np.full((n, 2, hn + int(ci[C_B])), np.nan)
     blk = np.zeros((n, int(ci[C_W]), NB))
@@ -260,12 +292,121 @@ def _block_stats(e, u, lo, hi, nk, out) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
+def _measure_null(ci, cf, blk, k_blocks, since, nul) -> None:
+    """The pilot's own variation on the reference of the shortest test window, into ``nul``
+    (``[Omega (16), vard, set]``), when it holds ``min_groups`` groups (else ``nul`` keeps the
+    last measurement). The groups are the reference's last ``G``-block stretches; per group its
+    own fit ``theta_g`` and equation-error level ``ln sigma_g^2``; over them the wander
+    covariance ``Omega = mean (theta_g - theta_R)(theta_g - theta_R)' - kappa sigma_R^2 (mean
+    M_g^-1 - M_R^-1)`` (the noise's share removed, negative directions clipped) and the level's
+    variance ``max(var ln sigma_g^2, 0.01) (1 + 1 / m)``."""
+    R, L_min, W, B, G, MG = ci[C_R], ci[C_LMIN], ci[C_W], ci[C_B], ci[C_G], ci[C_MG]
+    min_rows = cf[0]
+    Rs = min(R, since - L_min)
+    ng = Rs // G
+    if ng < MG:
+        return
+    a = k_blocks - L_min  # the reference's end (exclusive) and its groups' start
+    b = a - ng * G
+    MR, LR, Mg, Lg, X = (
+        np.zeros((4, 4)),
+        np.empty((4, 4)),
+        np.empty((4, 4)),
+        np.empty((4, 4)),
+        np.empty((4, 4)),
+    )
+    cR, thR, cg, thg, col, sol = np.zeros(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    sR = nR = aR = fR = 0.0
+    for t in range(b, a):
+        j = t % W
+        for i in range(4):
+            for m in range(4):
+                MR[i, m] += blk[j, _M + 4 * i + m]
+            cR[i] += blk[j, _C + i]
+        sR += blk[j, _S]
+        nR += blk[j, _N]
+        aR += blk[j, _A]
+        fR += blk[j, _F]
+    if fR < 2.0 or nR < min_rows * ng * G * B or not _chol(MR, LR):
+        return
+    _cho_solve(LR, cR, thR)
+    fit = cR[0] * thR[0] + cR[1] * thR[1] + cR[2] * thR[2] + cR[3] * thR[3]
+    sig2 = (sR - fit) / (nR - 4.0)
+    if not sig2 > 0.0:
+        return
+    kappa = max(1.0, (aR - fit) / (4.0 * (fR - 1.0) * sig2))
+    D = np.zeros((4, 4))  # sum of (theta_g - theta_R)(...)'
+    Ninv = np.zeros((4, 4))  # sum of M_g^-1
+    lv = np.empty(ng)
+    m_ok = 0
+    for g in range(ng):
+        Mg[:, :] = 0.0
+        cg[:] = 0.0
+        sg = n_g = 0.0
+        for t in range(b + g * G, b + (g + 1) * G):
+            j = t % W
+            for i in range(4):
+                for m in range(4):
+                    Mg[i, m] += blk[j, _M + 4 * i + m]
+                cg[i] += blk[j, _C + i]
+            sg += blk[j, _S]
+            n_g += blk[j, _N]
+        if n_g < max(min_rows * G * B, 8.0) or not _chol(Mg, Lg):
+            continue
+        _cho_solve(Lg, cg, thg)
+        s2g = (sg - (cg[0] * thg[0] + cg[1] * thg[1] + cg[2] * thg[2] + cg[3] * thg[3])) / (n_g - 4.0)
+        if not s2g > 0.0:
+            continue
+        for i in range(4):
+            for m in range(4):
+                D[i, m] += (thg[i] - thR[i]) * (thg[m] - thR[m])
+        for jc in range(4):  # M_g^-1, column by column
+            for i in range(4):
+                col[i] = 1.0 if i == jc else 0.0
+            _cho_solve(Lg, col, sol)
+            for i in range(4):
+                Ninv[i, jc] += sol[i]
+        lv[m_ok] = np.log(s2g)
+        m_ok += 1
+    if m_ok < MG:
+        return
+    for jc in range(4):  # M_R^-1
+        for i in range(4):
+            col[i] = 1.0 if i == jc else 0.0
+        _cho_solve(LR, col, sol)
+        for i in range(4):
+            X[i, jc] = sol[i]
+    Om = D / m_ok - kappa * sig2 * (Ninv / m_ok - X)
+    Om = 0.5 * (Om + Om.T)
+    w, Q = np.linalg.eigh(Om)
+    for i in range(4):
+        for m in range(4):
+            v = 0.0
+            for q in range(4):
+                v += Q[i, q] * max(w[q], 0.0) * Q[m, q]
+            nul[4 * i + m] = v
+    mu = 0.0
+    for g in range(m_ok):
+        mu += lv[g]
+    mu /= m_ok
+    var = 0.0
+    for g in range(m_ok):
+        var += (lv[g] - mu) ** 2
+    var /= m_ok - 1.0
+    nul[16] = max(var, 0.01) * (1.0 + 1.0 / m_ok)
+    nul[17] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _scan(ci, cf, blk, k_blocks, since, L_lo, res, nul):
     """The best test window of at least ``L_lo`` blocks at this block end: its statistic ``g``
     (-1 when no window pair can be tested) and, in ``res``, ``[L, kappa, theta_R (4), theta_L
     (4)]``."""
     R, R_min, L_max, W, B = ci[C_R], ci[C_RMIN], ci[C_LMAX], ci[C_W], ci[C_B]
     min_rows = cf[0]
+    have = nul[17] > 0.0  # a measurement of the pilot's own variation exists
+    wander = ci[C_WANDER] == 1 and have
+    level = ci[C_LEVEL] == 1 and have
     L_hi = min(L_max, since - R_min)
     if L_hi < L_lo:
         return -1.0
@@ -324,10 +465,21 @@ def _scan(ci, cf, blk, k_blocks, since, L_lo, res):
                 for m in range(4):
                     v += ML[i, m] * X[m, j]
                 V[i, j] = kappa * s2 * v
+        if wander:  # + ML Omega ML: the pilot's own wander of theta, at the groups' scale
+            for i in range(4):
+                for j in range(4):
+                    v = 0.0
+                    for m in range(4):
+                        for q in range(4):
+                            v += ML[i, m] * nul[4 * m + q] * ML[q, j]
+                    V[i, j] += v
         if not _chol(V, LV):
             continue
         _cho_solve(LV, z, w)
         g = (z[0] * w[0] + z[1] * w[1] + z[2] * w[2] + z[3] * w[3]) / 4.0
+        if level and sig2L > 0.0:  # and the level of the equation error against its own variation
+            d = np.log(sig2L / sig2)
+            g = (4.0 * g + d * d / nul[16]) / 5.0
         if np.isfinite(g) and g > best:
             best = g
             res[0], res[1] = L, kappa
@@ -373,12 +525,15 @@ def _step_block(ci, cf, k, ist, fst, blk, row, i_end, ev, n_ev) -> int:
     fst[k, F_STAT] = 0.0
     if since >= R_min + L_min:
         res = np.empty(10)
-        g = _scan(ci, cf, blk[k], kb, since, L_min, res)
+        nul = fst[k, F_OMEGA:NF_LOOP]
+        if ci[C_WANDER] == 1 or ci[C_LEVEL] == 1:
+            _measure_null(ci, cf, blk[k], kb, since, nul)
+        g = _scan(ci, cf, blk[k], kb, since, L_min, res, nul)
         if g >= 0.0:
             fst[k, F_KAPPA] = res[1]
         fst[k, F_STAT] = max(g, 0.0)
         if g > cf[1]:
-            _scan(ci, cf, blk[k], kb, since, 1, res)  # the onset: the best split of any length
+            _scan(ci, cf, blk[k], kb, since, 1, res, nul)  # the onset: the best split of any length
             fst[k, F_KAPPA] = res[1]
             ev[n_ev, 0], ev[n_ev, 1], ev[n_ev, 2], ev[n_ev, 3] = k, i_end, res[0], g
             for i in range(8):

@@ -4,7 +4,7 @@ argument parser reads them). Build a detector by name with
 
 from __future__ import annotations
 
-NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
+NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "LOOP-W", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
 #: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM (the
 #: most accurate by the paper's per-run rules), the log-Kedot CUSUM, the paper's MA-Kedot, and
 #: LOOP (re-arming, no per-vehicle training, the fewest false alarms and the most changes found

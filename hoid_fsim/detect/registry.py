@@ -55,6 +55,10 @@ GLR_DEFAULT = GlrConfig(h=26.99)
 #: the loop-data test's stated defaults; ``h`` for one false alarm per hour of no-change flight on
 #: training seeds 11-12 (``benchmarks/continuous_detection.py --detect LOOP --per-hour 1``)
 LOOP_DEFAULT = LoopConfig(h=10.8)
+#: LOOP whose null is the pilot's own variation (``wander``, ``level``: measured on its
+#: reference); ``h`` and ``wait`` set on the sweep's training points, training seeds only
+#: (``benchmarks/tune_loop_w.py``)
+LOOP_W_DEFAULT = LoopConfig(wander=True, level=True, wait=15.0, h=9.0)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {
@@ -96,8 +100,18 @@ _LOOP = Tuning(
     "paper",
     (11, 12),
 )
+_LOOP_W = Tuning(
+    "benchmarks/tune_loop_w.py: the threshold for at most 1 false alarm per hour of constant H_c1 and H_c2 "
+    "flight on every training sweep point (train-*), seeds 11-14, all subjects, with a margin (h 9 where 8 "
+    "was the least)",
+    "train-*",
+    (11, 12, 13, 14),
+)
 _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
-TUNED_ON = {"PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, **{name: _PAPER for name in BANDS}}
+TUNED_ON = {
+    "PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, "LOOP-W": _LOOP_W,
+    **{name: _PAPER for name in BANDS},
+}  # fmt: skip
 
 
 #: the detectors built from a configuration: their class and registered configuration (what
@@ -107,6 +121,7 @@ CONFIGURED: dict[str, tuple[Any, Any]] = {
     "CUSUM": (CusumDetector, CUSUM_DEFAULT),
     "GLR": (GlrDetector, GLR_DEFAULT),
     "LOOP": (LoopDetector, LOOP_DEFAULT),
+    "LOOP-W": (LoopDetector, LOOP_W_DEFAULT),
 }
 
 

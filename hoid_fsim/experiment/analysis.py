@@ -299,8 +299,9 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
         r = cusum_run({p: d.est[p] for p in reg.CUSUM_DEFAULT.params}, reg.CUSUM_DEFAULT, d.dt)
     elif name == "GLR":
         r = glr_run(detection_estimates(d, reg.GLR_DEFAULT.lam), reg.GLR_DEFAULT, d.dt)
-    elif name == "LOOP":
-        rs = [loop_run(e, u, reg.LOOP_DEFAULT, d.dt) for e, u in zip(d.signals["e"], d.signals["u"])]
+    elif name in ("LOOP", "LOOP-W"):
+        cfg = reg.CONFIGURED[name][1]
+        rs = [loop_run(e, u, cfg, d.dt) for e, u in zip(d.signals["e"], d.signals["u"])]
         first = lambda v: np.array([np.nan if x is None else x for x in v])  # noqa: E731
         return first([x.t_d for x in rs]), first([x.t_alarm for x in rs])
     elif name in reg.BANDS:
