@@ -135,3 +135,17 @@ def test_the_bound_of_a_scenario_and_the_cli():
 def test_a_pilot_model_is_what_the_simulator_flies():
     m = PilotModel(0.09, 0.036, 11.25, 0.35, 0.28, 0.1, 0.2)
     assert m.with_kn(0.3).Kn == 0.3 and m.with_kn(0.3).Ke == 0.09
+
+
+def test_a_models_answer_is_the_simulators_pilot_stepped_over_the_same_error():
+    from hoid_fsim.experiment.bound import model_answers, truth_of
+    from hoid_fsim.pilot.model import SimulatedPilot
+
+    models = [
+        PilotModel(0.07, 0.084, 11.25, 0.35, 0.28, 0.0, 0.2),
+        PilotModel(0.09, 0.036, 12.0, 0.3, 0.25, 0.0, 0.2),
+    ]
+    e = np.random.default_rng(0).standard_normal((2, 3000))
+    pilot = SimulatedPilot(truth_of(models, 3000, DT), remnant=False)
+    stepped = np.stack([pilot.act(i, e[:, i]) for i in range(3000)], axis=1)
+    np.testing.assert_allclose(model_answers(models, e, DT), stepped, rtol=0, atol=1e-12)

@@ -128,6 +128,7 @@ def test_benchmark_cli_writes_its_files_and_flags_tuned_seeds(tmp_path):
         "CUSUM,MA-Kedot",
         "--jobs",
         "1",
+        "--no-flights",
     ]
     p = subprocess.run(cmd + ["--seeds", "0"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and "refusing to score on tuning seeds" in p.stderr, p.stderr
@@ -139,7 +140,7 @@ def test_benchmark_cli_writes_its_files_and_flags_tuned_seeds(tmp_path):
     )
     assert p.returncode == 0, p.stderr
     assert "WARNING: scored on seeds that tuned" in p.stdout
-    js = json.loads((tmp_path / "benchmark.json").read_text())
+    js = json.loads((tmp_path / "benchmark.json").read_text())["per_run"]
     assert js["tuned_seeds_scored"] == {"0": [js["tuned_seeds_scored"]["0"][0]]}
     s = js["table"]["CUSUM"]["clean"]
     assert s["runs"] == 192 and s["TP"] + s["FP"] + s["FN"] + s["TN"] == 192

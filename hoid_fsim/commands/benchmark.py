@@ -1,38 +1,54 @@
-"""``hoid-fsim benchmark``: every registered detector on unseen seeds."""
+"""``hoid-fsim benchmark``: every registered detector on unseen seeds: whole flights over
+population variants and the sweep of pilots (the headline), then the paper's per-run rules."""
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
 
 from ..detect.names import NAMES, parse_names
-from ..pilot.names import BENCHMARK_SEEDS as BENCH_SEEDS
-from ..pilot.names import VARIANT_NAMES
+from ..pilot.names import SWEEP_NAMES, VARIANT_NAMES
 from . import common
+
+#: the default seed of both parts: one, so that the default suite takes minutes, not an hour
+DEFAULT_SEEDS = "301"
 
 
 def add(sub) -> None:
     b = sub.add_parser(
-        "benchmark", help="score the registered detectors over population variants on unseen seeds"
+        "benchmark",
+        help="score the detectors on unseen pilots: whole flights over the populations and the sweep, "
+        "and the paper's per-run rules",
+    )
+    b.add_argument(
+        "--populations",
+        default=",".join(VARIANT_NAMES + SWEEP_NAMES),
+        metavar="NAMES",
+        help="whole flights: population variants and sweep points, comma-separated (default: every variant "
+        "and every sweep point)",
     )
     b.add_argument(
         "--variants",
         default=",".join(VARIANT_NAMES),
-        help=f"population variants, comma-separated (default: all, {','.join(VARIANT_NAMES)})",
+        metavar="NAMES",
+        help=f"the per-run table's population variants (default: all, {','.join(VARIANT_NAMES)})",
     )
     b.add_argument(
         "--seeds",
-        default=",".join(map(str, BENCH_SEEDS)),
-        help=f"seeds, comma-separated (default {','.join(map(str, BENCH_SEEDS))}); a seed that "
+        default=DEFAULT_SEEDS,
+        help=f"seeds, comma-separated (default {DEFAULT_SEEDS}; 302, 303 are unseen too); a seed that "
         "tuned a detector or calibrated the population is refused",
     )
     b.add_argument(
         "--detect",
         default=",".join(NAMES),
         metavar="NAMES",
-        help=f"detectors, comma-separated (default: every registered one, {', '.join(NAMES)})",
+        help=f"the per-run table's detectors, comma-separated (default: all, {', '.join(NAMES)})",
     )
+    b.add_argument("--no-flights", action="store_true", help="leave the whole flights out")
+    b.add_argument("--no-per-run", action="store_true", help="leave the paper's per-run table out")
     b.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)"
     )
@@ -40,7 +56,7 @@ def add(sub) -> None:
         "--out",
         default="out/benchmark",
         metavar="DIR",
-        help="folder for benchmark.md, .json, .png (default out/benchmark)",
+        help="folder for benchmark.md, .json, .png and flights.png (default out/benchmark)",
     )
     b.add_argument(
         "--allow-tuned-seeds",
@@ -50,40 +66,66 @@ def add(sub) -> None:
     b.set_defaults(func=main)
 
 
-def main(a) -> int:
+def _bar(total: int, what: str):
     from tqdm import tqdm
 
-    from ..experiment.benchmark import LeakError, run_benchmark
-    from ..experiment.benchmark_report import leak_banner, terminal_table, write
+    bar = tqdm(total=total, desc=what, unit="job", file=sys.stderr, disable=not sys.stderr.isatty())
+    return bar, lambda done, n: bar.update(done - bar.n)
+
+
+def main(a) -> int:
+    from ..experiment import benchmark_report as rep
+    from ..experiment.benchmark import LeakError, run_benchmark, run_flights_benchmark
 
     try:
         variants = [v.strip() for v in a.variants.split(",") if v.strip()]
+        pops = [v.strip() for v in a.populations.split(",") if v.strip()]
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
         names = parse_names(a.detect)
     except ValueError as exc:
         return common.err(str(exc))
-    bar = tqdm(
-        total=len(variants) * len(seeds),
-        desc="benchmark",
-        unit="experiment",
-        file=sys.stderr,
-        disable=not sys.stderr.isatty(),
-    )
-
-    def progress(done, total):
-        bar.update(done - bar.n)
-
+    out = Path(a.out)
+    md, js, paths = [], {}, []
     try:
-        r = run_benchmark(
-            variants, seeds, names, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds, progress=progress
-        )
+        if not a.no_flights:
+            bar, progress = _bar(len(pops) * len(seeds), "whole flights")
+            try:
+                fr = run_flights_benchmark(
+                    pops, seeds, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds, progress=progress
+                )
+            finally:
+                bar.close()
+            ftable, fpaths = rep.write_flights(fr, out)
+            paths += fpaths
+            md.append(rep.flights_markdown(fr, ftable))
+            js["flights"] = json.loads(fpaths[1].read_text())
+            print(rep.flights_terminal(fr, ftable))
+            print(f"\nwhole flights: {len(fr.jobs)} populations x seeds in {fr.wall_s:.0f} s\n")
+            if fr.leaks:
+                print(rep.leak_banner(fr))
+        if not a.no_per_run:
+            bar, progress = _bar(len(variants) * len(seeds), "per-run experiments")
+            try:
+                r = run_benchmark(
+                    variants, seeds, names, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds, progress=progress
+                )
+            finally:
+                bar.close()
+            table, rpaths = rep.write(r, out)
+            paths += rpaths
+            md.append(
+                rep.markdown(r, table).replace("# hoid-fsim benchmark\n", "## The paper's per-run rules\n", 1)
+            )
+            js["per_run"] = rep.to_json(r, table)
+            print(rep.terminal_table(r, table))
+            print(f"\nper run: {len(r.jobs)} experiments in {r.wall_s:.0f} s")
+            if r.leaks:
+                print(rep.leak_banner(r))
     except (LeakError, ValueError) as exc:
-        bar.close()
         return common.err(str(exc))
-    bar.close()
-    table, paths = write(r, Path(a.out))
-    print(terminal_table(r, table))
-    print(f"\n{len(r.jobs)} experiments in {r.wall_s:.0f} s -> {', '.join(map(str, paths))}")
-    if r.leaks:
-        print(leak_banner(r))
+    if md:  # one report: the whole flights first
+        (out / "benchmark.md").write_text("# hoid-fsim benchmark\n\n" + "\n".join(md))
+        (out / "benchmark.json").write_text(json.dumps(js, indent=1, default=float) + "\n")
+    files = {str(p) for p in paths} | {str(out / "benchmark.md"), str(out / "benchmark.json")}
+    print(f"-> {', '.join(sorted(files))}")
     return 0

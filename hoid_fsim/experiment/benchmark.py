@@ -253,3 +253,102 @@ def run_benchmark(
     return BenchmarkResult(
         tuple(variants), tuple(int(s) for s in seeds), tuple(names), out, leaks, time.perf_counter() - t0
     )
+
+
+# ---------------------------------------------------------------- whole flights (the headline)
+#: the detectors a whole flight scores by default: the re-arming ones and the oracle
+FLIGHT_NAMES = ("LOOP-W", "LOOP", "GLR", "PCUSUM", "oracle")
+
+
+@dataclass
+class FlightsResult:
+    """Whole flights over population variants and sweep points (:mod:`.flights`)."""
+
+    variants: tuple[str, ...]
+    seeds: tuple[int, ...]
+    names: tuple[str, ...]
+    kinds: tuple[str, ...]
+    jobs: list[dict]
+    leaks: dict[int, list[str]]
+    wall_s: float = 0.0
+
+    def score(self, name: str, variant: str | None = None):
+        from .flights import FlightScore
+
+        S = FlightScore()
+        for j in self.jobs:
+            if variant is None or j["variant"] == variant:
+                S.add(j["scores"][name])
+        return S
+
+    def bounds(self, variant: str | None = None) -> dict:
+        out: dict = {}
+        for j in self.jobs:
+            if variant is None or j["variant"] == variant:
+                for k, v in j["bounds"].items():
+                    out.setdefault(k, []).extend(v)
+        return {k: float(np.median(v)) if v else None for k, v in out.items()}
+
+    def table(self) -> dict:
+        """``{detector: {variant | 'overall': summary}}``: each summary with the ratio of the
+        median delay of fast changes to the median Lai bound of the same pilots' fast changes
+        (as simulated, and with the remnant's level held equal)."""
+        out: dict = {}
+        for n in self.names:
+            row = {}
+            for v in (*self.variants, None):
+                s = self.score(n, v).summary()
+                b = self.bounds(v)
+                d = s["delay_median_fast"]
+                s["bound_fast"], s["bound_fast_equal"] = b.get("fast"), b.get("fast_equal")
+                s["ratio_to_bound"] = d / b["fast"] if d is not None and b.get("fast") else None
+                s["ratio_to_bound_equal"] = (
+                    d / b["fast_equal"] if d is not None and b.get("fast_equal") else None
+                )
+                fa = [
+                    s[f"false_per_hour_{k}"]
+                    for k in ("H_c1", "H_c2", "c172-steady")
+                    if s[f"false_per_hour_{k}"] is not None
+                ]
+                s["false_per_hour_worst_constant"] = max(fa) if fa else None
+                row[v or "overall"] = s
+            out[n] = row
+        return out
+
+    def loop_health(self) -> dict:
+        return {
+            v: max(max(j["loop_health"].values()) for j in self.jobs if j["variant"] == v)
+            for v in self.variants
+        }
+
+
+def run_flights_benchmark(
+    variants, seeds, names=FLIGHT_NAMES, kinds=None, jobs: int = 1, allow_tuned=False, progress=None
+) -> FlightsResult:
+    """Whole flights of every (variant, seed) for ``names`` (:mod:`.flights`)."""
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ..pilot.population import get_variant
+    from .flights import FLIGHTS, ORACLE, run_flights
+
+    kinds = tuple(kinds or FLIGHTS)
+    for v in variants:
+        get_variant(v)
+    leaks = check_seeds(seeds, [n for n in names if n != ORACLE], allow_tuned)
+    work = [(v, int(s), tuple(names), kinds) for v in variants for s in seeds]
+    t0 = time.perf_counter()
+    out = []
+    if jobs <= 1:
+        for w in work:
+            out.append(run_flights(w))
+            if progress:
+                progress(len(out), len(work))
+    else:
+        with ProcessPoolExecutor(jobs) as ex:
+            for r in ex.map(run_flights, work):
+                out.append(r)
+                if progress:
+                    progress(len(out), len(work))
+    return FlightsResult(tuple(variants), tuple(int(s) for s in seeds), tuple(names), kinds, out, leaks,
+                         time.perf_counter() - t0)  # fmt: skip

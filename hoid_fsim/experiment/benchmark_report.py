@@ -217,3 +217,126 @@ def write(r: BenchmarkResult, out: Path) -> tuple[dict, list[Path]]:
     paths[1].write_text(json.dumps(to_json(r, table), indent=1, default=float) + "\n")
     plot(r, table, paths[2])
     return table, paths
+
+
+# ---------------------------------------------------------------- whole flights
+FLIGHT_COLUMNS = [
+    "detector",
+    "changes in 10 / 20 / 30 s",
+    "fast in 10 s, slow in 20 s",
+    "median delay fast / slow [s]",
+    "x Lai bound (fast): as simulated / equal level",
+    "false alarms / h: H_c1, H_c2, c172-steady; switching",
+]
+
+
+def _flight_cells(n: str, s: dict) -> list[str]:
+    f = lambda k: _f(s.get(k), "{:.2f}")  # noqa: E731
+    return [
+        n,
+        " / ".join(_f(s[f"within_{w}s"], "{:.0f}") for w in (10, 20, 30)) + " %",
+        f"{_f(s['fast_within_10s'], '{:.0f}')} %, {_f(s['slow_within_20s'], '{:.0f}')} %",
+        f"{_f(s['delay_median_fast'])} / {_f(s['delay_median_slow'])}",
+        f"{_f(s['ratio_to_bound'], '{:.0f}')} / {_f(s['ratio_to_bound_equal'], '{:.1f}')}",
+        f"{f('false_per_hour_H_c1')}, {f('false_per_hour_H_c2')}, {f('false_per_hour_c172-steady')}; "
+        f"{f('false_per_hour_switching')}",
+    ]
+
+
+def flights_markdown(r, table: dict) -> str:
+    from ..pilot.population import get_variant
+
+    hours = table[r.names[0]]["overall"]["hours"]
+    md = [
+        "## Whole flights (the headline)",
+        "",
+        f"{len(r.variants)} populations x seeds {', '.join(map(str, r.seeds))}, 8 pilots each: a switching "
+        f"flight of 12 min (six H_c1 <-> H_c2 changes, fast and slow in both directions), 10 min of constant "
+        f"H_c1 and H_c2, 5 min of c172-steady ({', '.join(f'{k} {v:.1f} h' for k, v in hours.items())} "
+        f"in all), {r.wall_s:.0f} s.",
+        "",
+        "A change counts when an event with its onset after M - 5 s alarms within the time; its delay is "
+        "t_alarm - M; every other event is a false alarm. The Lai bound: the least mean delay any detector "
+        "can have at 1 false alarm per hour, for the same pilots' fast changes, with the remnant's level as "
+        "the simulator sets it (it follows the adaptation) and held equal (`hoid-fsim bound`). `oracle`: a "
+        "CUSUM of the exact nominal models' likelihood ratio, which knows all but the pilots' own variation.",
+        "",
+        "### All populations",
+        "",
+        "| " + " | ".join(FLIGHT_COLUMNS) + " |",
+        "|---" * len(FLIGHT_COLUMNS) + "|",
+    ]
+    md += ["| " + " | ".join(_flight_cells(n, table[n]["overall"])) + " |" for n in r.names]
+    md += [
+        "",
+        "### Per population: changes in 10 s, false alarms per hour (worst constant flight; switching)",
+        "",
+        "| population | " + " | ".join(r.names) + " | worst 10 s RMS(e) / median |",
+        "|---|" + "---|" * (len(r.names) + 1),
+    ]
+    health = r.loop_health()
+    for v in r.variants:
+        cells = []
+        for n in r.names:
+            s = table[n][v]
+            fa = _f(s["false_per_hour_worst_constant"], "{:.2f}")
+            cells.append(
+                f"{_f(s['within_10s'], '{:.0f}')} %; {fa}; {_f(s['false_per_hour_switching'], '{:.2f}')}"
+            )
+        md.append(f"| `{v}` | " + " | ".join(cells) + f" | {health[v]:.1f} |")
+    md += ["", "Populations:", ""]
+    md += [f"- `{v}`: {get_variant(v).doc}" for v in r.variants]
+    return "\n".join(md) + "\n"
+
+
+def flights_terminal(r, table: dict) -> str:
+    body = [_flight_cells(n, table[n]["overall"]) for n in r.names]
+    w = [max(len(str(c)) for c in col) for col in zip(FLIGHT_COLUMNS, *body)]
+    fmt = lambda cells: "  ".join(str(c).ljust(k) for c, k in zip(cells, w))  # noqa: E731
+    return "\n".join([fmt(FLIGHT_COLUMNS), fmt(["-" * k for k in w]), *map(fmt, body)])
+
+
+def flights_plot(r, table: dict, path: Path) -> None:
+    """Per population: the share of changes alarmed within 10 s and the worst constant flight's
+    false alarms per hour, per detector."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.arange(len(r.variants))
+    w = 0.8 / len(r.names)
+    fig, axs = plt.subplots(2, 1, figsize=(max(10, 0.9 * len(r.variants)), 7), sharex=True)
+    for k, n in enumerate(r.names):
+        off = x + (k - (len(r.names) - 1) / 2) * w
+        axs[0].bar(off, [table[n][v]["within_10s"] or 0 for v in r.variants], w, label=n)
+        axs[1].bar(off, [table[n][v]["false_per_hour_worst_constant"] or 0 for v in r.variants], w, label=n)
+    axs[0].set_ylabel("changes alarmed in 10 s [%]")
+    axs[0].set_ylim(0, 100)
+    axs[1].set_ylabel("false alarms / h, worst constant flight")
+    axs[1].axhline(1.0, color="grey", lw=0.8, ls="--")
+    axs[1].set_yscale("symlog", linthresh=1.0)
+    axs[1].set_xticks(x, r.variants, rotation=45, ha="right", fontsize=8)
+    axs[0].legend(ncol=len(r.names), fontsize=8)
+    axs[0].set_title(f"whole flights, seeds {', '.join(map(str, r.seeds))}", fontsize=9)
+    for ax in axs:
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_flights(r, out: Path) -> tuple[dict, list[Path]]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = r.table()
+    paths = [out / "flights.md", out / "flights.json", out / "flights.png"]
+    paths[0].write_text(flights_markdown(r, table))
+    js = {
+        "variants": list(r.variants), "seeds": list(r.seeds), "detectors": list(r.names),
+        "flights": list(r.kinds), "wall_s": round(r.wall_s, 1), "table": table,
+        "loop_health": r.loop_health(), "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()},
+    }  # fmt: skip
+    paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
+    flights_plot(r, table, paths[2])
+    return table, paths

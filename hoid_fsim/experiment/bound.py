@@ -72,15 +72,19 @@ def truth_of(models: list[PilotModel], N: int, dt: float, remnant: np.ndarray | 
 
 
 def model_answers(models: list[PilotModel], e: np.ndarray, dt: float) -> np.ndarray:
-    """Each noise-free pilot model's stick answer (n, N) to its row of the recorded error ``e``:
-    the simulator's own pilot stepped over it (what the model predicts of ``u`` given ``e``)."""
-    from ..pilot.model import SimulatedPilot
+    """Each noise-free pilot model's stick answer (n, N) to its row of the recorded error ``e``,
+    from rest: what the model predicts of ``u`` given ``e``. The simulator's pilot is linear and
+    time-invariant with constant parameters, so this is its difference equation
+    (:func:`~hoid_fsim.sim.spectra.pilot_filter`), the same numbers as stepping it."""
+    from scipy.signal import lfilter
+
+    from ..sim.spectra import pilot_filter
 
     e = np.atleast_2d(e)
-    det = SimulatedPilot(truth_of(models, e.shape[1], dt), remnant=False)
     out = np.empty_like(e)
-    for i in range(e.shape[1]):
-        out[:, i] = det.act(i, e[:, i])
+    for k, m in enumerate(models):
+        b, a = pilot_filter(m, dt)
+        out[k] = lfilter(b, a, e[k])
     return out
 
 

@@ -7,7 +7,7 @@ One job is one (population variant, seed): its 8 pilots fly
   (G = 0.5 1/s), each speed in both directions, 90-120 s apart (drawn from the seed), the first
   60 s in;
 - 10 min of constant **H_c1** and of constant **H_c2**;
-- 10 min of **c172-steady** (the airframe's control flight), where the variant asks for it;
+- 5 min of **c172-steady** (the airframe's control flight, on JSBSim);
 
 and each re-arming detector runs over each flight (the batch forms of the monitor's
 detectors). Scoring (:func:`score`): an event detects the last change ``M`` before its onset
@@ -31,7 +31,8 @@ import numpy as np
 from ..pilot.population import Subject, population
 
 SWITCH_S = 720.0  # [s] the switching flight
-CONST_S = 600.0  # [s] each constant flight
+CONST_S = 600.0  # [s] each constant flight of the CE
+AIRFRAME_S = 300.0  # [s] the airframe's control flight (JSBSim costs 8x the native CE's time)
 FIRST_S, GAP_S, N_CHANGES = 60.0, (90.0, 120.0), 6
 FAST_G, SLOW_G = 100.0, 0.5
 #: fast or slow, change by change: each speed in both directions (to H_c2 on even changes)
@@ -81,7 +82,7 @@ def flight_scenario(kind: str, seed: int):
         return switching_scenario(seed)
     name = {"H_c1": "ti1", "H_c2": "ti2", "c172-steady": "c172-steady"}[kind]
     sc = load_scenario(name)
-    return dataclasses.replace(sc, duration=CONST_S) if sc.ce is not None else with_duration(sc, CONST_S)
+    return dataclasses.replace(sc, duration=CONST_S) if sc.ce is not None else with_duration(sc, AIRFRAME_S)
 
 
 @dataclass
@@ -97,6 +98,7 @@ class Flight:
     fast: np.ndarray
     subjects: list[Subject]
     Kn: np.ndarray  # (n, N) or (n,): the remnant gain the simulator solved
+    estimates: dict = field(default_factory=dict)  # lam -> the RLS's traces, once per flight
 
     @property
     def hours(self) -> float:
@@ -106,16 +108,34 @@ class Flight:
 def fly(kind: str, variant: str, seed: int) -> Flight:
     """Simulate one flight of the 8 pilots of ``variant`` and ``seed`` (the CE on the exact native
     engine, the airframe on JSBSim)."""
+    return fly_many((kind,), variant, seed)[0]
+
+
+def fly_many(kinds, variant: str, seed: int) -> list[Flight]:
+    """:func:`fly` for several kinds; CE flights of one length share one batch of the loop (the
+    constant H_c1 and H_c2 flights), which costs little more than one."""
     from ..sim.loop import RunSpec, simulate
 
-    sc = flight_scenario(kind, seed)
     subs = population(seed, variant=variant)
-    lr = simulate(
-        [RunSpec(sc, s, seed=seed) for s in subs], engine="native" if sc.ce is not None else "airframe"
-    )
-    ch = np.array(sc.transitions_abs, float)
-    fast = np.array([tr.G >= 10.0 for tr in sc.ce.transitions]) if sc.ce is not None else np.zeros(0, bool)
-    return Flight(kind, lr["e"], lr["u"], sc.dt, ch, fast, subs, lr.truth.Kn)
+    scs = {k: flight_scenario(k, seed) for k in kinds}
+    groups: dict = {}
+    for k, sc in scs.items():  # a batch needs one engine and one length
+        groups.setdefault((sc.ce is None, sc.n_samples), []).append(k)
+    out = {}
+    for (airframe, _), ks in groups.items():
+        specs = [RunSpec(scs[k], s, seed=seed) for k in ks for s in subs]
+        lr = simulate(specs, engine="airframe" if airframe else "native")
+        for j, k in enumerate(ks):
+            rows = slice(j * len(subs), (j + 1) * len(subs))
+            sc = scs[k]
+            ch = np.array(sc.transitions_abs, float)
+            fast = (
+                np.array([tr.G >= 10.0 for tr in sc.ce.transitions])
+                if sc.ce is not None
+                else np.zeros(0, bool)
+            )
+            out[k] = Flight(k, lr["e"][rows], lr["u"][rows], sc.dt, ch, fast, subs, lr.truth.Kn[rows])
+    return [out[k] for k in kinds]
 
 
 def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list[list[tuple[float, float]]]:
@@ -139,8 +159,10 @@ def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list
         t = np.arange(fl.e.shape[1]) * fl.dt
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            trs = [identify_arrays(t, e, u, lam=cfg.lam, dt=fl.dt)[0] for e, u in zip(fl.e, fl.u)]
-            traces = {p: np.stack([tr[p] for tr in trs]) for p in cfg.params}
+            if cfg.lam not in fl.estimates:  # GLR and PCUSUM read the same slower RLS
+                trs = [identify_arrays(t, e, u, lam=cfg.lam, dt=fl.dt)[0] for e, u in zip(fl.e, fl.u)]
+                fl.estimates[cfg.lam] = {p: np.stack([tr[p] for tr in trs]) for p in trs[0] if p != "t"}
+            traces = {p: fl.estimates[cfg.lam][p] for p in cfg.params}
             if name == "GLR":
                 from ..detect.glr import glr_run
 
@@ -297,16 +319,28 @@ def score(fl: Flight, events: list[list[tuple[float, float]]]) -> FlightScore:
 
 
 def run_flights(job: tuple[str, int, tuple[str, ...], tuple[str, ...]]) -> dict:
-    """One (variant, seed, detectors, flights): fly, detect, score. Picklable (worker processes)."""
+    """One (variant, seed, detectors, flights): fly, detect, score, and the Lai bound of the
+    switching flight's changes for the same pilots. Picklable (worker processes)."""
+    from .bound import scenario_bounds
+
     variant, seed, names, kinds = job
     scores: dict[str, FlightScore] = {n: FlightScore() for n in names}
     loop_health = {}
-    for kind in kinds:
-        fl = fly(kind, variant, seed)
+    for fl in fly_many(kinds, variant, seed):
+        kind = fl.kind
         loop_health[kind] = _worst_rms_ratio(fl)
         for n in names:
+            if n == ORACLE and kind == "c172-steady":
+                continue
             scores[n].add(score(fl, detector_events(n, fl)))
-    return {"variant": variant, "seed": seed, "scores": scores, "loop_health": loop_health}
+    bounds: dict[str, list] = {"fast": [], "slow": [], "fast_equal": [], "slow_equal": []}
+    if "switching" in kinds:
+        sc = switching_scenario(seed)
+        for b in scenario_bounds(sc, population(seed, variant=variant)):
+            speed = "fast" if SPEEDS[b.change] else "slow"
+            bounds[speed].append(b.delay)
+            bounds[speed + "_equal"].append(b.delay_equal)
+    return {"variant": variant, "seed": seed, "scores": scores, "loop_health": loop_health, "bounds": bounds}
 
 
 def _worst_rms_ratio(fl: Flight, window: float = 10.0) -> float:

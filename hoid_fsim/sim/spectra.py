@@ -74,6 +74,20 @@ def nms_response(w, m: PilotModel, dt: float) -> np.ndarray:
     return m.Ke * x0 + m.Kedot * x1
 
 
+def pilot_filter(m: PilotModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(b, a)`` of the noise-free pilot's difference equation ``u = (b / a) e`` (for
+    :func:`scipy.signal.lfilter`): ``[Ke, Kedot] adj(zI - Ad) Bd / det(zI - Ad)`` times
+    ``z^-d``, i.e. ``(n1 z^-1 + n0 z^-2) z^-d / (1 - tr(Ad) z^-1 + det(Ad) z^-2)``."""
+    Ad, Bd = nms_zoh(m.wnm, m.zeta_nm, dt)
+    (a11, a12), (a21, a22) = Ad
+    n1 = m.Ke * Bd[0] + m.Kedot * Bd[1]
+    n0 = m.Ke * (-a22 * Bd[0] + a12 * Bd[1]) + m.Kedot * (a21 * Bd[0] - a11 * Bd[1])
+    d = int(round(m.tau / dt))
+    b = np.zeros(d + 3)
+    b[d + 1], b[d + 2] = n1, n0
+    return b, np.array([1.0, -(a11 + a22), a11 * a22 - a12 * a21])
+
+
 def pilot_response(w, m: PilotModel, dt: float) -> np.ndarray:
     """``H_p``: ``u / e`` of the noise-free pilot."""
     d = int(round(m.tau / dt))
