@@ -209,7 +209,7 @@ def test_plan_errors_are_clear(tmp_path):
             "detect .* unknown detector 'NOPE'"
         ),
         "participant = 'P1'\nconditions = ['ti1']\nblocks = -1\n": "blocks = -1 must be >= 0",
-        "participant = 'P1'\nconditions = ['ti1']\nsettings = ['LOOP.skp=15']\n": (
+        "participant = 'P1'\nconditions = ['ti1']\nsettings = ['LOOP-W.skp=15']\n": (
             "settings: .* no setting 'skp'"
         ),
         "participant = 'P1'\nconditions = ['ti1']\ndetect = 'CUSUM'\nsettings = ['LOOP.h=3']\n": (
@@ -224,8 +224,8 @@ def test_plan_errors_are_clear(tmp_path):
         with pytest.raises(PlanError, match=msg):
             load_plan(str(f))
     f = tmp_path / "ok.toml"
-    f.write_text("participant = 'P1'\nconditions = ['ti1']\nsettings = ['LOOP.skip=15']\n")
-    assert load_plan(str(f)).settings == ["LOOP.skip=15"] and load_plan("paper").settings == []
+    f.write_text("participant = 'P1'\nconditions = ['ti1']\nsettings = ['LOOP-W.skip=15']\n")
+    assert load_plan(str(f)).settings == ["LOOP-W.skip=15"] and load_plan("paper").settings == []
     p = load_plan("paper")
     runs = p.runs()
     assert len(runs) == 4 + 3 * 8 and [r.part for r in runs[:4]] == ["training"] * 4
@@ -242,7 +242,7 @@ def test_session_runs_a_simulated_participant_and_resumes(tmp_path):
     plan.write_text(
         'participant = "P02"\npilot = "simulated"\nengine = "native"\npause = 0\n'
         'training = ["ti.toml"]\nblocks = 1\nconditions = ["short.toml", "ti.toml"]\n'
-        'settings = ["LOOP.skip=15"]\n'  # reaches the monitor node as --set
+        'settings = ["LOOP-W.skip=15"]\n'  # reaches the monitor node as --set
     )
     cmd = [sys.executable, "-m", "hoid_fsim.cli", "session", str(plan), "--out", str(tmp_path / "out")]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

@@ -51,27 +51,28 @@ def test_the_readme_user_paths(user, tmp_path):
     assert run.returncode == 0, run.stderr
     assert run.stderr.startswith("run: TV12F-T5, 86.9 s of flight, subject 1 of the paper population")
     out = run.stdout
-    for det in ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP"):
+    for det in ("LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot"):
         assert f"  {det}" in out and "t_d = " in out
     s = json.loads((tmp_path / "out/tv12f-t5/summary.json").read_text())
     est, truth = s["estimates"]["median_last_20s"], s["estimates"]["truth_last_20s"]
     assert s["estimates"]["estimator"]["name"] == "iv"  # the unbiased estimates by default
     for k in ("wnm", "zeta_nm"):
         assert abs(est[k] / truth[k] - 1) < 0.3, (k, est[k], truth[k])
-    assert all(s["detections"][d] is not None for d in ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP"))
+    assert all(s["detections"][d] is not None for d in ("LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot"))
     rec = "out/tv12f-t5/recording.csv"
 
     # 2. identify, with and without --json: the same detections either way
-    text = sh(env, tmp_path, "identify", rec, "--detect", "LOOP,CUSUM")
-    assert text.returncode == 0 and "LOOP       1 detection(s): t_d 50.00 s" in text.stdout, text.stdout
-    js = json.loads(sh(env, tmp_path, "identify", rec, "--detect", "LOOP,CUSUM", "--json").stdout)
-    assert js["detections"]["LOOP"] == s["detections"]["LOOP"] and js["estimator"] == "iv"
+    text = sh(env, tmp_path, "identify", rec, "--detect", "LOOP-W,CUSUM")
+    td = s["detections"]["LOOP-W"]
+    assert text.returncode == 0 and f"LOOP-W     1 detection(s): t_d {td:.2f} s" in text.stdout, text.stdout
+    js = json.loads(sh(env, tmp_path, "identify", rec, "--detect", "LOOP-W,CUSUM", "--json").stdout)
+    assert js["detections"]["LOOP-W"] == td and js["estimator"] == "iv"
 
     # 3. report on the run's folder, 4. export for MATLAB
     rep = sh(env, tmp_path, "report", "out/tv12f-t5", "--out", "out/report")
-    assert rep.returncode == 0 and "LOOP" in rep.stdout, rep.stderr
+    assert rep.returncode == 0 and "LOOP-W" in rep.stdout, rep.stderr
     ev = json.loads((tmp_path / "out/report/report.json").read_text())
-    assert ev["runs"][0]["t"]["LOOP"] == s["detections"]["LOOP"]  # one time origin
+    assert ev["runs"][0]["t"]["LOOP-W"] == td  # one time origin
     exp = sh(env, tmp_path, "export", "out/tv12f-t5", "--mat", "out/tv12f-t5.mat")
     assert exp.returncode == 0 and (tmp_path / "out/tv12f-t5.mat").stat().st_size > 100_000, exp.stderr
 
@@ -116,8 +117,8 @@ def test_the_readme_user_paths(user, tmp_path):
         gcs.close()
     assert stack.returncode == 0 and "Traceback" not in se, se[-3000:]
     assert "stack: hub on tcp/127.0.0.1:" in se and "monitoring station on http://127.0.0.1:8765/" in se
-    assert "LOOP" in so and "t_d = " in so
-    assert any(t.startswith("s1: LOOP adaptation") for t in heard), heard
+    assert "LOOP-W" in so and "t_d = " in so
+    assert any(t.startswith("s1: LOOP-W adaptation") for t in heard), heard
     assert not (home / ".cache/hoid-fsim/run/stack-hub.json").exists()  # withdrawn at the end
 
     # 6. regress with JUnit, as CI runs it

@@ -5,14 +5,14 @@ argument parser reads them). Build a detector by name with
 from __future__ import annotations
 
 NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "LOOP-W", "MA-Kedot", "MA-Ke", "TICA-Kedot", "TICA-Ke")
-#: the detectors of a one-station run (``run``, ``stack``, ``session``): the tuned PCUSUM (the
-#: most accurate by the paper's per-run rules), the log-Kedot CUSUM, the paper's MA-Kedot, and
-#: LOOP (re-arming, no per-vehicle training, the fewest false alarms and the most changes found
-#: over a whole flight: README, "The benchmark")
-DEFAULT_NAMES = ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP")
-#: the bus monitor node's default, for many stations: the cheap ones (PCUSUM adds a second
-#: estimator per station), LOOP compiled in the batched monitor (README, "Many stations")
-BUS_NAMES = ("CUSUM", "MA-Kedot", "LOOP")
+#: the detectors of a one-station run (``run``, ``stack``, ``session``): LOOP-W (re-arming, its
+#: null the pilot's own variation: the most changes found and the fewest false alarms over whole
+#: flights, on every population of ``hoid-fsim benchmark``), the tuned PCUSUM, the log-Kedot
+#: CUSUM and the paper's MA-Kedot (docs/detectors.md says which is for what)
+DEFAULT_NAMES = ("LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot")
+#: the bus monitor node's default, for many stations: LOOP-W (compiled in the batched monitor)
+#: and the cheap ones (PCUSUM adds a second estimator per station; docs/scaling.md)
+BUS_NAMES = ("LOOP-W", "CUSUM", "MA-Kedot")
 #: the same, as the comma-separated ``--detect`` value
 DEFAULT_DETECT, BUS_DETECT = ",".join(DEFAULT_NAMES), ",".join(BUS_NAMES)
 

@@ -102,8 +102,8 @@ _LOOP = Tuning(
 )
 _LOOP_W = Tuning(
     "benchmarks/tune_loop_w.py: the threshold for at most 1 false alarm per hour of constant H_c1 and H_c2 "
-    "flight on every training sweep point (train-*), seeds 11-14, all subjects, with a margin (h 9 where 8 "
-    "was the least)",
+    "flight on every training sweep point (the six train-*), seeds 11-14, all subjects, with a margin (h 9 "
+    "where 8 was the least)",
     "train-*",
     (11, 12, 13, 14),
 )

@@ -306,7 +306,22 @@ SWEEP: dict[str, Variant] = {
             remnant=0.25,
             remnant_tau=0.3,
             remnant_order=2,
-        ),  # fmt: skip
+        ),
+        _sweep(
+            "train-obs",
+            "training: 10 % apart (T = 4 s), the remnant as observation noise (20 % of var(e))",
+            drift=0.10,
+            drift_T=4.0,
+            remnant=0.20,
+            remnant_at="observation",
+        ),
+        _sweep(
+            "train-level-constant",
+            "training: 12 % apart (T = 4 s), the remnant's level that of H_c1 in every CE",
+            drift=0.12,
+            drift_T=4.0,
+            remnant_level="constant",
+        ),
     )
 }
 assert tuple(SWEEP) == SWEEP_NAMES + SWEEP_TRAIN_NAMES
