@@ -6,7 +6,7 @@ the frame that draws it in the page (p50, p99), and the page's frame rate.
     python benchmarks/bench_station.py [--stations 4] [--seconds 20] [--screenshot FILE.png]
 
 ``--screenshot`` saves the page at the end (use ``--stations 1 --seconds 60`` for one station
-just after its CUSUM alert, as in the README).
+just after its CUSUM alert, as on the docs' station page).
 """
 
 from __future__ import annotations

@@ -95,7 +95,18 @@ def test_run_cli_reports_what_the_monitor_saw_around_the_event(tmp_path):
     # strict JSON: on the c172 a fit often has no continuous equivalent (Kedot, wnm, zeta_nm NaN),
     # e.g. LOOP's reference window for subject 3; those parameters are null, never a NaN token
     p = subprocess.run(
-        [sys.executable, "-m", "hoid_fsim.cli", "run", "c172-elevator-loss", "--subject", "3", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "hoid_fsim.cli",
+            "run",
+            "c172-elevator-loss",
+            "--subject",
+            "3",
+            "--json",
+            "--detect",
+            "LOOP",
+        ],
         capture_output=True,
         text=True,
         timeout=300,

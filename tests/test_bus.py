@@ -36,6 +36,12 @@ def test_stack_reproduces_run_bit_for_bit(tmp_path):
     assert summ["detections"]["CUSUM"] is not None and summ["detections"]["PCUSUM"] is not None
     assert summ["monitor_status"]["missing"] == 0
     assert all(c == 0 for c in summ["exit_codes"].values()), summ["exit_codes"]
+    # every message the nodes sent, and the monitor's status answer, meet the shipped schemas
+    from test_schemas import assert_valid, recorded_messages
+
+    seen = assert_valid([*recorded_messages(tmp_path / "stack" / "bus.jsonl"), summ["monitor_status"]])
+    sent = {f"hoid.{k}" for k in ("stick", "display", "loop", "estimate", "alert", "event", "status")}
+    assert set(seen) >= sent, seen
 
 
 @pytest.fixture

@@ -284,7 +284,7 @@ def test_run_and_identify_report_the_same_detections(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     s = json.loads(run.stdout)
-    assert set(s["detections"]) == {"PCUSUM", "CUSUM", "MA-Kedot", "LOOP"}
+    assert set(s["detections"]) == {"LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot"}
     assert s["detections"]["PCUSUM"] is not None  # a TV12F run: the change is detected
     p = subprocess.run(
         [
@@ -294,7 +294,7 @@ def test_run_and_identify_report_the_same_detections(tmp_path):
             "identify",
             str(tmp_path / "recording.csv"),
             "--detect",
-            "PCUSUM,CUSUM,MA-Kedot,LOOP",
+            "LOOP-W,PCUSUM,CUSUM,MA-Kedot",
             "--json",
         ],
         capture_output=True,
@@ -303,7 +303,7 @@ def test_run_and_identify_report_the_same_detections(tmp_path):
     )
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
-    for name in ("PCUSUM", "CUSUM", "MA-Kedot", "LOOP"):  # LOOP from the recorded e, u
+    for name in ("LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot"):  # LOOP-W from the recorded e, u
         assert r["detections"][name] == pytest.approx(s["detections"][name], abs=1e-9)
         assert r["alarms"][name] == pytest.approx(s["alarms"][name], abs=1e-9)
     bad = subprocess.run(

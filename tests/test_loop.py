@@ -267,7 +267,7 @@ def test_run_records_its_detector_settings():
     )  # fmt: skip
     assert "settings" not in text.stdout  # only a changed setting is named
     bad = subprocess.run(
-        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--set", "LOOP.h=-1"],
+        [sys.executable, "-m", "hoid_fsim.cli", "run", "tv12f-t5", "--set", "LOOP-W.h=-1"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert bad.returncode == 2 and "h = -1 must be > 0" in bad.stderr

@@ -294,9 +294,9 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         finally:
             os.kill(sim, signal.SIGCONT)
         _until(lambda: _text(d, panel + " .badge") == "live", 10, "live again")
-        # the CUSUM / MA alert (t_alarm ~ 50 s of the run, ~25 s of wall time at 2x)
+        # the first adaptation alert (LOOP-W's t_alarm ~ 49 s of the run, ~25 s of wall time at 2x)
         _until(lambda: "adaptation" in (_text(d, panel + " ul.alerts") or ""), 60, "an adaptation alert")
-        assert "CUSUM" in _text(d, panel + " .detsum") or "MA-Kedot" in _text(d, panel + " .detsum")
+        assert any(n in _text(d, panel + " .detsum") for n in ("LOOP-W", "CUSUM", "MA-Kedot"))
         assert d.execute_script("return hoidStats.fps") > 5
         # the service restarts: the page says so, then reconnects and shows live data again
         web = _pid(f"hoid_fsim.cli station --listen 127.0.0.1:{port}")

@@ -9,11 +9,11 @@ import sys
 from pathlib import Path
 
 from ..detect.names import NAMES, parse_names
-from ..pilot.names import SWEEP_NAMES, VARIANT_NAMES
+from ..pilot.names import BENCHMARK_SEEDS, SWEEP_NAMES, VARIANT_NAMES
 from . import common
 
 #: the default seed of both parts: one, so that the default suite takes minutes, not an hour
-DEFAULT_SEEDS = "301"
+DEFAULT_SEEDS = str(BENCHMARK_SEEDS[0])
 
 
 def add(sub) -> None:

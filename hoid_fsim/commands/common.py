@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..ident.iv import LAMBDA_IV
 from ..params import DELAY, ESTIMATORS, LAMBDA, NK
-from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
+from ..pilot.names import ALL_VARIANT_NAMES, DEFAULT_VARIANT, VARIANT_NAMES
 
 
 def err(msg: str) -> int:
@@ -71,6 +71,8 @@ def bridge_args(a):
         args += ["--signing-key", a.signing_key]
     if a.tlog:
         args += ["--tlog", a.tlog]
+    if getattr(a, "adaptation_severity", None):
+        args += ["--adaptation-severity", a.adaptation_severity]
     return args
 
 
@@ -132,9 +134,11 @@ def population_arg(p) -> None:
     p.add_argument(
         "--population",
         default=DEFAULT_VARIANT,
-        choices=VARIANT_NAMES,
-        help=f"simulated population variant (default {DEFAULT_VARIANT}: calibrated to the "
-        "paper's real pilots; clean: the easier first population)",
+        choices=ALL_VARIANT_NAMES,
+        metavar="NAME",
+        help=f"simulated population: a variant ({', '.join(VARIANT_NAMES)}; default {DEFAULT_VARIANT}, "
+        "calibrated to the paper's real pilots) or a point of the sweep (sweep-*, train-*: "
+        "'hoid-fsim benchmark' and docs/task.md list them)",
     )
 
 
@@ -165,7 +169,7 @@ def settings_arg(p) -> None:
         metavar="DETECTOR.FIELD=VALUE",
         help="change one setting of a detector run (PCUSUM, CUSUM, GLR, LOOP), e.g. LOOP.skip=15 "
         "for recordings that begin with a learning phase or LOOP.h=12 for fewer alarms; "
-        "repeatable (README, 'Detector settings')",
+        "repeatable (docs/cli.md, 'Detector settings')",
     )
 
 

@@ -45,6 +45,13 @@ def add(sub) -> None:
     )
     st.add_argument("--signing-key", metavar="FILE", help="bridge: MAVLink 2 signing passphrase file")
     st.add_argument("--tlog", metavar="FILE", help="bridge: write a tlog of everything sent")
+    st.add_argument(
+        "--adaptation-severity",
+        choices=("emergency", "alert", "critical", "error", "warning", "notice", "info"),
+        default=None,
+        help="bridge: STATUSTEXT severity of a raised adaptation alert (default warning; error pops it up "
+        "in QGroundControl)",
+    )
     st.add_argument("--json", action="store_true", help="print the run's summary as one JSON object")
     st.set_defaults(func=main)
 

@@ -2,7 +2,7 @@
 between adjacent windows, re-arming after each alarm (beyond the paper; no I/O).
 
 Why. Read by the GLR (:mod:`.glr`), the pilots' true parameters reveal most changes of an
-hour's flight within 10 s and the RLS's estimates few (README, "Whole flights"): the limit is the
+hour's flight within 10 s and the RLS's estimates few (docs/results.md, "Whole flights"): the limit is the
 estimate's window noise and lag, not the pilot. This detector therefore puts no estimator
 between the data and the test. It works on the regression of the paper's ARX(2,2) model (Eq. 8,
 the same regressor and delay as the RLS), per window rather than recursively::
@@ -28,7 +28,7 @@ the same regressor and delay as the RLS), per window rather than recursively::
    one at the test window's. An adapting pilot's equation error changes with his behaviour (the
    simulated pilots have more of it with the lead that H_c2 needs), and a test at the
    reference's level alone is weak against a change towards less of it. With no change the two
-   levels agree, so the union costs almost nothing in ``h`` (README, "Whole flights", has the
+   levels agree, so the union costs almost nothing in ``h`` (docs/results.md, "Whole flights", has the
    variants compared on training seeds). A change of the remnant's level alone also moves the
    fit's pseudo-true parameter when the remnant is coloured (the equation-error bias depends on
    it), so a large one is alarmed, at either level.
@@ -98,6 +98,8 @@ several streams in one call (the batched monitor); the per-sample :class:`LoopDe
 :func:`loop_run` over recorded ``(e, u)`` arrays and :class:`LoopState` (one block at a time)
 are one-stream views of the same calls, so they make the same decisions, bit for bit.
 
+Examples
+--------
 >>> import numpy as np
 >>> rng = np.random.default_rng(2)
 >>> e = rng.normal(size=12000)

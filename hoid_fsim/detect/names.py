@@ -26,10 +26,19 @@ def parse_names(spec: str) -> list[str]:
     return check_names(s.strip() for s in spec.split(",") if s.strip())
 
 
+#: names registered at run time (:func:`hoid_fsim.detect.registry.register`): a user's own
+REGISTERED: list[str] = []
+
+
+def known() -> tuple[str, ...]:
+    """Every detector name: the shipped ones and those registered since."""
+    return NAMES + tuple(REGISTERED)
+
+
 def check_names(names) -> list[str]:
     """The names as a list; a ValueError naming the first unknown one (before any run starts)."""
     names = list(names)
     for n in names:
-        if n not in NAMES:
-            raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")
+        if n not in known():
+            raise ValueError(f"unknown detector {n!r} (choose from {', '.join(known())})")
     return names

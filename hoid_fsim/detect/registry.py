@@ -185,6 +185,36 @@ def check_settings(settings, names, dt: float = 0.01) -> dict[str, dict[str, flo
     return own
 
 
+@dataclass(frozen=True)
+class DetectorSpec:
+    """A detector as the registry knows it: ``name``, a ``factory(dt, t0=0.0, keep=True) ->
+    detector`` (a :class:`~hoid_fsim.contracts.Detector`), and what tuned it (``tuning``: the
+    benchmark refuses its seeds)."""
+
+    name: str
+    factory: Any
+    tuning: Tuning = Tuning("not tuned on simulated seeds")
+
+
+#: detectors registered at run time, by name (:func:`register`)
+EXTRA: dict[str, DetectorSpec] = {}
+
+
+def register(spec: DetectorSpec) -> DetectorSpec:
+    """Register a detector of one's own: from then on ``--detect``-style names, the monitor
+    (:func:`~hoid_fsim.monitor.monitor_factory`), :func:`make_detector` and the recorded-run
+    replay take ``spec.name`` like a shipped one (``examples/run_with_own_detector.py``). A name
+    that is taken is refused."""
+    from .names import REGISTERED, known
+
+    if not spec.name or spec.name in known():
+        raise ValueError(f"detector name {spec.name!r} is empty or taken ({', '.join(known())})")
+    EXTRA[spec.name] = spec
+    REGISTERED.append(spec.name)
+    TUNED_ON[spec.name] = spec.tuning
+    return spec
+
+
 def make_detector(
     name: str,
     dt: float = 0.01,
@@ -211,6 +241,8 @@ def make_detector(
         if not reference or p not in reference:
             raise ValueError(f"{name} needs reference runs (--reference FILE...)")
         return BandDetector(p, delta, BAND_DT, dt, ref=np.asarray(reference[p], float), name=name, **kw)
+    if name in EXTRA:
+        return EXTRA[name].factory(dt, t0=t0, keep=keep)
     raise ValueError(f"unknown detector {name!r} (choose from {', '.join(NAMES)})")
 
 

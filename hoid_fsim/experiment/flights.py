@@ -75,14 +75,18 @@ def switching_scenario(seed: int, run_in: float = 5.0):
     )
 
 
-def flight_scenario(kind: str, seed: int):
+def flight_scenario(kind: str, seed: int, dt: float | None = None):
+    """The scenario of one flight kind; ``dt``: another sample time (the same flight sampled at
+    ``1 / dt``, e.g. a 60 Hz recording)."""
     from ..task.scenario import load_scenario, with_duration
 
     if kind == "switching":
-        return switching_scenario(seed)
-    name = {"H_c1": "ti1", "H_c2": "ti2", "c172-steady": "c172-steady"}[kind]
-    sc = load_scenario(name)
-    return dataclasses.replace(sc, duration=CONST_S) if sc.ce is not None else with_duration(sc, AIRFRAME_S)
+        sc = switching_scenario(seed)
+    else:
+        name = {"H_c1": "ti1", "H_c2": "ti2", "c172-steady": "c172-steady"}[kind]
+        sc = load_scenario(name)
+        sc = dataclasses.replace(sc, duration=CONST_S) if sc.ce is not None else with_duration(sc, AIRFRAME_S)
+    return sc if dt is None else dataclasses.replace(sc, dt=dt)
 
 
 @dataclass
@@ -105,19 +109,19 @@ class Flight:
         return self.e.shape[0] * self.e.shape[1] * self.dt / 3600.0
 
 
-def fly(kind: str, variant: str, seed: int) -> Flight:
+def fly(kind: str, variant: str, seed: int, dt: float | None = None) -> Flight:
     """Simulate one flight of the 8 pilots of ``variant`` and ``seed`` (the CE on the exact native
-    engine, the airframe on JSBSim)."""
-    return fly_many((kind,), variant, seed)[0]
+    engine, the airframe on JSBSim), at the scenario's sample time or ``dt``."""
+    return fly_many((kind,), variant, seed, dt)[0]
 
 
-def fly_many(kinds, variant: str, seed: int) -> list[Flight]:
+def fly_many(kinds, variant: str, seed: int, dt: float | None = None) -> list[Flight]:
     """:func:`fly` for several kinds; CE flights of one length share one batch of the loop (the
     constant H_c1 and H_c2 flights), which costs little more than one."""
     from ..sim.loop import RunSpec, simulate
 
     subs = population(seed, variant=variant)
-    scs = {k: flight_scenario(k, seed) for k in kinds}
+    scs = {k: flight_scenario(k, seed, dt) for k in kinds}
     groups: dict = {}
     for k, sc in scs.items():  # a batch needs one engine and one length
         groups.setdefault((sc.ce is None, sc.n_samples), []).append(k)

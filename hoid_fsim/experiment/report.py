@@ -365,7 +365,7 @@ def _write_report(d: ExperimentData, a: dict, out: Path, timing: dict, seed: int
         "![Fig. 6](fig06_ti_boxplots.png)",
         "",
         "Estimates in TI1 and TI2 against the simulated pilots' truth: the ARX(2,2) estimates are "
-        "biased by the coloured remnant (wnm and zeta_nm most; see README).",
+        "biased by the coloured remnant (wnm and zeta_nm most; see docs/results.md).",
         "",
         "![Fig. 7](fig07_tv12f_traces.png)",
         "",

@@ -4,7 +4,7 @@ with instruments that the forcing function makes noise-free (no I/O).
 Why. The paper's RLS is an equation-error fit: with the remnant in the loop, the regressors
 ``u[i-1]``, ``u[i-2]`` carry the remnant that is also in the equation error ``A(q) n``. One fitted
 pole moves towards the remnant's, which biases Kedot, wnm and zeta_nm by tens to hundreds of per
-cent (README, "Identification accuracy"). Instrumental variables remove that bias if the
+cent (docs/results.md, "Identification accuracy"). Instrumental variables remove that bias if the
 instruments are correlated with the regressors but not with the remnant. Forssell & Chou (1998)
 show that the best instruments in closed loop are the noise-free parts of the regressors: the
 parts driven by the external reference, here the forcing function. Lagged values of ``f_t``
@@ -87,7 +87,7 @@ PREFILTER_WN, PREFILTER_ZETA, PREFILTER_TAU_R = 11.25, 0.35, 0.2
 LAMBDA_PHASOR = 0.9995  # memory of the phasor fit: 2000 samples, 20 s at 100 Hz
 #: the IV's own forgetting factor (500 samples, 5 s at 100 Hz; the paper's RLS has 2.56 s): an
 #: unbiased estimate is noisier than a biased one of the same memory, and twice the memory
-#: brings its traces to the RLS's noise while it still follows a fast adaptation (README, "An
+#: brings its traces to the RLS's noise while it still follows a fast adaptation (docs/detectors.md, "An
 #: unbiased estimator", has the figures; chosen on training seed 7)
 LAMBDA_IV = 0.998
 T_WARM = 10.0  # [s] of valid samples before the IV's estimate is output (the RLS's until then)

@@ -25,5 +25,6 @@ ALL_VARIANT_NAMES = VARIANT_NAMES + SWEEP_NAMES + SWEEP_TRAIN_NAMES
 DEFAULT_VARIANT = "paper"
 #: seeds the ``paper`` variant's mechanisms were calibrated on (never report on them)
 CALIBRATION_SEEDS = tuple(range(1001, 1011))
-#: default seeds of ``hoid-fsim benchmark``: used by no tuning and no calibration
+#: the benchmark's seeds, used by no tuning and no calibration (``hoid-fsim benchmark`` flies the
+#: first by default; ``--seeds 301,302,303`` all three)
 BENCHMARK_SEEDS = (301, 302, 303)

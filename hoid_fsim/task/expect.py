@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..params import ENGINES, ESTIMATORS, PARAMS
-from ..pilot.names import DEFAULT_VARIANT, VARIANT_NAMES
+from ..pilot.names import ALL_VARIANT_NAMES, DEFAULT_VARIANT
 from ..validate import NUM, all_of, finite, in_range, nonneg, one_of, positive, take
 from .airframe import vehicle_states
 
@@ -70,7 +70,7 @@ SPEC = {
     "estimates": (list, _params, ["Ke", "Kedot"]),
     "subject": (int, nonneg, 1),
     "seed": (int, nonneg, 0),
-    "population": (str, one_of(*VARIANT_NAMES), DEFAULT_VARIANT),
+    "population": (str, one_of(*ALL_VARIANT_NAMES), DEFAULT_VARIANT),
     "estimator": (str, one_of(*ESTIMATORS), "rls"),
     "engine": (str, one_of(*ENGINES), None),
 }
