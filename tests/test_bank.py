@@ -70,10 +70,13 @@ def faulty_stream(n, seed, start=0):
     "names,every,settings",
     [
         (("CUSUM", "MA-Kedot"), 1, ()),
-        (("GLR", "MA-Ke", "CUSUM"), 10, ()),
-        (("PCUSUM", "MA-Kedot"), 3, ()),
-        (("LOOP", "CUSUM"), 1, ()),
-        (("LOOP", "CUSUM"), 1, ("LOOP.h=6", "LOOP.L_min=4", "CUSUM.h=300")),  # --set reaches the bank
+        pytest.param(("GLR", "MA-Ke", "CUSUM"), 10, (), marks=pytest.mark.slow),
+        pytest.param(("PCUSUM", "MA-Kedot"), 3, (), marks=pytest.mark.slow),
+        pytest.param(("LOOP", "CUSUM"), 1, (), marks=pytest.mark.slow),
+        # --set reaches the bank
+        pytest.param(
+            ("LOOP", "CUSUM"), 1, ("LOOP.h=6", "LOOP.L_min=4", "CUSUM.h=300"), marks=pytest.mark.slow
+        ),
         (("LOOP-W", "CUSUM"), 1, ("LOOP-W.h=5",)),  # its null measured in the compiled call too
     ],
 )
@@ -153,6 +156,7 @@ def test_a_malformed_batch_is_rejected_whole_and_a_null_sample_alone():
 
 
 @pytest.mark.bus
+@pytest.mark.slow
 def test_batched_monitor_node_on_a_real_bus():
     """``hoid-fsim monitor --batch`` on a real hub: one station sends hoid.loop, another
     hoid.loops; each station's estimates are the per-sample monitor's."""

@@ -112,6 +112,7 @@ def test_an_oracle_cusum_alarms_where_the_likelihood_ratio_climbs():
     assert mean_llr(e, 1.0, e, 1.0) == 0.0
 
 
+@pytest.mark.slow
 def test_the_bound_of_a_scenario_and_the_cli():
     subs = population(301, variant="paper")[:2]
     from hoid_fsim.task.scenario import load_scenario

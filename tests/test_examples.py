@@ -29,6 +29,7 @@ def test_every_example_is_listed_in_its_readme():
         assert f"`{f.name}`" in listed, f.name
 
 
+@pytest.mark.slow
 def test_a_detector_of_ones_own_runs_beside_the_shipped_ones():
     p = script("run_with_own_detector.py")
     assert p.returncode == 0, p.stderr
@@ -123,6 +124,7 @@ def test_own_simulator_support_client_and_ground_station_on_one_bus():
     assert "STATUSTEXT severity 4: sim7: LOOP-W adaptation" in gcs[0] and "HO_Kedot" in gcs[0], gcs
 
 
+@pytest.mark.slow
 def test_the_readmes_python_example_runs(tmp_path, monkeypatch, capsys):
     readme = (EX.parent / "README.md").read_text()
     block = readme.split("### From Python", 1)[1].split("```python", 1)[1].split("```", 1)[0]

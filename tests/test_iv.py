@@ -115,6 +115,7 @@ def test_the_delay_bank_runs_the_iv_and_finds_the_delay():
     assert hits["iv"] >= 0.5 and hits["iv"] > hits["rls"], hits
 
 
+@pytest.mark.slow
 def test_forcing_frequencies_are_found_in_a_recorded_forcing_function():
     sc = load_scenario("tv12f-t5")
     t = np.arange(sc.n_samples) * sc.dt

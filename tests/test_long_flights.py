@@ -65,6 +65,7 @@ def test_bad_transitions_are_refused_naming_the_key(change, words):
     assert words in str(exc.value)
 
 
+@pytest.mark.slow
 def test_the_pilot_adapts_at_each_transition_on_its_own_lag_and_the_remnant_holds_in_both_ces():
     sc = parse_scenario(SWITCH)
     sub = pick_subject(1, 301)

@@ -174,6 +174,7 @@ def test_a_second_order_remnant_has_unit_variance_and_a_smoother_spectrum():
     assert remnant_unit(r1, 0.01, 0.3, 1) is r1
 
 
+@pytest.mark.slow
 def test_a_constant_remnant_level_does_not_follow_the_adaptation():
     from hoid_fsim.experiment.flights import switching_scenario
 

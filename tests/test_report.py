@@ -127,6 +127,7 @@ def test_report_reproduces_the_paper_push_logic(tmp_path):
     assert "Table 3 analogue" in md and "| TV12F-T5 |" in md and (out / "lags.png").stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_report_refuses_bad_input_clearly(tmp_path):
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "bus.jsonl").write_text('{"not": "a recording"}\n')

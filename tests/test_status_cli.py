@@ -22,6 +22,7 @@ def _status(*args):
                           capture_output=True, text=True, timeout=60)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_status_shows_the_stream_and_the_flights_alerts():
     hub = Hub()
     mon = node("monitor", "--connect", hub.endpoint, "--detect", "CUSUM")

@@ -113,6 +113,7 @@ def _member_alive(session, name):
     )
 
 
+@pytest.mark.slow
 def test_a_second_monitor_of_the_same_name_is_refused():
     hub = Hub()
     first = node("monitor", "--connect", hub.endpoint, "--group", "g", "--member", "twin")
