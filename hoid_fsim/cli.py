@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
-    sub = p.add_subparsers(
+    sub = p.add_subparsers(  # type: ignore[call-overload]  # parser_class: any ArgumentParser factory
         dest="cmd",
         metavar="COMMAND",
         parser_class=functools.partial(argparse.ArgumentParser, formatter_class=HelpFormatter),

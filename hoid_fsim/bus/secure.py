@@ -135,7 +135,7 @@ def make_leaf(ca_key, ca_cert, cn: str, server: bool = False, days: int = 365):
 
     key = _key()
     now = _dt.datetime.now(_dt.UTC)
-    sans = [x509.DNSName(cn)]
+    sans: list[x509.GeneralName] = [x509.DNSName(cn)]
     if server:
         sans += [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
     cert = (

@@ -102,7 +102,7 @@ def main(a) -> int:
             print(rep.flights_terminal(fr, ftable))
             print(f"\nwhole flights: {len(fr.jobs)} populations x seeds in {fr.wall_s:.0f} s\n")
             if fr.leaks:
-                print(rep.leak_banner(fr))
+                print(rep.leak_banner(fr))  # type: ignore[arg-type]  # the same leaks field
         if not a.no_per_run:
             bar, progress = _bar(len(variants) * len(seeds), "per-run experiments")
             try:

@@ -79,11 +79,9 @@ def main(a) -> int:
             continue
         seen.add((b.subject, b.direction))
         per_s = 1.0 / sc.dt
-        mc = (
-            f";  measured {b.rate_mc * per_s:.2f} / {b.rate_equal_mc * per_s:.3f}"
-            if b.rate_mc is not None
-            else ""
-        )
+        mc = ""
+        if b.rate_mc is not None and b.rate_equal_mc is not None:
+            mc = f";  measured {b.rate_mc * per_s:.2f} / {b.rate_equal_mc * per_s:.3f}"
         rates = f"{b.rate * per_s:7.2f} / {b.rate_equal * per_s:6.3f} (lines {b.lines / b.rate:4.0%})"
         print(
             f"    subject {b.subject} {b.direction:14s} {rates} -> {b.delay:.2f} / {b.delay_equal:.2f} s{mc}"

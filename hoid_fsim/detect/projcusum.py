@@ -311,11 +311,15 @@ class ProjCusumResult(CusumResult):
     events: list = field(default_factory=list)
 
 
-def projcusum_run(traces: dict, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) -> ProjCusumResult:
+def projcusum_run(traces: dict | None, cfg: ProjCusumConfig, dt: float = 0.01, Y=None) -> ProjCusumResult:
     """Run the detector over estimate traces (dict of (n, T) arrays by parameter name; they must
     come from an estimator with forgetting ``cfg.lam`` for the tuned numbers to hold)."""
     w, alpha, n_skip, n_init, wait = _prep(cfg, dt)
-    Y = features(traces, cfg) if Y is None else np.ascontiguousarray(Y, dtype=float)
+    if Y is None:
+        if traces is None:
+            raise ValueError("projcusum_run needs the estimate traces or their features Y")
+        Y = features(traces, cfg)
+    Y = np.ascontiguousarray(Y, dtype=float)
     P, n, T = Y.shape
     ist, fst, ring, ev = _new_state(n, P)
     stat = np.empty((n, T))

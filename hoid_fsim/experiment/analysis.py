@@ -5,6 +5,7 @@ training / validation split by subject, and the CUSUM detector tuned on training
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,7 @@ def score(d: ExperimentData, t_d, t_alarm=None, mask=None) -> dict:
     lab = classify(t_d, tv, d.M)
     cond = d.col("condition")
     mask = np.ones(d.n, bool) if mask is None else mask
-    out = {}
+    out: dict = {}
     for name, m in (
         ("TV12F", cond == "TV12F"),
         ("TV12S", cond == "TV12S"),
@@ -142,7 +143,7 @@ def split(d: ExperimentData, train_subjects=TRAIN_SUBJECTS):
 def tune_band(d: ExperimentData, method: str, param: str, train) -> dict:
     """delta by minimum MSE (Eq. 14) on the training subjects' time-varying runs."""
     d0 = PAPER_INITIAL[param]
-    best = None
+    best: Any = None
     for f in (0.25, 0.4, 0.5, 0.6, 0.75, 0.9, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0):
         delta = d0 * f
         r = detect_band(d, method, param, delta)
@@ -191,7 +192,7 @@ def tune_cusum(
     training subjects (:func:`cross_validate`, threshold for a false-alarm rate ``fa``); the
     best held-out accuracy wins and takes its threshold from all training subjects."""
     X = {p: d.est[p] for p in base.params}
-    best = None
+    best: Any = None
     for k in grid["k"]:
         for Tb in grid["Tb"]:
             cfg = base.with_(k=k, Tb=Tb)
@@ -237,7 +238,7 @@ def tune_projcusum(d: ExperimentData, train, grid=PCUSUM_GRID) -> dict:
     then the larger fa); its threshold comes from all training subjects. (Plain training
     accuracy saturated at 100 % for many configurations and picked one whose threshold did not
     carry over to new pilots.)"""
-    best = None
+    best: Any = None
     for lam in grid["lam"]:
         est = detection_estimates(d, lam)
         sub = lambda m: {p: est[p][m] for p in pc.PARAMS}  # noqa: E731
@@ -293,6 +294,7 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
     TI1 runs, as in the paper)."""
     from ..detect import registry as reg
 
+    r: Any
     if name == "PCUSUM":
         r = pc.projcusum_run(detection_estimates(d, reg.PCUSUM_DEFAULT.lam), reg.PCUSUM_DEFAULT, d.dt)
     elif name == "CUSUM":

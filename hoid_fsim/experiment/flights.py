@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -154,12 +155,14 @@ def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list
     if CONFIGURED.get(name, (None,))[0] is not None and CONFIGURED[name][0].__name__ == "LoopDetector":
         from ..detect.loop import loop_run
 
-        cfg = CONFIGURED[name][1].with_(**own)
-        evs = [loop_run(e, u, cfg, fl.dt).events for e, u in zip(fl.e, fl.u)]
+        loop_cfg = CONFIGURED[name][1].with_(**own)
+        evs = [loop_run(e, u, loop_cfg, fl.dt).events for e, u in zip(fl.e, fl.u)]
     else:
         from ..ident.replay import identify_arrays
 
-        cfg = GLR_DEFAULT.with_(**own) if name == "GLR" else PCUSUM_DEFAULT.with_(**{"rearm": 10.0, **own})
+        cfg: Any = (
+            GLR_DEFAULT.with_(**own) if name == "GLR" else PCUSUM_DEFAULT.with_(**{"rearm": 10.0, **own})
+        )
         t = np.arange(fl.e.shape[1]) * fl.dt
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -15,7 +15,7 @@ from ..ident.select import batch_class
 from ..params import NK, PARAMS, TRUTH_COLUMNS
 from ..pilot.population import DEFAULT_VARIANT, Subject, population
 from ..sim.loop import RunSpec, simulate
-from ..task.scenario import load_scenario
+from ..task.scenario import CESchedule, load_scenario
 
 #: (scenario, repetitions) per subject, Table 2 with the paper's three measurement blocks.
 PLAN = [
@@ -59,8 +59,14 @@ class ExperimentData:
         return self.col("tv").astype(bool)
 
 
+def _ce(spec: RunSpec) -> CESchedule:
+    """The controlled element of one of the experiment's runs (a CE scenario by construction)."""
+    assert spec.scenario.ce is not None
+    return spec.scenario.ce
+
+
 def plan_specs(seed: int, subjects: list[Subject], plan=PLAN) -> list[RunSpec]:
-    specs = []
+    specs: list[RunSpec] = []
     for sub in subjects:
         for name, reps in plan:
             sc = load_scenario(name)
@@ -117,10 +123,10 @@ def run_experiment(
                 condition=cond,
                 rep=s.rep,
                 run_in=s.scenario.run_in,
-                tv=s.scenario.ce.time_varying,
+                tv=_ce(s).time_varying,
             )
         )
-    M = next(s.scenario.ce.M for s in specs if s.scenario.ce.time_varying)
+    M = next(_ce(s).M for s in specs if _ce(s).time_varying)
     return ExperimentData(
         subjects,
         meta,

@@ -140,7 +140,7 @@ def check_scenario(path: str) -> list[Check]:
                 rel <= exp.estimates_within,
             )
     share = round(secs / max(1, len(out)), 3)  # the flight's time shared by its checks
-    return [Check(sc.name, path, *c, seconds=share) for c in out]
+    return [Check(sc.name, path, name, want, got, ok, seconds=share) for name, want, got, ok in out]
 
 
 def run_regress(paths, jobs: int = 1, progress=None) -> list[Check]:

@@ -185,9 +185,9 @@ def evaluate(runs: list[RecordedRun]) -> dict:
     condition and overall) and TP lags per time-varying condition."""
     detectors = sorted({k for r in runs for k in r.detections})
     sources = ["push", *detectors]
-    per_run = []
+    per_run: list[dict] = []
     for r in runs:
-        row = {
+        row: dict = {
             "path": r.path,
             "scenario": r.scenario,
             "condition": r.condition,
@@ -210,12 +210,12 @@ def evaluate(runs: list[RecordedRun]) -> dict:
         s: {c: counts([p["labels"][s] for p in per_run if p["scenario"] == c]) for c in scenarios}
         for s in sources
     }
-    table4 = {}
+    table4: dict = {}
     for s in sources:
         tv = [p["labels"][s] for p in per_run if p["time_varying"]]
         ti = [p["labels"][s] for p in per_run if not p["time_varying"]]
         table4[s] = {"all": counts([p["labels"][s] for p in per_run]), "TV": counts(tv), "TI": counts(ti)}
-    lags = {s: {} for s in sources}
+    lags: dict[str, dict] = {s: {} for s in sources}
     for s in sources:
         for c in conditions:
             v = [

@@ -130,7 +130,7 @@ class Node:
         self._outlets: list[Outlet] = []
 
     def outlet(self, topic: str, schema: str, station: str | None = None, block=True) -> Outlet:
-        o = Outlet(self.session, keys.key(station or self.station, topic), schema, block)
+        o = Outlet(self.session, keys.key(station or str(self.station), topic), schema, block)
         self._outlets.append(o)
         return o
 

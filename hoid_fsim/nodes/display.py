@@ -172,6 +172,7 @@ class DisplayNode(Node):
 
     def _calibration_event(self, ev) -> None:
         pg, c = self.pg, self.calibrator
+        assert c is not None  # only while calibrating
         if ev.type == pg.JOYAXISMOTION and ev.axis == c.axis:
             c.axis_value(float(ev.value))
         pressed = (ev.type == pg.JOYBUTTONDOWN and ev.button == self.stick.button) or (
@@ -184,7 +185,7 @@ class DisplayNode(Node):
                 self.calibration_error = str(exc)  # shown; the same step again
             else:
                 self.calibration_error = ""
-            if c.step == "done":
+            if c.step == "done" and c.result is not None:
                 self.stick.cal = c.result
                 self.stop.set()
 

@@ -53,7 +53,7 @@ class RecorderNode:
     def _on_sample(self, sample) -> None:
         k = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        entry = {"rx": time.time(), "key": k}
+        entry: dict = {"rx": time.time(), "key": k}
         try:
             msg = json.loads(data)
             json.dumps(msg, allow_nan=False)  # NaN tokens from a bad sender: keep it raw
@@ -61,7 +61,8 @@ class RecorderNode:
         except (ValueError, UnicodeDecodeError, RecursionError):
             entry["raw"] = data.decode("utf-8", "replace")
         self._write(entry)
-        if k.endswith("/event") and isinstance(entry.get("msg"), dict) and entry["msg"].get("kind") == "end":
+        msg = entry.get("msg")
+        if k.endswith("/event") and isinstance(msg, dict) and msg.get("kind") == "end":
             self.ended.set()
 
     def _on_token(self, sample) -> None:

@@ -45,7 +45,7 @@ def run_session(
     station = "s1"
     st = Stack(root, endpoint, station)
     state_path = root / "session.json"
-    state = {
+    state: dict = {
         "participant": plan.participant,
         "plan": plan.source,
         "pilot": plan.pilot,

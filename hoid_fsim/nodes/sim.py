@@ -137,7 +137,7 @@ class SimNode(Node):
         sc = self.sc
         N, dt = sc.n_samples, sc.dt
         t = np.arange(N) * dt
-        spec = RunSpec(sc, None)  # task signals do not depend on the subject
+        spec = RunSpec(sc, None)  # type: ignore[arg-type]  # task signals do not depend on the subject
         f, Kc, wc = task_signals([spec], t)
         if not self.wait_for_nodes(wait_for, wait_timeout):
             raise TimeoutError(f"nodes {', '.join(wait_for)} of station {self.station} not alive")

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from .state import TOPIC_SCHEMA, Views
 
@@ -184,7 +185,7 @@ class StationService:
         self.info = info or {}
         self.clients: set = set()
         self.sent_frames = 0
-        self._runner = None
+        self._runner: Any = None
 
     # -- auth
     def _authorised(self, request) -> bool:
@@ -304,7 +305,8 @@ def run_station(a) -> int:
     views = Views(history_s=a.history, decimate=a.decimate)
     stop = threading.Event()
     stop_on_signals(stop)
-    session = src = None
+    session = None
+    src: ReplaySource | BusSource
     if a.replay:
         src = ReplaySource(views, a.replay, a.speed, loop=a.loop)
         info = {"mode": "replay", "file": str(a.replay), "speed": a.speed}

@@ -42,8 +42,8 @@ class StationView:
         self.station = station
         self.decimate = max(1, int(decimate))  # loop samples kept for the browser: every Nth
         n = int(history_s * 100 / self.decimate) + 1
-        self.loop = deque(maxlen=n)  # (t, e, u)
-        self.est = deque(maxlen=n)  # (t, Ke, Kedot, wnm, zeta_nm, tau, status)
+        self.loop: deque[tuple] = deque(maxlen=n)  # (t, e, u)
+        self.est: deque[tuple] = deque(maxlen=n)  # (t, Ke, Kedot, wnm, zeta_nm, tau, status)
         self.det: dict[
             str, deque
         ] = {}  # name -> (t, a, b, c): band (center, delta, level), CUSUM (stat, h, alarm)
@@ -76,7 +76,7 @@ class StationView:
         return {"loop": [], "est": [], "det": {}, "alerts": [], "events": [], "pushes": []}
 
     # ------------------------------------------------------------------ input
-    def _new_run(self, run: str) -> None:
+    def _new_run(self, run: str | None) -> None:
         self.run = run
         for q in (self.loop, self.est, self.alerts, self.events, self.pushes):
             q.clear()
@@ -256,10 +256,10 @@ class Views:
         except MessageError as exc:
             self.reject(exc.reason)
             return False
-        rej = msg.get("rejected") if isinstance(msg.get("rejected"), dict) else {}
-        summary = {k: msg.get(k) for k in ("accepted", "missing", "gaps", "lost", "runs")}
+        rej: dict = msg["rejected"] if isinstance(msg.get("rejected"), dict) else {}
+        summary: dict = {k: msg.get(k) for k in ("accepted", "missing", "gaps", "lost", "runs")}
         summary["rejected"] = sum(v for v in rej.values() if isinstance(v, int))
-        est = msg.get("estimator") if isinstance(msg.get("estimator"), dict) else {}
+        est: dict = msg["estimator"] if isinstance(msg.get("estimator"), dict) else {}
         summary["healthy"] = est.get("healthy")
         with self._lock:
             v = self.stations.get(station)
