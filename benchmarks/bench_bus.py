@@ -121,8 +121,8 @@ def cpu_seconds(pid):
 
 
 def in_process_cost(n=8000, estimate_every=1, names=("CUSUM", "MA-Kedot")):
-    from hoid_fsim.monitor import monitor_factory
-    from hoid_fsim.nodes.monitor import StationMonitor
+    from hoid_fsim.monitoring.station import StationMonitor
+    from hoid_fsim.monitoring.stream import monitor_factory
 
     e, u = signals(n)
     msgs = [payload(i, float(e[i]), float(u[i])) for i in range(n)]
@@ -147,8 +147,8 @@ def in_process_cost(n=8000, estimate_every=1, names=("CUSUM", "MA-Kedot")):
 def batched_cost(n_st=100, n=2000, k_m=10, estimate_every=1, names=("CUSUM", "MA-Kedot")):
     """In-process cost per sample of the batched path (StationBank.feed + flush), ``n_st``
     stations, ``k_m`` samples per message, one flush per tick of ``k_m`` samples."""
-    from hoid_fsim.monitor import monitor_factory
-    from hoid_fsim.nodes.monitor import StationBank
+    from hoid_fsim.monitoring.station import StationBank
+    from hoid_fsim.monitoring.stream import monitor_factory
 
     e, u = signals(n)
     factory = monitor_factory(28, detectors=names, keep=False)

@@ -21,8 +21,8 @@ _os.environ.setdefault(
 _API = {
     "load_scenario": ("hoid_fsim.task.scenario", "load_scenario"),
     "run_scenario": ("hoid_fsim.experiment.single", "run_scenario"),
-    "monitor_factory": ("hoid_fsim.monitor", "monitor_factory"),
-    "Monitor": ("hoid_fsim.monitor", "Monitor"),
+    "monitor_factory": ("hoid_fsim.monitoring.stream", "monitor_factory"),
+    "Monitor": ("hoid_fsim.monitoring.stream", "Monitor"),
     "make_detector": ("hoid_fsim.detect.registry", "make_detector"),
     "register_detector": ("hoid_fsim.detect.registry", "register"),
     "DetectorSpec": ("hoid_fsim.detect.registry", "DetectorSpec"),

@@ -9,7 +9,7 @@ Who provides and who consumes each:
 - :class:`Engine` - the controlled element or airframe, ``y`` and ``step(u, Kc, wc)``. Provided by
   :mod:`hoid_fsim.plant` (``make_engine``); consumed by the loop.
 - :class:`StreamEstimator` - one pilot stream, one sample at a time. Provided by
-  :func:`hoid_fsim.ident.select.make_estimator`; consumed by :class:`hoid_fsim.monitor.Monitor`.
+  :func:`hoid_fsim.ident.select.make_estimator`; consumed by :class:`hoid_fsim.monitoring.stream.Monitor`.
 - :class:`Detector` - reads one estimate per sample and reports its events. Provided by
   :func:`hoid_fsim.detect.registry.make_detector`; consumed by the monitor. ``lam`` is the spec of
   the estimator it reads: None for the monitor's own, else a forgetting factor; the monitor, the

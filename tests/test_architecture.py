@@ -120,6 +120,32 @@ def test_the_packages_form_layers_too():
     assert cycles(pk) == []
 
 
+def test_monitoring_is_one_package_without_io_and_the_node_only_moves_bytes():
+    """What turns samples into estimates and alerts lives in hoid_fsim.monitoring, which imports
+    no zenoh and no node; the monitor node holds no monitoring logic of its own (it imports the
+    station core and publishes)."""
+    g = import_graph()
+    mon = [m for m in g if m.startswith("hoid_fsim.monitoring")]
+    assert {
+        "hoid_fsim.monitoring.stream",
+        "hoid_fsim.monitoring.station",
+        "hoid_fsim.monitoring.bank",
+    } <= set(mon)
+    up = [(a, b) for a in mon for b in g[a] if b.startswith(("hoid_fsim.nodes", "hoid_fsim.station"))]
+    assert up == []
+    for m in mon:
+        rel = Path(*m.split(".")[1:])
+        path = ROOT / rel / "__init__.py" if (ROOT / rel).is_dir() else (ROOT / rel).with_suffix(".py")
+        tree = ast.parse(path.read_text())
+        names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        names |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and not n.level}
+        assert not any(x == "zenoh" or x.startswith("zenoh.") for x in names), m
+    node = g["hoid_fsim.nodes.monitor"]
+    assert "hoid_fsim.monitoring.station" in node
+    # no estimator or detector of its own: those come through the station core
+    assert not any(b.startswith(("hoid_fsim.ident", "hoid_fsim.detect.")) for b in node), node
+
+
 def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
@@ -209,7 +235,7 @@ def test_each_detector_view_has_the_shape_its_readers_expect(name, kind):
     detector's view after real estimates has the keys of its TypedDict."""
     from hoid_fsim.bus.schema import view_kind
     from hoid_fsim.contracts import BandView, StatisticView
-    from hoid_fsim.monitor import Monitor
+    from hoid_fsim.monitoring.stream import Monitor
 
     m = Monitor(detectors=[name])
     rng = np.random.default_rng(3)

@@ -1,4 +1,4 @@
-"""The batched monitor (hoid_fsim.bank, nodes.monitor.StationBank) against the per-sample one:
+"""The batched monitor (hoid_fsim.monitoring.bank, monitoring.station.StationBank) against the per-sample one:
 the same payloads, with every kind of fault, give the same messages, bit for bit."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from busutil import gain_steps
 
-from hoid_fsim.bank import MonitorBank
-from hoid_fsim.monitor import monitor_factory
-from hoid_fsim.nodes.monitor import StationBank, StationMonitor
+from hoid_fsim.monitoring.bank import MonitorBank
+from hoid_fsim.monitoring.station import StationBank, StationMonitor
+from hoid_fsim.monitoring.stream import monitor_factory
 
 
 def loop(seq, t, e, u, run="r1"):

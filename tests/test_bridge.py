@@ -382,8 +382,8 @@ def _joined(msgs) -> list[str]:
 def _two_change_alerts() -> list[dict]:
     """The monitor's adaptation alerts (raised and settled) of a stream whose gain steps at 40 s
     and back at 80 s, from a real StationMonitor with the re-arming GLR."""
-    from hoid_fsim.monitor import monitor_factory
-    from hoid_fsim.nodes.monitor import StationMonitor
+    from hoid_fsim.monitoring.station import StationMonitor
+    from hoid_fsim.monitoring.stream import monitor_factory
 
     st = StationMonitor("s1", monitor_factory(28, detectors=["GLR"]))
     e, u = gain_steps()

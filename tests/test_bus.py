@@ -14,7 +14,7 @@ from hoid_fsim.bus.schema import encode, make
 from hoid_fsim.bus.session import open_session
 from hoid_fsim.detect.names import DEFAULT_NAMES
 from hoid_fsim.experiment.single import run_scenario
-from hoid_fsim.monitor import monitor_factory
+from hoid_fsim.monitoring.stream import monitor_factory
 from hoid_fsim.nodes.stack import run_stack
 from hoid_fsim.recording import columns_from_log, read_log, read_recording
 from hoid_fsim.task.scenario import load_scenario

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from hoid_fsim.bus import keys
 from hoid_fsim.bus.schema import MessageError, decode, encode, make
-from hoid_fsim.monitor import Monitor, monitor_factory
-from hoid_fsim.nodes.monitor import StationMonitor
+from hoid_fsim.monitoring.station import StationMonitor
+from hoid_fsim.monitoring.stream import Monitor, monitor_factory
 from hoid_fsim.pilot.population import population
 from hoid_fsim.sim.loop import RunSpec, simulate
 from hoid_fsim.task.scenario import load_scenario
@@ -274,7 +274,7 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
 
 
 def test_a_run_is_watched_at_the_sample_time_its_start_event_announces():
-    from hoid_fsim.nodes.monitor import StationBank
+    from hoid_fsim.monitoring.station import StationBank
 
     st = StationMonitor("s1", monitor_factory(detectors=["LOOP"]))
     assert st.on_event({"kind": "start", "run": "r60", "t": 0.0, "dt": 1 / 60}) == []

@@ -112,7 +112,7 @@ def test_the_run_figure_shows_every_line_and_every_detection():
 
     from hoid_fsim.experiment.plots import run_figure
     from hoid_fsim.experiment.single import run_scenario
-    from hoid_fsim.monitor import monitor_factory
+    from hoid_fsim.monitoring.stream import monitor_factory
     from hoid_fsim.task.scenario import load_scenario, with_duration
 
     sc = with_duration(load_scenario("ce-switch-1h"), 400.0)  # three changes: LOOP re-arms

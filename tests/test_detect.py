@@ -324,7 +324,7 @@ def test_run_and_identify_report_the_same_detections(tmp_path):
 
 
 def test_monitor_runs_a_detection_estimator_for_pcusum_and_gaps_it():
-    from hoid_fsim.monitor import Monitor
+    from hoid_fsim.monitoring.stream import Monitor
 
     m = Monitor(detectors=["PCUSUM", "MA-Kedot"])
     assert list(m.det_est) == [0.999]  # one extra estimator; MA reads the paper's

@@ -13,7 +13,7 @@ from busutil import short_scenario
 from scipy.io import loadmat
 
 from hoid_fsim.experiment.single import run_scenario
-from hoid_fsim.monitor import monitor_factory
+from hoid_fsim.monitoring.stream import monitor_factory
 from hoid_fsim.recording import RecordingError, load_any, read_recording, to_matlab, write_mat
 from hoid_fsim.task.scenario import load_scenario
 

@@ -130,7 +130,7 @@ def test_forcing_frequencies_are_found_in_a_recorded_forcing_function():
 
 
 def test_the_monitor_feeds_its_detectors_the_rls_they_were_tuned_on():
-    from hoid_fsim.monitor import Monitor
+    from hoid_fsim.monitoring.stream import Monitor
 
     m = Monitor(detectors=["CUSUM", "PCUSUM"], estimator="iv")
     assert isinstance(m.est.batch, IVBatch)
@@ -141,7 +141,7 @@ def test_the_monitor_feeds_its_detectors_the_rls_they_were_tuned_on():
 
 def test_the_iv_has_its_own_memory_and_lam_still_sets_it():
     from hoid_fsim.ident.iv import LAMBDA_IV
-    from hoid_fsim.monitor import Monitor, monitor_factory
+    from hoid_fsim.monitoring.stream import Monitor, monitor_factory
 
     assert make_estimator(28, estimator="iv").lam == LAMBDA_IV != 0.99609
     assert make_estimator(28, estimator="rls").lam == 0.99609

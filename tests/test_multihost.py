@@ -26,7 +26,7 @@ import pytest
 from busutil import SENDER, wait_for
 from netns import NODE, Hosts, netns_unavailable
 
-from hoid_fsim.nodes.monitor import Ownership
+from hoid_fsim.monitoring.station import Ownership
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 

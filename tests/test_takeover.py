@@ -11,7 +11,7 @@ import time
 import pytest
 from busutil import SENDER, Hub, Listener, node, status, stop
 
-from hoid_fsim.nodes.monitor import Ownership
+from hoid_fsim.monitoring.station import Ownership
 from hoid_fsim.nodes.stack import NODE_CMD
 
 pytestmark = pytest.mark.bus

@@ -54,7 +54,7 @@ def main(a) -> int:
     from ..detect.registry import check_settings, reference_from_traces, run_on_traces
     from ..ident.replay import TRACE_COLUMNS, identify_arrays
     from ..ident.summary import no_estimate_reason, rejections
-    from ..monitor import parse_nk
+    from ..monitoring.stream import parse_nk
     from ..recording import RecordingError, read_recording, write_columns
 
     explicit = a.estimator is not None  # asked for by name: no quiet fall-back to the RLS

@@ -49,7 +49,7 @@ def main(a) -> int:
     common.note(f"run: {sc.name}, {sc.duration:.1f} s of flight, {who}, seed {a.seed}")
     factory = None
     if not a.no_monitor:
-        from ..monitor import monitor_factory
+        from ..monitoring.stream import monitor_factory
 
         try:
             factory = monitor_factory(

@@ -10,7 +10,7 @@ training seeds; ``MA-Kedot`` / ``MA-Ke`` are the paper's tuned MA detectors. TIC
 reference runs (``--reference``).
 
 A detector whose ``lam`` is not None reads an estimator with that forgetting factor (PCUSUM's
-and GLR's slower detection estimator); :class:`~hoid_fsim.monitor.Monitor`,
+and GLR's slower detection estimator); :class:`~hoid_fsim.monitoring.stream.Monitor`,
 :func:`detect_on_traces` and the experiment's analysis run it next to the paper's estimator.
 """
 
@@ -202,7 +202,7 @@ EXTRA: dict[str, DetectorSpec] = {}
 
 def register(spec: DetectorSpec) -> DetectorSpec:
     """Register a detector of one's own: from then on ``--detect``-style names, the monitor
-    (:func:`~hoid_fsim.monitor.monitor_factory`), :func:`make_detector` and the recorded-run
+    (:func:`~hoid_fsim.monitoring.stream.monitor_factory`), :func:`make_detector` and the recorded-run
     replay take ``spec.name`` like a shipped one (``examples/run_with_own_detector.py``). A name
     that is taken is refused."""
     from .names import REGISTERED, known

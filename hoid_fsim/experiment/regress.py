@@ -74,7 +74,7 @@ def load_checked(path: Path, explicit: bool) -> Scenario | None:
 def check_scenario(path: str) -> list[Check]:
     """Fly the scenario at ``path`` once and check each of its expectations."""
     from ..experiment.single import run_scenario
-    from ..monitor import monitor_factory
+    from ..monitoring.stream import monitor_factory
 
     sc = load_scenario(path)
     exp: Expectations = sc.expect

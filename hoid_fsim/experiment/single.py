@@ -63,7 +63,7 @@ def run_scenario(
 ) -> RunResult:
     """Fly ``scenario`` with a simulated subject; deterministic from ``seed``.
 
-    ``monitor_factory(t0, dt) -> monitor`` (:func:`hoid_fsim.monitor.monitor_factory`) builds the
+    ``monitor_factory(t0, dt) -> monitor`` (:func:`hoid_fsim.monitoring.stream.monitor_factory`) builds the
     online monitor (estimator + detectors);
     it is fed every sample inside the loop, exactly as the bus monitor node would be.
     """

@@ -192,7 +192,7 @@ def run_display(a) -> int:
 
 def run_monitor(a) -> int:
     from ..detect.names import parse_names
-    from ..monitor import monitor_factory
+    from ..monitoring.stream import monitor_factory
     from .monitor import MonitorNode
 
     names = parse_names(a.detect) if a.detect else []

@@ -1,7 +1,7 @@
 """The numerics of many monitors at once: every station's estimator and detectors in shared
 arrays, advanced by one compiled call per tick (the batched bus monitor; no I/O).
 
-A :class:`~hoid_fsim.monitor.Monitor` advances one stream one sample at a time: each sample
+A :class:`~hoid_fsim.monitoring.stream.Monitor` advances one stream one sample at a time: each sample
 costs a few Python calls into the compiled kernels, and at hundreds of stations those calls,
 not the arithmetic, are the ceiling. A :class:`MonitorBank` keeps the state of every stream in
 rows of shared arrays (one slot per station), queues each station's samples as they arrive, and
@@ -23,16 +23,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .detect.band import MODE_MA, BandDetector, band_ragged
-from .detect.cusum import CusumDetector, cusum_ragged, transform
-from .detect.event import DetectionEvent, LoopSample, latched
-from .detect.loop import LoopDetector, ev_room, fresh_state, loop_ragged, to_event
-from .detect.registry import make_detector, source_lam
-from .ident.d2c import Status
-from .ident.estimator import BatchEstimator, Estimate
-from .ident.rls import F_STATUS, FIELDS, NF, rls_ragged
-from .monitor import MonitorFactory
-from .params import PARAMS, nk_at
+from ..detect.band import MODE_MA, BandDetector, band_ragged
+from ..detect.cusum import CusumDetector, cusum_ragged, transform
+from ..detect.event import DetectionEvent, LoopSample, latched
+from ..detect.loop import LoopDetector, ev_room, fresh_state, loop_ragged, to_event
+from ..detect.registry import make_detector, source_lam
+from ..ident.d2c import Status
+from ..ident.estimator import BatchEstimator, Estimate
+from ..ident.rls import F_STATUS, FIELDS, NF, rls_ragged
+from ..params import PARAMS, nk_at
+from .stream import MonitorFactory
 
 _NAN_ROW = np.full(NF, np.nan)
 _NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arrived (Monitor.skip)
@@ -186,7 +186,7 @@ class Block:
 
 class BankSlot:
     """One station's monitor inside a bank; what a station's status and sequencing read (the
-    same names as :class:`~hoid_fsim.monitor.Monitor`)."""
+    same names as :class:`~hoid_fsim.monitoring.stream.Monitor`)."""
 
     def __init__(self, bank: MonitorBank, k: int):
         self.bank, self.k = bank, k

@@ -10,15 +10,15 @@ from typing import Any
 
 import numpy as np
 
-from .contracts import Detector, DetectorView, StreamEstimator
-from .detect.event import LoopSample
-from .detect.names import DEFAULT_NAMES
-from .ident.d2c import Status
-from .ident.estimator import Estimate
-from .ident.rls import FIELDS, NF
-from .ident.select import make_estimator
-from .ident.summary import summarize_traces
-from .params import ESTIMATED, PARAMS, TRUTH, nk_at
+from ..contracts import Detector, DetectorView, StreamEstimator
+from ..detect.event import LoopSample
+from ..detect.names import DEFAULT_NAMES
+from ..ident.d2c import Status
+from ..ident.estimator import Estimate
+from ..ident.rls import FIELDS, NF
+from ..ident.select import make_estimator
+from ..ident.summary import summarize_traces
+from ..params import ESTIMATED, PARAMS, TRUTH, nk_at
 
 ESTIMATOR_MODELS = {"rls": "ARX(2,2) RLS", "iv": "ARX(2,2) recursive IV, forcing-function instruments"}
 
@@ -66,8 +66,8 @@ class Monitor:
         the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`).
         ``settings``: changes to the detectors' registered configurations, ``{name: {field:
         value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`)."""
-        from .detect.registry import make_detector
-        from .ident.select import default_lam
+        from ..detect.registry import make_detector
+        from ..ident.select import default_lam
 
         nk = parse_nk(nk)
         self.nk = nk_at(dt) if nk is None else nk
@@ -120,7 +120,7 @@ class Monitor:
     def _source(self, d: Detector) -> float | None:
         """The forgetting factor of the extra RLS detector ``d`` reads, or None for the
         monitor's own estimate (or for a detector of the loop's samples)."""
-        from .detect.registry import source_lam
+        from ..detect.registry import source_lam
 
         if d.loop:
             return None
@@ -217,10 +217,10 @@ class MonitorFactory:
     (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which the IV
     estimator uses: a run without them gets the paper's RLS, :meth:`estimator_for`). The
     settings stay readable (the batched monitor,
-    :class:`hoid_fsim.bank.MonitorBank`, builds its shared state from them)."""
+    :class:`hoid_fsim.monitoring.bank.MonitorBank`, builds its shared state from them)."""
 
     def __init__(self, nk, lam, detectors, dt, keep, reference, estimator, settings=None, needs_freqs=True):
-        from .ident.select import default_lam
+        from ..ident.select import default_lam
 
         self.nk, self.lam, self.detectors, self.dt = nk, default_lam(estimator, lam), detectors, dt
         self.keep, self.reference, self.estimator = keep, reference, estimator
@@ -263,9 +263,9 @@ def monitor_factory(
     fails before any run starts, as does a bad ``estimator`` or a bad ``settings`` entry (``--set``
     strings ``DETECTOR.FIELD=VALUE`` or a parsed ``{name: {field: value}}``, for detectors in
     ``detectors`` only); ``keep=False`` for a long-running bus monitor (no traces)."""
-    from .detect.names import check_names
-    from .detect.registry import check_settings
-    from .ident.select import batch_class
+    from ..detect.names import check_names
+    from ..detect.registry import check_settings
+    from ..ident.select import batch_class
 
     nk = parse_nk(nk)
     names = check_names(detectors)

@@ -1,0 +1,76 @@
+"""The bus's wire format beyond the strict reader (:mod:`.schema`), for the monitor: a batched
+loop message's samples, the start event's values, a sample whose numbers are not finite (its
+envelope still counts), and the strict-JSON cleaning of what is published. No numerics."""
+
+from __future__ import annotations
+
+import json
+
+from .schema import MessageError
+
+
+def is_number(x) -> bool:
+    """A number (the sample times the alert book takes)."""
+    return isinstance(x, (int, float))
+
+
+def is_finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x - x == 0
+
+
+def unpack_loops(msg: dict) -> list[tuple[int, object, object, object]]:
+    """The samples ``(seq, t, e, u)`` of a checked ``hoid.loops`` message; a MessageError
+    (``field``) when its lists differ in length or hold something other than numbers (a
+    ``null`` is a non-finite number: that sample is rejected, the others are not)."""
+    seqs, t, e, u = msg["seqs"], msg["t"], msg["e"], msg["u"]
+    if not (len(seqs) == len(t) == len(e) == len(u)):
+        raise MessageError("field", "hoid.loops: seqs, t, e and u must have the same length")
+    for q in seqs:
+        if type(q) is not int or q < 0:
+            raise MessageError("field", f"hoid.loops: a seq must be a non-negative integer, got {q!r}")
+    for name, xs in (("t", t), ("e", e), ("u", u)):
+        for x in xs:
+            if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float))):
+                raise MessageError("field", f"hoid.loops.{name} must hold numbers or null, got {x!r}")
+    return list(zip(seqs, t, e, u))
+
+
+def forcing_frequencies(w) -> list[float] | None:
+    """The start event's forcing frequencies [rad/s], or None (the paper's) when absent or not a
+    list of positive finite numbers."""
+    if not isinstance(w, list) or not w or len(w) > 64:
+        return None
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1e4 for x in w):
+        return None
+    return [float(x) for x in w]
+
+
+def sample_time(dt) -> float | None:
+    """The start event's sample time [s], or None when absent or not a number in [1e-4, 1]."""
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 1e-4 <= dt <= 1.0:
+        return None
+    return float(dt)
+
+
+def finite_or_none(x: float):
+    """A finite float, else None (so that the strict JSON encoder takes its fast path)."""
+    return x if x - x == 0.0 else None
+
+
+def clean(d: dict) -> dict:
+    return {k: (finite_or_none(v) if type(v) is float else v) for k, v in d.items()}
+
+
+def loose_envelope(payload: bytes) -> dict | None:
+    """The envelope of a sample whose numbers are not finite (None if even that is broken)."""
+    try:
+        msg = json.loads(payload)
+    except ValueError:
+        return None
+    if not isinstance(msg, dict):
+        return None
+    seq, run = msg.get("seq"), msg.get("run", "")
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0 or not isinstance(run, str):
+        return None
+    msg.setdefault("run", "")
+    return msg
