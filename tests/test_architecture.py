@@ -78,12 +78,13 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_the_import_graph_has_no_cycle_and_the_bus_never_imports_the_experiment():
     g = import_graph()
     assert len(g) > 40  # the scan found the package
+    assert "hoid_fsim.bridge.mavlink" in g  # and the MAVLink bridge inside it
     assert cycles(g) == []
     up = [
         (a, b)
         for a, bs in g.items()
         for b in bs
-        if a.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.sim"))
+        if a.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.sim", "hoid_fsim.bridge"))
         and b.startswith("hoid_fsim.experiment")
     ]
     assert up == []
@@ -102,7 +103,7 @@ def test_the_import_graph_has_no_cycle_and_the_bus_never_imports_the_experiment(
                 "hoid_fsim.task",
             )
         )
-        and b.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.station"))
+        and b.startswith(("hoid_fsim.nodes", "hoid_fsim.bus", "hoid_fsim.station", "hoid_fsim.bridge"))
     ]
     assert low == []
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
 from ..recording import write_columns
-from ..sim.loop import LoopResult, RunSpec, simulate
+from ..sim.loop import RunSpec, SimResult, simulate
 from ..task.expect import change_times
 from ..task.scenario import Scenario
 
@@ -34,7 +34,7 @@ RECORDING_COLUMNS = (
 @dataclass
 class RunResult:
     scenario: Scenario
-    loop: LoopResult
+    loop: SimResult
     columns: dict[str, np.ndarray]
     summary: dict
     monitor: object = None

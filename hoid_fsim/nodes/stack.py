@@ -17,7 +17,7 @@ from ..bus.session import announce_hub, withdraw_hub
 from ..detect.names import DEFAULT_DETECT
 
 # -P: the current folder is not put on sys.path, so that a source checkout in it does not
-# shadow the installed package (whose scenarios/ and bridge/ are mapped in at install time)
+# shadow the installed package (whose scenarios/ and aircraft/ are mapped in at install time)
 NODE_CMD = (sys.executable, "-P", "-m", "hoid_fsim.cli")
 
 

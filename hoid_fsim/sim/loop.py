@@ -27,7 +27,8 @@ from ..plant.native import NativeCE
 from ..task.airframe import pilot_schedule
 from ..task.scenario import Scenario
 
-Monitor = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]
+# called at every sample with (i, e, u, y): its index and the n runs' values (the in-process monitor)
+SampleHook = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 class Stopped(Exception):
@@ -52,7 +53,7 @@ class RunSpec:
 
 
 @dataclass
-class LoopResult:
+class SimResult:
     """Signals of a batch of runs: each array (n, N); ``t`` (N,) [s from run start]."""
 
     specs: list[RunSpec]
@@ -140,7 +141,7 @@ def pilot_truth(specs: list[RunSpec], t: np.ndarray) -> tuple[PilotTruth, np.nda
     return stack_truth(items, float(t[1] - t[0])), np.array(fracs)
 
 
-def loop(engine, pilot, f, Kc, wc, monitor: Monitor | None = None, progress=None):
+def loop(engine, pilot, f, Kc, wc, monitor: SampleHook | None = None, progress=None):
     """Run the closed loop; returns (e, u, y) arrays (n, N'), N' < N when the pilot port raised
     :class:`Stopped`."""
     n, N = f.shape
@@ -280,9 +281,9 @@ def _calibrate_remnant(specs, truth, f, Kc, wc, frac, w: slice, dt):
 def simulate(
     specs: list[RunSpec],
     engine: str = "native",
-    monitor: Monitor | None = None,
+    monitor: SampleHook | None = None,
     progress=None,
-) -> LoopResult:
+) -> SimResult:
     """Simulate a batch of closed-loop runs (same dt and length) on ``engine``."""
     from ..plant import make_engine
 
@@ -295,7 +296,7 @@ def simulate(
     return loop_result(specs, p, e, u, y, engine)
 
 
-def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
+def loop_result(specs, p: Prepared, e, u, y, engine: str) -> SimResult:
     """Bundle a finished loop's signals with the truth (shared by :func:`simulate` and the bus)."""
     truth, N = p.truth, p.t.size
     w = slice(p.window.start, N)  # the flight after the run-in, as the remnant gain was solved on
@@ -323,7 +324,7 @@ def loop_result(specs, p: Prepared, e, u, y, engine: str) -> LoopResult:
         zeta_true=truth.zeta_nm,
         tau_true=np.array(truth.tau_trace(N)),
     )
-    return LoopResult(
+    return SimResult(
         specs,
         p.t,
         signals,
