@@ -24,7 +24,7 @@ Who provides and who consumes each:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol, TypedDict, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 
@@ -99,6 +99,47 @@ class Detector(Protocol):
         ...
 
     def view(self, state) -> DetectorView: ...
+
+
+class _Rows(Protocol):
+    def grow(self, n: int) -> None:
+        """Room for ``n`` streams (the rows kept)."""
+        ...
+
+    def reset(self, k: int) -> None:
+        """Stream ``k`` starts afresh."""
+        ...
+
+
+class RaggedOnEstimates(_Rows, Protocol):
+    """The optional batched form of a detector on estimates (``detector.ragged(n)``; see
+    :mod:`hoid_fsim.detect.ragged`): many streams' state in shared rows, advanced block by
+    block in one compiled call."""
+
+    def run(self, slot, off, cnt, rows_by_lam: dict) -> Any:
+        """Advance the streams ``slot`` through their blocks (``off``, ``cnt`` into the rows of
+        estimates of each forgetting factor); returns what :meth:`view` reads."""
+        ...
+
+    def clocks(self, slot) -> np.ndarray:
+        """Per stream: samples seen, the alarm's sample index and the onset's (-1: none)."""
+        ...
+
+    def view(self, out, r: int, alarm: bool, t_alarm, t_d) -> DetectorView: ...
+
+
+class RaggedOnLoop(_Rows, Protocol):
+    """The optional batched form of a detector on the loop's samples (``loop`` True)."""
+
+    h: float
+
+    def run(self, slot, off, cnt, e, u) -> tuple[np.ndarray, dict[int, list[np.ndarray]]]:
+        """The statistic after each sample, and each stream's detection rows."""
+        ...
+
+    def event(self, r: np.ndarray, dt: float, t0: float = 0.0) -> DetectionEvent:
+        """A detection row of :meth:`run` as an event."""
+        ...
 
 
 class _View(TypedDict):

@@ -147,6 +147,37 @@ def test_monitoring_is_one_package_without_io_and_the_node_only_moves_bytes():
     assert not any(b.startswith(("hoid_fsim.ident", "hoid_fsim.detect.")) for b in node), node
 
 
+def test_no_module_outside_detect_imports_a_detectors_internals():
+    """A detector module's public names are its __all__ (its configuration, per-sample and
+    batched forms, recorded-run replay); its compiled kernels and helpers are its own. The
+    batched monitor reaches a detector's batched form through ``detector.ragged(n)``."""
+    import importlib
+
+    bad = []
+    for p in ROOT.rglob("*.py"):
+        rel = p.relative_to(ROOT)
+        if rel.parts[0] == "detect":
+            continue
+        pkg = ["hoid_fsim", *rel.parts[:-1]]
+        for node in ast.walk(ast.parse(p.read_text())):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            mod = (
+                ".".join(pkg[: len(pkg) - node.level + 1] + [node.module or ""])
+                if node.level
+                else node.module
+            )
+            if not mod or not mod.startswith("hoid_fsim.detect."):
+                continue
+            public = getattr(importlib.import_module(mod), "__all__", None)
+            for a in node.names:
+                if a.name.startswith("_") or (public is not None and a.name not in public):
+                    bad.append(f"{rel}: {mod}.{a.name}")
+    assert bad == []
+    for m in ("band", "cusum", "loop", "glr", "projcusum"):  # every detector module says what is public
+        assert importlib.import_module(f"hoid_fsim.detect.{m}").__all__
+
+
 def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

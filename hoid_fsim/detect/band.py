@@ -25,6 +25,11 @@ import numpy as np
 from numba import njit, prange
 
 from .event import DetectionEvent, latched
+from .ragged import FIELD, Rows
+
+#: the public names: the configuration, the per-sample and batched forms, the recorded-run
+#: replay (everything else, the compiled kernels among them, is this module's own)
+__all__ = ["BandDetector", "BandRagged", "BandResult", "BandState", "band_run", "n_persist"]
 
 MODE_REF, MODE_MA = 0, 1
 
@@ -227,6 +232,11 @@ class BandDetector:
         self.levels: list[int] = []
         self.centers: list[float] = []
 
+    def ragged(self, n: int) -> BandRagged | None:
+        """The batched form of ``n`` streams of this detector (:mod:`.ragged`); None for TICA,
+        whose reference trace is per stream."""
+        return BandRagged(self, n) if self.mode == MODE_MA else None
+
     def update(self, t: float, est) -> BandState:
         x = getattr(est, self.param) if not isinstance(est, (float, int)) else est
         i = int(self.ist[0, 0])
@@ -290,3 +300,36 @@ class BandDetector:
                 level=2 if state.filtered else (1 if state.unfiltered else 0),
             )
         return out
+
+
+class BandRagged(Rows):
+    """Many streams' MA band detector in shared rows (:mod:`.ragged`): :func:`band_ragged` over each
+    block of their estimates, the numbers of :class:`BandDetector` fed the same ones."""
+
+    def __init__(self, d: BandDetector, n: int):
+        self.d = d
+        super().__init__([d.ring, d.ist, d.fst], n)
+
+    def run(self, slot, off, cnt, rows_by_lam):
+        d = self.d
+        x = np.ascontiguousarray(rows_by_lam[d.lam][:, FIELD[d.param]])
+        center = np.empty(x.size)
+        level = np.empty(x.size, dtype=np.int8)
+        ring, ist, fst = self.arrays
+        band_ragged(slot, off, cnt, x, d.mode, d.ns, d.delta, d.n_dT, d.dt, ring, ist, fst, center, level)
+        return center, level
+
+    def clocks(self, slot):
+        return self.arrays[1][slot][:, [0, 3, 2]]
+
+    def view(self, out, r, alarm, t_alarm, t_d):
+        center, level = out
+        lev = int(level[r])
+        return {
+            "alarm": alarm,
+            "t_alarm": t_alarm,
+            "t_d": t_d,
+            "center": float(center[r]),
+            "delta": self.d.delta,
+            "level": 2 if lev == 2 else (1 if lev >= 1 else 0),
+        }

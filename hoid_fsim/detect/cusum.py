@@ -34,6 +34,11 @@ from numba import njit, prange
 from ..validate import check_fields, nonneg_finite, positive, positive_finite
 from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
+from .ragged import FIELD, Rows
+
+#: the public names: the configuration, the per-sample and batched forms, the recorded-run
+#: replay (everything else, the compiled kernels among them, is this module's own)
+__all__ = ["CusumConfig", "CusumDetector", "CusumRagged", "CusumResult", "cusum_run", "calibrate_h"]
 
 
 @njit(cache=True)
@@ -277,6 +282,10 @@ class CusumDetector:
         self.keep = keep  # False: no per-sample history (a long-running monitor)
         self.stats: list[float] = []
 
+    def ragged(self, n: int) -> CusumRagged:
+        """The batched form of ``n`` streams of this detector (:mod:`.ragged`)."""
+        return CusumRagged(self, n)
+
     def update(self, t: float, est) -> float:
         log = self.cfg.log
         for j, p in enumerate(self.cfg.params):
@@ -321,3 +330,41 @@ class CusumDetector:
 
     def view(self, state) -> dict:
         return statistic_view(self, state, self.cfg.h)
+
+
+class CusumRagged(Rows):
+    """Many streams' CUSUM in shared rows (:mod:`.ragged`): :func:`cusum_ragged` over each block of
+    their estimates, the numbers of :class:`CusumDetector` fed the same ones."""
+
+    def __init__(self, d: CusumDetector, n: int):
+        self.d = d
+        super().__init__([d.ist, d.fst, d.ring], n)
+        c = d.cfg
+        self.args = (
+            float(c.k),
+            float(c.h),
+            d.alpha,
+            d.n_skip,
+            d.n_init,
+            float(c.freeze),
+            float(c.scale),
+            d.signs,
+        )
+        self.h = float(c.h)
+
+    def run(self, slot, off, cnt, rows_by_lam):
+        c = self.d.cfg
+        rows = rows_by_lam[self.d.lam]
+        X = np.empty((len(c.params), rows.shape[0]))
+        for j, p in enumerate(c.params):
+            X[j] = transform(c, rows[:, FIELD[p]])
+        stat = np.empty(rows.shape[0])
+        ist, fst, ring = self.arrays
+        cusum_ragged(slot, off, cnt, X, *self.args, ist, fst, ring, stat)
+        return stat
+
+    def clocks(self, slot):  # (sample count, alarm index, onset index) per slot
+        return self.arrays[0][slot, :3]
+
+    def view(self, out, r, alarm, t_alarm, t_d):
+        return {"alarm": alarm, "t_alarm": t_alarm, "t_d": t_d, "stat": float(out[r]), "h": self.h}

@@ -82,6 +82,20 @@ from ..validate import check_fields, forgetting, in_range, nonneg_finite, positi
 from .event import DetectionEvent, statistic_view
 from .metrics import threshold_for
 
+#: the public names: the configuration, the per-sample and batched forms, the recorded-run
+#: replay (everything else, the compiled kernels among them, is this module's own)
+__all__ = [
+    "GlrConfig",
+    "GlrDetector",
+    "GlrResult",
+    "GlrState",
+    "glr_run",
+    "features",
+    "no_change_alarms",
+    "threshold_per_hour",
+    "variance_factor",
+]
+
 
 @dataclass(frozen=True)
 class GlrConfig:

@@ -123,6 +123,11 @@ from ..ident.d2c import d2c_arx
 from ..params import DELAY, E_MAX, PARAMS, U_MAX, nk_at
 from ..validate import check_fields, in_range, nonneg_finite, positive, positive_finite, unit
 from .event import DetectionEvent, statistic_view
+from .ragged import Rows
+
+#: the public names: the configuration, the per-sample and batched forms, the recorded-run
+#: replay (everything else, the compiled kernels among them, is this module's own)
+__all__ = ["LoopConfig", "LoopDetector", "LoopRagged", "LoopResult", "LoopState", "loop_run", "block_stats"]
 
 DU_IDLE = 1e-9  # the estimator's idle rule (its bounds: params.E_MAX, U_MAX)
 PIVOT = 1e-12  # a window's M is singular when a Cholesky pivot falls below PIVOT * its diagonal
@@ -708,6 +713,10 @@ class LoopDetector(_FirstEvent):
         self.stats: list[float] = []
         self.events: list[DetectionEvent] = []
 
+    def ragged(self, n: int) -> LoopRagged:
+        """The batched form of ``n`` streams of this detector (:mod:`.ragged`)."""
+        return LoopRagged(self, n)
+
     def update(self, t: float, x) -> float:
         ist, fst, buf, blk = self.state
         if _push(self.ci, self.cf, 0, float(x.e), float(x.u), ist, fst, buf, blk, self._row, self._ev, 0):
@@ -719,3 +728,27 @@ class LoopDetector(_FirstEvent):
 
     def view(self, state) -> dict:
         return statistic_view(self, state, self.cfg.h)
+
+
+class LoopRagged(Rows):
+    """Many streams' LOOP in shared rows (:mod:`.ragged`): :func:`loop_ragged` over each block of
+    their samples, the numbers of :class:`LoopDetector` fed the same ones."""
+
+    def __init__(self, d: LoopDetector, n: int):
+        self.ci, self.cf, self.B, self.h = d.ci, d.cf, d.B, float(d.cfg.h)
+        super().__init__(fresh_state(d.cfg, d.dt), n)
+
+    def run(self, slot, off, cnt, e, u) -> tuple[np.ndarray, dict[int, list[np.ndarray]]]:
+        """The statistic after each sample, and each slot's detections (rows of ``ev``)."""
+        stat = np.empty(e.size)
+        ev = ev_room(cnt, self.B)
+        ist, fst, buf, blk = self.arrays
+        n = loop_ragged(slot, off, cnt, e, u, self.ci, self.cf, ist, fst, buf, blk, stat, ev)
+        by_slot: dict[int, list[np.ndarray]] = {}
+        for r in ev[:n]:
+            by_slot.setdefault(int(r[0]), []).append(r)
+        return stat, by_slot
+
+    def event(self, r: np.ndarray, dt: float, t0: float = 0.0) -> DetectionEvent:
+        """One detection row of :meth:`run` as an event."""
+        return to_event(r, self.B, dt, t0)

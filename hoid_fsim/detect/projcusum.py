@@ -70,6 +70,19 @@ from .cusum import CusumResult
 from .event import DetectionEvent, latched, statistic_view
 from .metrics import no_change_peaks, threshold_for
 
+#: the public names: the configuration, the per-sample and batched forms, the recorded-run
+#: replay (everything else, the compiled kernels among them, is this module's own)
+__all__ = [
+    "ProjCusumConfig",
+    "ProjCusumDetector",
+    "ProjCusumResult",
+    "projcusum_run",
+    "features",
+    "calibrate_h",
+    "learn_scales",
+    "learn_direction",
+]
+
 RING = 4000  # samples of the projected trace kept for the onset estimate (40 s at 100 Hz)
 # integer state per stream: i, i_alarm, i_onset, n_init_seen, last zeros (g+, g-, g2+, g2-),
 # events seen, the sample a re-armed baseline starts from

@@ -5,15 +5,17 @@ A :class:`~hoid_fsim.monitoring.stream.Monitor` advances one stream one sample a
 costs a few Python calls into the compiled kernels, and at hundreds of stations those calls,
 not the arithmetic, are the ceiling. A :class:`MonitorBank` keeps the state of every stream in
 rows of shared arrays (one slot per station), queues each station's samples as they arrive, and
-:meth:`MonitorBank.run` advances every queued block through the same per-stream kernels
-(:func:`~hoid_fsim.ident.rls.rls_ragged`, :func:`~hoid_fsim.detect.cusum.cusum_ragged`,
-:func:`~hoid_fsim.detect.band.band_ragged`, :func:`~hoid_fsim.detect.loop.loop_ragged`). The
-numbers are those of a ``Monitor`` fed the same samples, bit for bit (``tests/test_bank.py``).
+:meth:`MonitorBank.run` advances every queued block through the same per-stream kernels: the
+estimators' :func:`~hoid_fsim.ident.rls.rls_ragged`, and each detector's batched form where it
+offers one (its ``ragged(n)``, :mod:`hoid_fsim.detect.ragged`; the bank knows no detector's
+internals). The numbers are those of a ``Monitor`` fed the same samples, bit for bit
+(``tests/test_bank.py``).
 
 What it runs: the paper's RLS with a fixed ``nk`` (one shared estimator per forgetting factor:
 the monitor's and each detector's own, e.g. GLR's slower one). CUSUM, the MA band detectors and
-LOOP (on the samples themselves) run in the compiled call; any other detector (PCUSUM, GLR,
-TICA) runs per sample on the block's estimates in Python, which is correct and slower. The IV
+LOOP (on the samples themselves) have a batched form and run in the compiled call; any other
+detector (PCUSUM, GLR, TICA, one registered by a user) runs per sample on the block's estimates
+in Python, which is correct and slower. The IV
 estimator and the delay bank (``nk = "auto"``) are refused: use the per-sample monitor for them.
 """
 
@@ -23,15 +25,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..detect.band import MODE_MA, BandDetector, band_ragged
-from ..detect.cusum import CusumDetector, cusum_ragged, transform
+from ..contracts import RaggedOnEstimates, RaggedOnLoop
 from ..detect.event import DetectionEvent, LoopSample, latched
-from ..detect.loop import LoopDetector, ev_room, fresh_state, loop_ragged, to_event
+from ..detect.ragged import Rows
 from ..detect.registry import make_detector, source_lam
 from ..ident.d2c import Status
 from ..ident.estimator import BatchEstimator, Estimate
-from ..ident.rls import F_STATUS, FIELDS, NF, rls_ragged
-from ..params import PARAMS, nk_at
+from ..ident.rls import F_STATUS, NF, rls_ragged
+from ..params import nk_at
 from .stream import MonitorFactory
 
 _NAN_ROW = np.full(NF, np.nan)
@@ -39,25 +40,7 @@ _NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arriv
 _REJECTED = (Status.REJECTED_NONFINITE, Status.REJECTED_RANGE)
 
 
-class _Shared:
-    """Arrays with one row per slot, each row started from a fresh one-stream state."""
-
-    def __init__(self, fresh: list[np.ndarray], n: int):
-        self.fresh = fresh  # arrays of leading size 1
-        self.arrays = [np.repeat(a, n, axis=0) for a in fresh]
-
-    def grow(self, n: int) -> None:
-        new = [np.repeat(a, n, axis=0) for a in self.fresh]
-        for a, old in zip(new, self.arrays):
-            a[: old.shape[0]] = old
-        self.arrays = new
-
-    def reset(self, k: int) -> None:
-        for a, f in zip(self.arrays, self.fresh):
-            a[k] = f[0]
-
-
-class _Estimators(_Shared):
+class _Estimators(Rows):
     """The RLS of every slot for one forgetting factor."""
 
     def __init__(self, nk: int, lam: float, dt: float, n: int):
@@ -72,94 +55,7 @@ class _Estimators(_Shared):
         return out
 
 
-class _FastCusum(_Shared):
-    def __init__(self, d: CusumDetector, n: int):
-        self.d = d
-        super().__init__([d.ist, d.fst, d.ring], n)
-        c = d.cfg
-        self.args = (
-            float(c.k),
-            float(c.h),
-            d.alpha,
-            d.n_skip,
-            d.n_init,
-            float(c.freeze),
-            float(c.scale),
-            d.signs,
-        )
-        self.h = float(c.h)
-
-    def run(self, slot, off, cnt, rows_by_lam):
-        c = self.d.cfg
-        rows = rows_by_lam[self.d.lam]
-        X = np.empty((len(c.params), rows.shape[0]))
-        for j, p in enumerate(c.params):
-            X[j] = transform(c, rows[:, _FIELD[p]])
-        stat = np.empty(rows.shape[0])
-        ist, fst, ring = self.arrays
-        cusum_ragged(slot, off, cnt, X, *self.args, ist, fst, ring, stat)
-        return stat
-
-    def clocks(self, slot):  # (sample count, alarm index, onset index) per slot
-        return self.arrays[0][slot, :3]
-
-    def view(self, out, r, alarm, t_alarm, t_d):
-        return {"alarm": alarm, "t_alarm": t_alarm, "t_d": t_d, "stat": float(out[r]), "h": self.h}
-
-
-class _FastBand(_Shared):
-    def __init__(self, d: BandDetector, n: int):
-        self.d = d
-        super().__init__([d.ring, d.ist, d.fst], n)
-
-    def run(self, slot, off, cnt, rows_by_lam):
-        d = self.d
-        x = np.ascontiguousarray(rows_by_lam[d.lam][:, _FIELD[d.param]])
-        center = np.empty(x.size)
-        level = np.empty(x.size, dtype=np.int8)
-        ring, ist, fst = self.arrays
-        band_ragged(slot, off, cnt, x, d.mode, d.ns, d.delta, d.n_dT, d.dt, ring, ist, fst, center, level)
-        return center, level
-
-    def clocks(self, slot):
-        return self.arrays[1][slot][:, [0, 3, 2]]
-
-    def view(self, out, r, alarm, t_alarm, t_d):
-        center, level = out
-        lev = int(level[r])
-        return {
-            "alarm": alarm,
-            "t_alarm": t_alarm,
-            "t_d": t_d,
-            "center": float(center[r]),
-            "delta": self.d.delta,
-            "level": 2 if lev == 2 else (1 if lev >= 1 else 0),
-        }
-
-
-_FIELD = {p: FIELDS.index(p) for p in PARAMS}  # a parameter's column in an estimate row
-
-
 _Alarm = tuple[int, DetectionEvent]  # (sample index of the alarm, the detection)
-
-
-class _FastLoop(_Shared):
-    """LOOP's state of every slot (:func:`~hoid_fsim.detect.loop.loop_ragged`)."""
-
-    def __init__(self, d: LoopDetector, n: int):
-        self.ci, self.cf, self.B, self.h = d.ci, d.cf, d.B, float(d.cfg.h)
-        super().__init__(fresh_state(d.cfg, d.dt), n)
-
-    def run(self, slot, off, cnt, e, u) -> tuple[np.ndarray, dict[int, list[np.ndarray]]]:
-        """The statistic after each sample, and each slot's detections (rows of ``ev``)."""
-        stat = np.empty(e.size)
-        ev = ev_room(cnt, self.B)
-        ist, fst, buf, blk = self.arrays
-        n = loop_ragged(slot, off, cnt, e, u, self.ci, self.cf, ist, fst, buf, blk, stat, ev)
-        by_slot: dict[int, list[np.ndarray]] = {}
-        for r in ev[:n]:
-            by_slot.setdefault(int(r[0]), []).append(r)
-        return stat, by_slot
 
 
 @dataclass
@@ -243,16 +139,15 @@ class MonitorBank:
         ]
         self.lams = sorted({self.lam, *(source_lam(d.lam, "rls", self.lam) for d in protos)})
         self.est = {lam: _Estimators(self.nk, lam, self.dt, self.cap) for lam in self.lams}
-        self.fast: dict[str, _FastCusum | _FastBand] = {}
-        self.loops: dict[str, _FastLoop] = {}
+        # the detectors with a batched form (detect.ragged), by what they read; the others
+        # run per sample on each block
+        self.fast: dict[str, RaggedOnEstimates] = {}  # on estimates
+        self.loops: dict[str, RaggedOnLoop] = {}  # on the loop's samples
         for d in protos:
             d.lam = source_lam(d.lam, "rls", self.lam)
-            if isinstance(d, CusumDetector):
-                self.fast[d.name] = _FastCusum(d, self.cap)
-            elif isinstance(d, BandDetector) and d.mode == MODE_MA:
-                self.fast[d.name] = _FastBand(d, self.cap)
-            elif isinstance(d, LoopDetector):
-                self.loops[d.name] = _FastLoop(d, self.cap)
+            rg = d.ragged(self.cap) if callable(getattr(d, "ragged", None)) else None
+            if rg is not None:
+                (self.loops if d.loop else self.fast)[d.name] = rg
         self.slots: list[BankSlot | None] = []
         self.free: list[int] = []
 
@@ -382,7 +277,7 @@ class MonitorBank:
         g = self.loops[name]
         first, pending = s.loop_ev[name]
         for r in rows:
-            pending.append((int(r[1]), to_event(r, g.B, self.dt, s.t0)))
+            pending.append((int(r[1]), g.event(r, self.dt, s.t0)))
             first = first or pending[-1]
         i0 = s.i
         while pending:
