@@ -108,21 +108,38 @@ _LOOP_W = Tuning(
     (11, 12, 13, 14),
 )
 _PAPER = Tuning("the paper's own tuning on its eight real pilots (Sec. IV.E.2); no simulated seed")
-TUNED_ON = {
-    "PCUSUM": _SEED0, "CUSUM": _SEED0, "GLR": _GLR, "LOOP": _LOOP, "LOOP-W": _LOOP_W,
-    **{name: _PAPER for name in BANDS},
-}  # fmt: skip
 
 
-#: the detectors built from a configuration: their class and registered configuration (what
-#: ``--set NAME.FIELD=VALUE`` changes)
-CONFIGURED: dict[str, tuple[Any, Any]] = {
-    "PCUSUM": (ProjCusumDetector, PCUSUM_DEFAULT),
-    "CUSUM": (CusumDetector, CUSUM_DEFAULT),
-    "GLR": (GlrDetector, GLR_DEFAULT),
-    "LOOP": (LoopDetector, LOOP_DEFAULT),
-    "LOOP-W": (LoopDetector, LOOP_W_DEFAULT),
-}
+@dataclass(frozen=True)
+class DetectorSpec:
+    """A detector as the registry knows it: ``name``, a ``factory(dt, t0=0.0, keep=True) ->
+    detector`` (a :class:`~hoid_fsim.contracts.Detector`), and what tuned it (``tuning``: the
+    benchmark refuses its seeds). A shipped detector gives its class and registered
+    configuration instead of a factory (``cls``, ``config``: what ``--set NAME.FIELD=VALUE``
+    changes), or for a band detector its ``band`` (method, parameter, delta)."""
+
+    name: str
+    factory: Any = None
+    tuning: Tuning = Tuning("not tuned on simulated seeds")
+    config: Any = None
+    cls: Any = None
+    band: tuple[str, str, float] | None = None
+
+
+#: every shipped detector, in the order of :data:`~hoid_fsim.detect.names.NAMES` (which the
+#: command line reads without importing any numerics; a test holds the two together)
+SHIPPED = (
+    DetectorSpec("PCUSUM", tuning=_SEED0, config=PCUSUM_DEFAULT, cls=ProjCusumDetector),
+    DetectorSpec("CUSUM", tuning=_SEED0, config=CUSUM_DEFAULT, cls=CusumDetector),
+    DetectorSpec("GLR", tuning=_GLR, config=GLR_DEFAULT, cls=GlrDetector),
+    DetectorSpec("LOOP", tuning=_LOOP, config=LOOP_DEFAULT, cls=LoopDetector),
+    DetectorSpec("LOOP-W", tuning=_LOOP_W, config=LOOP_W_DEFAULT, cls=LoopDetector),
+    *(DetectorSpec(name, tuning=_PAPER, band=band) for name, band in BANDS.items()),
+)
+#: what tuned each detector, by name (a user's registered ones join it)
+TUNED_ON = {s.name: s.tuning for s in SHIPPED}
+#: the detectors built from a configuration: their class and registered configuration
+CONFIGURED: dict[str, tuple[Any, Any]] = {s.name: (s.cls, s.config) for s in SHIPPED if s.config is not None}
 
 
 def settable(name: str) -> dict:
@@ -183,17 +200,6 @@ def check_settings(settings, names, dt: float = 0.01) -> dict[str, dict[str, flo
             given = ", ".join(f"{name}.{k}={v:g}" for k, v in own[name].items())
             raise ValueError(f"--set {given}: {name} refuses it: {exc}") from None
     return own
-
-
-@dataclass(frozen=True)
-class DetectorSpec:
-    """A detector as the registry knows it: ``name``, a ``factory(dt, t0=0.0, keep=True) ->
-    detector`` (a :class:`~hoid_fsim.contracts.Detector`), and what tuned it (``tuning``: the
-    benchmark refuses its seeds)."""
-
-    name: str
-    factory: Any
-    tuning: Tuning = Tuning("not tuned on simulated seeds")
 
 
 #: detectors registered at run time, by name (:func:`register`)

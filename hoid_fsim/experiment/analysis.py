@@ -309,9 +309,29 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
     elif name in reg.BANDS:
         method, param, delta = reg.BANDS[name]
         r = detect_band(d, method, param, delta)
+    elif name in reg.EXTRA:  # one registered by a user: its per-sample form over every run
+        return per_sample(d, name)
     else:
         raise ValueError(f"unknown detector {name!r}")
     return r.t_d(), r.t_alarm()
+
+
+def per_sample(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_d, t_alarm)`` on every run of detector ``name`` run sample by sample, as the monitor
+    runs it (for a detector with no batch form: a user's own, registered with
+    :func:`~hoid_fsim.detect.registry.register`); it reads the paper's RLS estimates of each run,
+    or the run's e, u if it is a ``loop`` detector."""
+    from ..detect.registry import run_on_traces
+
+    t_d, t_alarm = np.full(d.n, np.nan), np.full(d.n, np.nan)
+    e, u = d.signals["e"], d.signals["u"]
+    for k in range(d.n):
+        tr = {p: d.est[p][k] for p in ("Ke", "Kedot", "wnm", "zeta_nm")}
+        (det,) = run_on_traces(tr, [name], d.dt, signals=(e[k], u[k]), nk=NK)
+        # times from the first sample, as the run's own t (which starts at 0)
+        t_d[k] = np.nan if det.t_d is None else det.t_d
+        t_alarm[k] = np.nan if det.t_alarm is None else det.t_alarm
+    return t_d, t_alarm
 
 
 def paired_lags(d: ExperimentData, a: dict, b: dict, mask) -> dict:

@@ -147,11 +147,13 @@ def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list
     """``(t_d, t_alarm)`` of every event of detector ``name`` per pilot of the flight, the batch
     form of the monitor's detector (PCUSUM re-arms 10 s after each alarm); ``settings``:
     changes to its registered configuration (as ``--set``)."""
-    from ..detect.registry import CONFIGURED, GLR_DEFAULT, PCUSUM_DEFAULT
+    from ..detect.registry import CONFIGURED, EXTRA, GLR_DEFAULT, PCUSUM_DEFAULT
 
     if name == ORACLE:
         return oracle_events(fl)
     own = settings or {}
+    if name in EXTRA:  # one registered by a user: its per-sample form over every pilot's flight
+        return [[(ev.t_d, ev.t_alarm) for ev in d.events] for d in per_sample_flight(name, fl)]
     if CONFIGURED.get(name, (None,))[0] is not None and CONFIGURED[name][0].__name__ == "LoopDetector":
         from ..detect.loop import loop_run
 
@@ -183,6 +185,27 @@ def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list
                     f"{name}: not a re-arming detector (whole flights score {', '.join(WHOLE_FLIGHT)})"
                 )
     return [[(ev.t_d, ev.t_alarm) for ev in pilot] for pilot in evs]
+
+
+def per_sample_flight(name: str, fl: Flight) -> list:
+    """Detector ``name`` run sample by sample over each pilot's flight, as the monitor runs it
+    (reading the paper's RLS estimates, or the loop's e, u); the detectors, run."""
+    from ..detect.registry import run_on_traces
+    from ..ident.replay import identify_arrays
+    from ..params import LAMBDA
+
+    t = np.arange(fl.e.shape[1]) * fl.dt
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if LAMBDA not in fl.estimates:
+            trs = [identify_arrays(t, e, u, lam=LAMBDA, dt=fl.dt)[0] for e, u in zip(fl.e, fl.u)]
+            fl.estimates[LAMBDA] = {p: np.stack([tr[p] for tr in trs]) for p in trs[0] if p != "t"}
+        est = fl.estimates[LAMBDA]
+        for k, (e, u) in enumerate(zip(fl.e, fl.u)):
+            tr = {p: est[p][k] for p in ("Ke", "Kedot", "wnm", "zeta_nm")}
+            out.extend(run_on_traces(tr, [name], fl.dt, signals=(e, u)))
+    return out
 
 
 # ---------------------------------------------------------------- the oracle
