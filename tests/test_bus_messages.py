@@ -267,8 +267,7 @@ def test_the_start_event_gives_the_iv_estimator_its_forcing_frequencies():
         st.on_event({"kind": "start", "run": f"r{bad!r}", "t": 0.0, "forcing_w": bad})
         assert st.monitor.estimator == "rls" and not hasattr(st.monitor.est.batch, "w")
     # an IV that may assume the paper's forcing function (needs_freqs False) takes its frequencies
-    paper = StationMonitor("s1", monitor_factory(28, detectors=[], estimator="iv"))
-    paper.make_monitor.needs_freqs = False
+    paper = StationMonitor("s1", monitor_factory(28, detectors=[], estimator="iv").with_(needs_freqs=False))
     paper.on_event({"kind": "start", "run": "r2", "t": 0.0})
     np.testing.assert_array_equal(paper.monitor.est.batch.w, paper_frequencies())
 
@@ -341,3 +340,20 @@ def test_alert_versions_v1_is_still_read_and_an_unknown_one_is_refused_naming_bo
         decode(b'{"schema":"hoid.loop","version":2,"seq":0,"stamp":1,"t":0,"e":0,"u":0}')
     with pytest.raises(MessageError, match="hoid.alert.state must be a string"):
         decode(v1.replace(b'"text":"x"', b'"text":"x","state":3'), "hoid.alert")
+
+
+def test_the_monitor_spec_carries_every_setting_and_refuses_a_bad_one():
+    import dataclasses
+
+    spec = monitor_factory(28, detectors=["CUSUM"], timeout=2.5, estimate_every=10)
+    st = StationMonitor("s1", spec)
+    assert (st.timeout, st.estimate_every, st.max_gap) == (2.5, 10, 500)
+    assert StationMonitor("s2", spec, timeout=0.5).timeout == 0.5  # one station's change
+    assert spec.timeout == 2.5  # the spec itself is a value: never changed
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.timeout = 3.0  # type: ignore[misc]
+    for bad in (dict(timeout=0), dict(timeout=float("nan")), dict(estimate_every=1.5), dict(max_gap=True)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            monitor_factory(28, **bad)
+    with pytest.raises(TypeError, match="timout"):
+        monitor_factory(28, timout=1.0)

@@ -4,6 +4,6 @@ messages and decides what to publish (:mod:`.station`), and the bank that advanc
 stations' monitors in one compiled call (:mod:`.bank`). No zenoh here: the monitor node
 (:mod:`hoid_fsim.nodes.monitor`) only moves bytes."""
 
-from .stream import Monitor, MonitorFactory, monitor_factory, parse_nk
+from .stream import Monitor, MonitorSpec, monitor_factory, parse_nk
 
-__all__ = ["Monitor", "MonitorFactory", "monitor_factory", "parse_nk"]
+__all__ = ["Monitor", "MonitorSpec", "monitor_factory", "parse_nk"]

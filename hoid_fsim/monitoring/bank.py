@@ -33,7 +33,7 @@ from ..ident.d2c import Status
 from ..ident.estimator import BatchEstimator, Estimate
 from ..ident.rls import F_STATUS, NF, rls_ragged
 from ..params import nk_at
-from .stream import MonitorFactory
+from .stream import MonitorSpec
 
 _NAN_ROW = np.full(NF, np.nan)
 _NAN_ROW[F_STATUS] = Status.WARMUP.value  # the row of a sample that never arrived (Monitor.skip)
@@ -122,13 +122,17 @@ class BankSlot:
 class MonitorBank:
     """Monitors of many stations in shared arrays (see the module docstring)."""
 
-    def __init__(self, factory: MonitorFactory, every: int = 1, capacity: int = 16):
+    def __init__(self, factory: MonitorSpec, every: int = 1, capacity: int = 16):
         if factory.estimator != "rls" or factory.nk == "auto":
             raise ValueError(
                 "the batched monitor runs the paper's RLS with a fixed --nk; run the per-sample "
                 "monitor (without --batch) for --estimator iv or --nk auto"
             )
         self.factory, self.every = factory, max(1, int(every))
+        if factory.lam is None:  # monitor_factory always sets it (the estimator's default)
+            raise ValueError(
+                "the batched monitor needs the spec's forgetting factor (monitor_factory sets it)"
+            )
         self.dt, self.lam = float(factory.dt), float(factory.lam)
         self.nk = nk_at(self.dt) if factory.nk is None else int(factory.nk)
         self.names = list(factory.detectors)

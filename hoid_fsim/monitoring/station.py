@@ -55,7 +55,7 @@ from ..ident.d2c import Status
 from ..ident.rls import F_KD, F_KE, F_STATUS, F_TAU, F_WNM, F_ZETA
 from ..params import ESTIMATED
 from .bank import BankSlot, MonitorBank
-from .stream import Monitor
+from .stream import Monitor, MonitorSpec
 
 HEALTHY = (Status.OK, Status.IDLE)
 _STATUS_NAMES = {s.value: s.name for s in Status}
@@ -64,25 +64,20 @@ _STATUS_NAMES = {s.value: s.name for s in Status}
 class StationMonitor:
     """Sequencing, rejection and alerts for one station's loop stream (no I/O)."""
 
-    def __init__(
-        self,
-        station: str,
-        make_monitor,
-        timeout: float = 1.0,
-        max_gap: int = 500,
-        health_after: float = 2.0,
-        estimate_every: int = 1,
-        fixed_dt: float | None = None,
-    ):
-        """``fixed_dt``: the one sample time ``make_monitor`` builds for (the batched monitor's);
-        None: each run's monitor takes the sample time its start event announces."""
-        self.station = station
-        # (t0, freqs=None, dt_=None) -> Monitor: hoid_fsim.monitoring.stream.monitor_factory
-        self.make_monitor = make_monitor
+    def __init__(self, station: str, spec: MonitorSpec, make=None, fixed_dt: float | None = None, **changes):
+        """``spec``: the monitor's settings (:func:`~hoid_fsim.monitoring.stream.monitor_factory`);
+        ``changes``: fields of it changed for this station (e.g. ``timeout``). ``make``: what
+        builds each run's monitor, ``(t0, freqs=None, dt_=None)`` (default the spec itself; a
+        :class:`StationBank` gives its slots). ``fixed_dt``: the one sample time ``make``
+        builds for (the batched monitor's); None: each run's monitor takes the sample time its
+        start event announces."""
+        spec = spec.with_(**changes) if changes else spec
+        self.station, self.spec = station, spec
+        self.make_monitor = make or spec
         self.fixed_dt = fixed_dt
         self.stream_dt: float | None = None  # the run's sample time from its start event
-        self.timeout, self.max_gap = float(timeout), int(max_gap)
-        self.health_after, self.estimate_every = float(health_after), max(1, int(estimate_every))
+        self.timeout, self.max_gap = float(spec.timeout), int(spec.max_gap)
+        self.health_after, self.estimate_every = float(spec.health_after), max(1, int(spec.estimate_every))
         self.rejected = {r: 0 for r in REASONS}
         self.rejected.update(duplicate=0, out_of_order=0)
         self.received = self.accepted = self.missing = self.gaps = self.runs = self.restarts = 0
@@ -521,11 +516,10 @@ class StationBank:
     same as the per-sample path would have given. Anything that starts a fresh monitor (a new
     run, a gap too long, a run's start event) flushes first, so each block belongs to one run."""
 
-    def __init__(self, make_monitor, timeout=1.0, max_gap=500, health_after=2.0, estimate_every=1):
-        self.bank = MonitorBank(make_monitor, every=estimate_every)
-        self.kw = dict(
-            timeout=timeout, max_gap=max_gap, health_after=health_after, estimate_every=estimate_every
-        )
+    def __init__(self, spec: MonitorSpec, **changes):
+        """``spec``: every station's monitor settings; ``changes``: fields of it changed."""
+        self.spec = spec.with_(**changes) if changes else spec
+        self.bank = MonitorBank(self.spec, every=self.spec.estimate_every)
         self.stations: dict[str, StationMonitor] = {}
         self._q: dict[str, Queued] = {}  # station -> the samples it admitted since the flush
         self._slots: dict = {}  # station -> its bank slot
@@ -535,7 +529,7 @@ class StationBank:
         if st is None:
             slot = self._slots[name] = self.bank.open()
             st = StationMonitor(
-                name, lambda t0, freqs=None: self.bank.reset(slot, t0), fixed_dt=self.bank.dt, **self.kw
+                name, self.spec, make=lambda t0, freqs=None: self.bank.reset(slot, t0), fixed_dt=self.bank.dt
             )
             self.stations[name] = st
         return st

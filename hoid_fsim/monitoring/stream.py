@@ -6,6 +6,7 @@ only moves data between the estimator, the detectors and its trace buffer (no nu
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -212,20 +213,36 @@ def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 
     return out
 
 
-class MonitorFactory:
-    """Builds monitors with fixed settings: ``make(t0=0.0, dt=None, freqs=None) -> Monitor``
-    (``dt`` defaults to the factory's; ``freqs``: the run's forcing frequencies, which the IV
-    estimator uses: a run without them gets the paper's RLS, :meth:`estimator_for`). The
-    settings stay readable (the batched monitor,
-    :class:`hoid_fsim.monitoring.bank.MonitorBank`, builds its shared state from them)."""
+@dataclass(frozen=True)
+class MonitorSpec:
+    """Every setting of a monitor, in one frozen value that travels from the command line to
+    the station core (no loose arguments): what each run's :class:`Monitor` is built with, and
+    how a station's stream is watched. Called, it builds a monitor: ``spec(t0=0.0, dt_=None,
+    freqs=None) -> Monitor`` (``dt_`` defaults to ``dt``; ``freqs``: the run's forcing
+    frequencies, which the IV estimator uses: a run without them gets the paper's RLS,
+    :meth:`estimator_for`). Build one with :func:`monitor_factory`, which checks every field;
+    :meth:`with_` changes fields of a checked one.
 
-    def __init__(self, nk, lam, detectors, dt, keep, reference, estimator, settings=None, needs_freqs=True):
-        from ..ident.select import default_lam
+    The batched monitor (:class:`hoid_fsim.monitoring.bank.MonitorBank`) builds its shared
+    state from the same fields."""
 
-        self.nk, self.lam, self.detectors, self.dt = nk, default_lam(estimator, lam), detectors, dt
-        self.keep, self.reference, self.estimator = keep, reference, estimator
-        self.settings = settings or {}
-        self.needs_freqs = needs_freqs  # False: an IV without frequencies assumes the paper's
+    nk: int | str | None = None  # ARX delay [samples], "auto" (a delay bank) or None (0.27 s)
+    lam: float | None = None  # forgetting factor (None: the estimator's default)
+    detectors: tuple[str, ...] = DEFAULT_NAMES
+    dt: float = 0.01  # [s] sample time of a run that announces none
+    keep: bool = True  # keep per-sample traces (False for a long-running bus monitor)
+    reference: dict | None = None  # TICA's reference traces
+    estimator: str = "rls"
+    settings: dict = field(default_factory=dict)  # --set: {detector: {field: value}}
+    needs_freqs: bool = True  # False: an IV without frequencies assumes the paper's
+    # how a station's stream is watched (hoid_fsim.monitoring.station.StationMonitor)
+    timeout: float = 1.0  # [s] without a sample: stream_lost
+    max_gap: int = 500  # [samples] a longer gap restarts the estimator
+    health_after: float = 2.0  # [s] without a usable estimate: estimator_health
+    estimate_every: int = 1  # publish every n-th sample's estimate
+
+    def with_(self, **changes) -> MonitorSpec:
+        return replace(self, **changes)
 
     def estimator_for(self, freqs) -> str:
         """The estimator of a run whose forcing frequencies are ``freqs``: the IV needs them (its
@@ -257,21 +274,39 @@ def monitor_factory(
     reference: dict | None = None,
     estimator: str = "rls",
     settings=(),
-) -> MonitorFactory:
-    """The one way to build monitors: a :class:`MonitorFactory` with these settings.
+    **station,
+) -> MonitorSpec:
+    """The one way to build monitors: a checked :class:`MonitorSpec` with these settings.
     ``detectors``: names from :mod:`hoid_fsim.detect.registry`, checked now, so that a bad name
     fails before any run starts, as does a bad ``estimator`` or a bad ``settings`` entry (``--set``
     strings ``DETECTOR.FIELD=VALUE`` or a parsed ``{name: {field: value}}``, for detectors in
-    ``detectors`` only); ``keep=False`` for a long-running bus monitor (no traces)."""
+    ``detectors`` only); ``keep=False`` for a long-running bus monitor (no traces); ``station``:
+    how a station's stream is watched (``timeout``, ``max_gap``, ``health_after``,
+    ``estimate_every``; see :class:`MonitorSpec`)."""
     from ..detect.names import check_names
     from ..detect.registry import check_settings
-    from ..ident.select import batch_class
+    from ..ident.select import batch_class, default_lam
 
     nk = parse_nk(nk)
     names = check_names(detectors)
     batch_class(estimator)  # a ValueError naming the choices
     own = check_settings(settings, names, dt)
-    return MonitorFactory(nk, lam, tuple(names), dt, keep, reference, estimator, own)
+    unknown = set(station) - {"timeout", "max_gap", "health_after", "estimate_every"}
+    if unknown:
+        raise TypeError(f"monitor_factory: unknown setting(s) {', '.join(sorted(unknown))}")
+    for k, v in station.items():
+        whole = k in ("max_gap", "estimate_every")
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not v > 0
+            or (whole and (not np.isfinite(v) or v != int(v)))
+        ):
+            raise ValueError(f"monitor {k} = {v!r}: a positive {'whole ' if whole else ''}number")
+        if whole:
+            station[k] = int(v)
+    spec = MonitorSpec(nk, default_lam(estimator, lam), tuple(names), dt, keep, reference, estimator, own)
+    return spec.with_(**station) if station else spec
 
 
 def detection_events(d: Detector) -> list[dict]:

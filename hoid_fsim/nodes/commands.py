@@ -197,18 +197,24 @@ def run_monitor(a) -> int:
 
     names = parse_names(a.detect) if a.detect else []
     estimator = a.estimator or ("rls" if a.batch else "iv")  # the batched monitor runs the RLS only
-    factory = monitor_factory(
-        a.nk, a.lam, names, dt=a.dt, keep=False, estimator=estimator, settings=a.settings
+    spec = monitor_factory(
+        a.nk,
+        a.lam,
+        names,
+        dt=a.dt,
+        keep=False,
+        estimator=estimator,
+        settings=a.settings,
+        timeout=a.timeout,
+        estimate_every=a.estimate_every,
     )
     s = _session(a)
     out = _session(a)  # estimates and alerts go out on their own session (see MonitorNode)
     try:
         node = MonitorNode(
             s,
-            factory,
+            spec,
             stations=a.stations,
-            timeout=a.timeout,
-            estimate_every=a.estimate_every,
             batch=a.batch,
             out_session=out,
             group=a.group,

@@ -16,6 +16,7 @@ import time
 from ..bus import keys
 from ..bus.schema import MessageError, decode, encode, encoding_for
 from ..monitoring.station import Ownership, StationBank, StationMonitor
+from ..monitoring.stream import MonitorSpec
 from .base import Outlet, undeclare
 
 
@@ -27,19 +28,19 @@ class MonitorNode:
     def __init__(
         self,
         session,
-        make_monitor,
+        spec: MonitorSpec,
         stations: str = "*",
-        timeout: float = 1.0,
         max_stations: int = 1024,
         max_queue: int = 100_000,
-        estimate_every: int = 1,
         batch: bool = False,
         out_session=None,
         group: str | None = None,
         member: str | None = None,
     ):
-        """``batch``: a :class:`StationBank` advances every station's samples of a tick in one
-        compiled call (the same messages as per sample). ``out_session``: a second session to
+        """``spec``: every setting of the stations' monitors (:class:`MonitorSpec`, from
+        :func:`~hoid_fsim.monitoring.stream.monitor_factory`). ``batch``: a
+        :class:`StationBank` advances every station's samples of a tick in one compiled call
+        (the same messages as per sample). ``out_session``: a second session to
         publish estimates and alerts on (measured: a session that both receives thousands of
         samples a second and publishes thousands of messages spends about a core in zenoh's own
         threads; two sessions, a few percent); default the one session.
@@ -51,11 +52,10 @@ class MonitorNode:
         ``monitor_takeover`` alert. ``member``: this monitor's name (default host-pid)."""
         import zenoh
 
-        self.session, self.make_monitor = session, make_monitor
+        self.session, self.spec = session, spec
         self.out_session = out_session if out_session is not None else session
-        self.timeout, self.max_stations, self.max_queue = timeout, max_stations, max_queue
-        self.estimate_every = estimate_every
-        self.bank = StationBank(make_monitor, timeout, estimate_every=estimate_every) if batch else None
+        self.max_stations, self.max_queue = max_stations, max_queue
+        self.bank = StationBank(spec) if batch else None
         self.stations: dict[str, StationMonitor] = self.bank.stations if self.bank else {}
         self.pubs: dict[tuple[str, str], Outlet] = {}  # (station, topic) -> its publisher
         self.unroutable = 0
@@ -116,7 +116,7 @@ class MonitorNode:
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
         must not wait seconds for the JIT)."""
-        m = self.make_monitor(0.0)
+        m = self.spec(0.0)
         for i in range(64):
             m.update(0.01 * (i % 7), 0.001 * (i % 5))
         m.skip(2)
@@ -214,7 +214,7 @@ class MonitorNode:
                 return None
             if self.bank is not None:
                 return self.bank.station(name)
-            st = StationMonitor(name, self.make_monitor, self.timeout, estimate_every=self.estimate_every)
+            st = StationMonitor(name, self.spec)
             self.stations[name] = st
         return st
 
