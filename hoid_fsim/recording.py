@@ -124,6 +124,39 @@ def _lines(path: Path):
             yield obj if isinstance(obj, dict) else None
 
 
+class LogStream:
+    """A recorder file's entries one at a time, in little memory whatever its length: iterate it
+    for the entries after the header line (each iteration reads the file again from the top);
+    ``header`` is the first line's entry and ``bad`` counts the unreadable lines met so far (a
+    line cut by a crash, or damaged). A missing file is a FileNotFoundError, one that is not a
+    recorder file (no header line) a ValueError, both at construction."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"no recorder file at {self.path}")
+        self.bad = 0
+        self.header: dict | None = None
+        for obj in _lines(self.path):
+            if obj is None:
+                continue
+            if HEADER_KEY not in obj:
+                raise ValueError(f"{self.path}: not a hoid-fsim recorder file (no header line)")
+            self.header = obj
+            break
+
+    def __iter__(self):
+        self.bad = 0
+        seen_header = False
+        for obj in _lines(self.path):
+            if obj is None:
+                self.bad += 1
+            elif not seen_header:
+                seen_header = True  # the header line (checked at construction)
+            else:
+                yield obj
+
+
 def read_log(path: str | Path) -> tuple[list[dict], int]:
     """All entries of a recorder file and the number of unreadable lines skipped (a line cut
     by a crash, or damaged). For columns and a summary use :func:`scan_log`, which streams."""

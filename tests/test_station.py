@@ -433,3 +433,48 @@ def test_station_ignores_what_browsers_send(tmp_path):
     finally:
         p.send_signal(signal.SIGINT)
         p.wait(15)
+
+
+def test_replay_streams_in_receive_order_on_the_runs_clock(tmp_path):
+    """The replay reads the file as it plays (no list of its entries): entries out of receive
+    order within the reorder buffer come out in order, loop samples at their t, a second run
+    1 s after the first, an unreadable line counted, a line without rx left out."""
+    from hoid_fsim.station.server import ReplaySource
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for run, n in (("r1", 300), ("r2", 200)):
+        for i in range(n):
+            rows.append(
+                {
+                    "rx": 1000.0 + len(rows) * 0.01,
+                    "key": "hoid/s1/loop",
+                    "msg": json.loads(_loop(run, i, 0.1)),
+                }
+            )
+    order = np.arange(len(rows)) + rng.integers(0, 50, len(rows))  # each a few places off
+    shuffled = [rows[k] for k in np.argsort(order, kind="stable")]
+    path = tmp_path / "bus.jsonl"
+    with open(path, "w") as f:
+        f.write(json.dumps({"hoid_recording": 1, "station": "s1"}) + "\n")
+        f.write('{"rx": 1, "key": "hoid/s1/lo\n')  # a line cut by a crash
+        f.write(json.dumps({"key": "hoid/s1/loop", "msg": {}}) + "\n")  # no rx: not played
+        for r in shuffled:
+            f.write(json.dumps(r) + "\n")
+    src = ReplaySource(Views(), path, speed=100.0)
+    try:
+        src.REORDER = 64
+        got = list(src.timed())
+        assert [e["rx"] for e, _ in got] == [r["rx"] for r in rows]
+        clocks = np.array([c for _, c in got])
+        assert np.all(np.diff(clocks) >= 0)
+        np.testing.assert_allclose(clocks[299], 2.99, atol=1e-9)  # r1's last sample: t = 2.99
+        np.testing.assert_allclose(clocks[300] - clocks[299], 1.0, atol=1e-9)  # r2 starts 1 s on
+        assert src.skipped == 1 and src.station == "s1"
+        assert src.done.wait(20) and src.played == len(rows)
+    finally:
+        src.close()
+    with pytest.raises(ValueError, match="not a hoid-fsim recorder file"):
+        bad = tmp_path / "other.jsonl"
+        bad.write_text('{"a": 1}\n')
+        ReplaySource(Views(), bad)

@@ -104,10 +104,14 @@ class BusSource:
 
 
 class ReplaySource:
-    """A recorder file (``bus.jsonl``) played into ``views`` at ``speed`` x the run's clock."""
+    """A recorder file (``bus.jsonl``) played into ``views`` at ``speed`` x the run's clock,
+    streamed: an hour's file is read as it is played, in memory that does not grow with its
+    length (entries are put in receive order through a small reorder buffer)."""
+
+    REORDER = 4096  # entries held to put a locally unordered file in receive order
 
     def __init__(self, views: Views, path: str | Path, speed: float = 1.0, loop: bool = False):
-        from ..recording import read_log
+        from ..recording import LogStream
 
         if not 0.1 <= speed <= 100:
             raise ValueError(f"replay speed must be in 0.1 .. 100, got {speed}")
@@ -115,16 +119,34 @@ class ReplaySource:
         p = Path(path)
         if p.is_dir():
             p = p / "bus.jsonl"
-        entries, self.skipped = read_log(p)
-        if not entries:
+        self.log = LogStream(p)
+        if self.log.header is None:
             raise ValueError(f"{p}: empty recording")
-        self.station = entries[0].get("station")
-        self.entries = [e for e in entries[1:] if isinstance(e.get("rx"), (int, float))]
-        self.entries.sort(key=lambda e: e["rx"])
-        # play on the run's own clock: each loop sample at its t, anything else at the t of the
-        # last loop sample before it (a lockstep run was recorded faster than real time)
-        clock, t_prev, self.times = 0.0, None, []
-        for e in self.entries:
+        self.path = p
+        self.station = self.log.header.get("station")
+        self.played = 0
+        self.done = threading.Event()
+        self.stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    @property
+    def skipped(self) -> int:
+        """Unreadable lines met so far."""
+        return self.log.bad
+
+    def timed(self):
+        """``(entry, clock)`` in receive order: the run's own clock [s] at which to play each
+        entry, each loop sample at its t, anything else at the t of the last loop sample before
+        it (a lockstep run was recorded faster than real time); a new run in the same file
+        continues the clock 1 s on."""
+        import heapq
+
+        heap: list = []
+        clock, t_prev = 0.0, None
+
+        def clocked(e: dict):
+            nonlocal clock, t_prev
             m = e.get("msg")
             if (
                 isinstance(m, dict)
@@ -136,19 +158,24 @@ class ReplaySource:
                     clock += 1.0
                 clock += max(0.0, m["t"] - (t_prev if t_prev is not None and m["t"] >= t_prev else m["t"]))
                 t_prev = m["t"]
-            self.times.append(clock)
-        self.played = 0
-        self.done = threading.Event()
-        self.stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
+            return e, clock
+
+        for n, e in enumerate(self.log):
+            rx = e.get("rx")
+            if not isinstance(rx, (int, float)) or isinstance(rx, bool):
+                continue
+            heapq.heappush(heap, (rx, n, e))
+            if len(heap) > self.REORDER:
+                yield clocked(heapq.heappop(heap)[2])
+        while heap:
+            yield clocked(heapq.heappop(heap)[2])
 
     def _run(self) -> None:
         from ..bus import keys
 
         while not self.stop.is_set():
             t0 = time.monotonic()
-            for e, te in zip(self.entries, self.times):
+            for e, te in self.timed():
                 wait = t0 + te / self.speed - time.monotonic()
                 if wait > 0 and self.stop.wait(wait):
                     return
@@ -310,7 +337,8 @@ def run_station(a) -> int:
     if a.replay:
         src = ReplaySource(views, a.replay, a.speed, loop=a.loop)
         info = {"mode": "replay", "file": str(a.replay), "speed": a.speed}
-        _log("station", f"replaying {a.replay} at {a.speed:g}x ({len(src.entries)} entries)")
+        size = src.path.stat().st_size / 1e6
+        _log("station", f"replaying {src.path} at {a.speed:g}x ({size:.1f} MB, streamed)")
     else:
         session = open_session("client", connect=a.connect, config_file=a.config)
         src = BusSource(views, session, a.stations)
