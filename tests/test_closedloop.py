@@ -136,3 +136,20 @@ def test_the_run_figure_shows_every_line_and_every_detection():
         assert beyond == 0 or edge > 0
     finally:
         plt.close(fig)
+
+
+def test_a_long_trace_is_drawn_as_its_envelope():
+    """An hour's trace is drawn as the min and max of 2000 bins: the same extremes, the same
+    time span, a gap where a bin holds no finite sample, and a short trace as it is."""
+    from hoid_fsim.experiment.plots import _env
+
+    t = np.arange(360_000) * 0.01
+    x = np.sin(0.05 * t) + 0.01 * np.random.default_rng(1).normal(size=t.size)
+    x[1000:2000] = np.nan
+    x[200_000] = 9.0  # one spike
+    tt, xx = _env(t, x)
+    assert xx.size == 4000 and tt[0] == 0.0 and tt[-1] <= t[-1]
+    assert np.nanmax(xx) == 9.0 and np.nanmin(xx) == np.nanmin(x)
+    assert np.isnan(xx).any()  # the gap stays a gap
+    ts, xs = _env(t[:3000], x[:3000])
+    assert xs is not None and xs.size == 3000

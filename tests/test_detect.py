@@ -210,7 +210,7 @@ def test_pcusum_per_sample_equals_batch_and_skips_missing_estimates():
             setattr(e, p, float(tr[p][0, i]))
         det.update(i * DT, e)
     assert np.array_equal(det.stats, r.stat[0])
-    assert det.stats[1200:1300] == [det.stats[1199]] * 100  # held through the gap
+    assert list(det.stats[1200:1300]) == [det.stats[1199]] * 100  # held through the gap
     assert det.t_alarm == pytest.approx(r.t_alarm()[0]) and det.t_d == pytest.approx(r.t_d()[0])
     assert 25.0 <= det.t_d <= det.t_alarm < 30.0
 

@@ -463,7 +463,8 @@ def test_replay_streams_in_receive_order_on_the_runs_clock(tmp_path):
             f.write(json.dumps(r) + "\n")
     src = ReplaySource(Views(), path, speed=100.0)
     try:
-        src.REORDER = 64
+        assert src.done.wait(20) and src.played == len(rows)  # its own thread played the file
+        src.REORDER = 64  # then read it again here, with a buffer just larger than the disorder
         got = list(src.timed())
         assert [e["rx"] for e, _ in got] == [r["rx"] for r in rows]
         clocks = np.array([c for _, c in got])
@@ -471,7 +472,6 @@ def test_replay_streams_in_receive_order_on_the_runs_clock(tmp_path):
         np.testing.assert_allclose(clocks[299], 2.99, atol=1e-9)  # r1's last sample: t = 2.99
         np.testing.assert_allclose(clocks[300] - clocks[299], 1.0, atol=1e-9)  # r2 starts 1 s on
         assert src.skipped == 1 and src.station == "s1"
-        assert src.done.wait(20) and src.played == len(rows)
     finally:
         src.close()
     with pytest.raises(ValueError, match="not a hoid-fsim recorder file"):

@@ -19,6 +19,7 @@ One compiled kernel serves the per-sample :class:`BandDetector` and the batch :f
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -229,8 +230,8 @@ class BandDetector:
         self._l = np.empty(1, dtype=np.int8)
         self.n_dT = n_persist(dT, dt)
         self.keep = keep  # False: no per-sample history (a long-running monitor)
-        self.levels: list[int] = []
-        self.centers: list[float] = []
+        self.levels: array[int] = array("b")  # per sample (compact)
+        self.centers: array[float] = array("d")
 
     def ragged(self, n: int) -> BandRagged | None:
         """The batched form of ``n`` streams of this detector (:mod:`.ragged`); None for TICA,

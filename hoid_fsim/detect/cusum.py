@@ -26,6 +26,7 @@ detector runs on ``log(x)`` with a fixed ``scale``: relative changes, no varianc
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -280,7 +281,7 @@ class CusumDetector:
         self.X = np.empty((self.P, 1))
         self.s = np.empty(1)
         self.keep = keep  # False: no per-sample history (a long-running monitor)
-        self.stats: list[float] = []
+        self.stats: array[float] = array("d")  # per sample (compact: an hour is 360000)
 
     def ragged(self, n: int) -> CusumRagged:
         """The batched form of ``n`` streams of this detector (:mod:`.ragged`)."""

@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -399,7 +400,7 @@ class GlrDetector:
         self.buf = np.full((len(cfg.params), 1, self.st.B), np.nan)
         self.i = 0
         self.keep = keep
-        self.stats: list[float] = []
+        self.stats: array[float] = array("d")  # per sample (compact: an hour is 360000)
 
     def update(self, t: float, est) -> float:
         j = self.i % self.st.B

@@ -114,6 +114,7 @@ Examples
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -710,7 +711,7 @@ class LoopDetector(_FirstEvent):
         self._row = np.empty(NB)
         self._ev = np.empty((1, EV))
         self.keep = keep
-        self.stats: list[float] = []
+        self.stats: array[float] = array("d")  # per sample (compact: an hour is 360000)
         self.events: list[DetectionEvent] = []
 
     def ragged(self, n: int) -> LoopRagged:

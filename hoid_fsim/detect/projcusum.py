@@ -50,6 +50,7 @@ True
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -423,7 +424,7 @@ class ProjCusumDetector:
         self.ipar = np.array([self.n_skip, self.n_init, wait], np.int64)
         self._sc = [(p, float(sc)) for p, sc in zip(cfg.params, cfg.scales)]
         self.keep = keep
-        self.stats: list[float] = []
+        self.stats: array[float] = array("d")  # per sample (compact: an hour is 360000)
 
     def update(self, t: float, est) -> float:
         Y = self.Y

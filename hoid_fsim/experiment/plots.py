@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -54,6 +55,23 @@ def plot_run(res, path: Path) -> None:
     plt.close(fig)
 
 
+def _env(t, x, n: int = 2000):
+    """``(t, x)`` for a line plot of a long trace: the min and max of each of ``n`` bins, which
+    draws what the full trace draws at a figure's resolution (an hour at 100 Hz is 360000
+    samples; rendering them all costs hundreds of MB). Short traces are returned as they are."""
+    t, x = np.asarray(t), np.asarray(x, float)
+    if x.size <= 2 * n:
+        return t, x
+    k = -(-x.size // n)
+    pad = n * k - x.size
+    xb = np.concatenate([x, np.full(pad, np.nan)]).reshape(n, k)
+    tb = np.concatenate([t, np.full(pad, t[-1])]).reshape(n, k)
+    with warnings.catch_warnings():  # a bin with no finite sample stays NaN (a gap in the line)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanmin(xb, axis=1), np.nanmax(xb, axis=1)
+    return np.repeat(tb[:, 0], 2), np.column_stack([lo, hi]).ravel()
+
+
 def run_figure(res):
     """e, u and the vehicle of one run; the pilot's truth and estimates, and every detection of
     every detector on a lane of its own, when the monitor ran. Estimates beyond the axes (a
@@ -66,9 +84,9 @@ def run_figure(res):
     est = res.extra.get("estimate_traces")
     n = 6 if est is not None else 4
     fig, axs = plt.subplots(n, 1, figsize=(11, 2.0 * n), sharex=True, constrained_layout=True)
-    axs[0].plot(t, c["ft"], color="0.6", lw=0.8, label="f_t")
-    axs[0].plot(t, c["y"], color="C0", lw=0.8, label="y")
-    axs[0].plot(t, c["e"], color="C3", lw=0.8, label="e")
+    axs[0].plot(*_env(t, c["ft"]), color="0.6", lw=0.8, label="f_t")
+    axs[0].plot(*_env(t, c["y"]), color="C0", lw=0.8, label="y")
+    axs[0].plot(*_env(t, c["e"]), color="C3", lw=0.8, label="e")
     axs[0].set_ylabel("deg")
     axs[0].legend(loc="upper right", ncol=3, fontsize=8)
     model = ((s.get("estimates") or {}).get("estimator") or {}).get("name")
@@ -76,7 +94,7 @@ def run_figure(res):
         f"{s['scenario']}  engine={s['engine']}  subject {s['subject']}  seed {s['seed']}  "
         f"RMS(e) = {s['rms_e']:.3f} deg" + (f"  estimator {model.upper()}" if model else "")
     )
-    axs[1].plot(t, c["u"], color="C2", lw=0.7)
+    axs[1].plot(*_env(t, c["u"]), color="C2", lw=0.7)
     axs[1].set_ylabel("u [-]")
     ax = axs[2]
     if np.all(np.isnan(c["Kc"])):  # an airframe: show its events instead of CE parameters
@@ -86,18 +104,18 @@ def run_figure(res):
         ax.set_yticks([])
         ax.set_ylabel("events")
     else:  # one log axis: Kc (90 -> 30) and wc (6 -> 0.2 rad/s) never lie on each other
-        ax.semilogy(t, c["Kc"], color="C1", lw=1.2, label="Kc")
-        ax.semilogy(t, c["wc"], color="C4", lw=1.2, ls="--", label="wc [rad/s]")
+        ax.semilogy(*_env(t, c["Kc"]), color="C1", lw=1.2, label="Kc")
+        ax.semilogy(*_env(t, c["wc"]), color="C4", lw=1.2, ls="--", label="wc [rad/s]")
         ax.set_ylabel("CE")
         ax.legend(loc="upper right", ncol=2, fontsize=8)
     ax = axs[3]
-    ax.plot(t, c["Ke_true"], color="C0", lw=1.0, label="Ke true")
-    ax.plot(t, c["Kedot_true"], color="C3", lw=1.0, label="Kedot true")
+    ax.plot(*_env(t, c["Ke_true"]), color="C0", lw=1.0, label="Ke true")
+    ax.plot(*_env(t, c["Kedot_true"]), color="C3", lw=1.0, label="Kedot true")
     note = []
     if est is not None:
         ok = np.asarray(est["status"]) == 0  # estimates with a continuous-time model
-        ax.plot(est["t"], est["Ke"], color="C0", lw=0.6, alpha=0.6, label="Ke est")
-        ax.plot(est["t"], est["Kedot"], color="C3", lw=0.6, alpha=0.6, label="Kedot est")
+        ax.plot(*_env(est["t"], est["Ke"]), color="C0", lw=0.6, alpha=0.6, label="Ke est")
+        ax.plot(*_env(est["t"], est["Kedot"]), color="C3", lw=0.6, alpha=0.6, label="Kedot est")
         lim = _robust_limits(np.r_[est["Ke"][ok], est["Kedot"][ok], c["Ke_true"], c["Kedot_true"]], floor=0.0)
         if lim is not None:
             ax.set_ylim(*lim)
@@ -108,8 +126,8 @@ def run_figure(res):
     ax.legend(loc="upper left", ncol=4, fontsize=8)
     if est is not None:
         ax = axs[4]
-        ax.plot(t, c["wnm_true"], color="C0", lw=1.0, label="wnm true")
-        ax.plot(est["t"], est["wnm"], color="C0", lw=0.6, alpha=0.6, label="wnm est")
+        ax.plot(*_env(t, c["wnm_true"]), color="C0", lw=1.0, label="wnm true")
+        ax.plot(*_env(est["t"], est["wnm"]), color="C0", lw=0.6, alpha=0.6, label="wnm est")
         lim = _robust_limits(np.r_[est["wnm"][ok], c["wnm_true"]], floor=0.0)
         if lim is not None:
             ax.set_ylim(*lim)
@@ -118,8 +136,8 @@ def run_figure(res):
                 note.append(f"wnm: {k}")
         ax.set_ylabel("wnm [rad/s]")
         ax3 = ax.twinx()
-        ax3.plot(t, c["zeta_true"], color="C1", lw=1.0, label="zeta_nm true")
-        ax3.plot(est["t"], est["zeta_nm"], color="C1", lw=0.6, alpha=0.6, label="zeta_nm est")
+        ax3.plot(*_env(t, c["zeta_true"]), color="C1", lw=1.0, label="zeta_nm true")
+        ax3.plot(*_env(est["t"], est["zeta_nm"]), color="C1", lw=0.6, alpha=0.6, label="zeta_nm est")
         lim = _robust_limits(np.r_[est["zeta_nm"][ok], c["zeta_true"]], floor=0.0)
         if lim is not None:
             ax3.set_ylim(*lim)

@@ -460,21 +460,21 @@ def truth_for(
     dt = float(t[1] - t[0])
     N = t.size
     s1 = subject.state(1) if initial is None else dict(initial)
-    steps = []
+    # each change from the state before it: s1 + sum (s_j - s_(j-1)) w_j, summed one change at a
+    # time (an hour's flight has dozens of changes: their weights are never all held at once)
+    params: dict[str, Any] = {}
     prev = s1
     for M, G, after in changes:
         if adapt and after != prev:
             Gp = min(G if G is not None else np.inf, subject.G_max)
-            steps.append((prev, after, expit(Gp * (t - (M + subject.lag)))))
+            w = expit(Gp * (t - (M + subject.lag)))
+            if not params:
+                params = {k: prev[k] + (after[k] - prev[k]) * w for k in s1}
+            else:
+                params = {k: params[k] + (after[k] - prev[k]) * w for k in s1}
             prev = after
-    params: dict[str, Any]
-    if not steps:
+    if not params:
         params = {k: np.full(N, float(s1[k])) for k in s1}
-    else:  # each change from the state before it: s1 + sum (s_j - s_(j-1)) w_j
-        a, b, w = steps[0]
-        params = {k: a[k] + (b[k] - a[k]) * w for k in s1}
-        for a, b, w in steps[1:]:
-            params = {k: params[k] + (b[k] - a[k]) * w for k in s1}
     # draw all random streams in a fixed order so every run is reproducible; the clean variant's
     # three come first, each further one only when its mechanism is on
     z_ke = ou(rng, N, dt, subject.drift_T)

@@ -65,7 +65,10 @@ def phase_samples(b, centres, w: slice, dt: float) -> tuple[np.ndarray, np.ndarr
     every transition centre [s from the run start], on H_c1 (``b`` < 0.5) and on H_c2 (None when
     either has less than 5 s)."""
     i = np.arange(w.start, w.stop)
-    far = np.all(np.abs(i[:, None] * dt - np.asarray(centres)[None, :]) >= PHASE_MARGIN, axis=1)
+    ti = i * dt
+    far = np.ones(i.size, dtype=bool)
+    for c in np.asarray(centres, float):  # one centre at a time: an hour has dozens of them
+        far &= np.abs(ti - c) >= PHASE_MARGIN
     A, B = i[far & (b[i] < 0.5)], i[far & (b[i] >= 0.5)]
     if min(A.size, B.size) < int(round(5.0 / dt)):
         return None
