@@ -15,6 +15,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -42,11 +43,14 @@ def main() -> int:
     size = (path / "bus.jsonl" if path.is_dir() else path).stat().st_size / 1e6
     port = free_port()
     cmd = [sys.executable, "-m", "hoid_fsim.cli", "station", "--replay", str(path), "--speed", str(a.speed)]
-    p = subprocess.Popen([*cmd, "--listen", f"127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
+    log = open(Path(tempfile.gettempdir()) / f"bench_replay-{port}.log", "w+")  # never a full pipe
+    p = subprocess.Popen([*cmd, "--listen", f"127.0.0.1:{port}"], stderr=log, text=True)
     peak, t0, state = 0.0, time.monotonic(), {}
+    deadline = t0 + 3600.0 / a.speed * 3 + 120  # a file with no end event must not hang it
     try:
         if not wait_port("127.0.0.1", port, 60):
-            print(p.stderr.read() if p.poll() is not None else "the station did not listen")
+            log.seek(0)
+            print(log.read() or "the station did not listen")
             return 1
         url = f"http://127.0.0.1:{port}"
         while True:
@@ -56,8 +60,9 @@ def main() -> int:
             st = next(iter(state.get("stations", {}).values()), {})
             if st.get("ended") and time.monotonic() - t0 > 2:
                 break
-            if p.poll() is not None:
-                print("the station exited:", p.stderr.read())
+            if p.poll() is not None or time.monotonic() > deadline:
+                log.seek(0)
+                print("the station exited or the replay did not end:", log.read())
                 return 1
             time.sleep(0.25)
         wall = time.monotonic() - t0

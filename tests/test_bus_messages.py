@@ -357,3 +357,7 @@ def test_the_monitor_spec_carries_every_setting_and_refuses_a_bad_one():
             monitor_factory(28, **bad)
     with pytest.raises(TypeError, match="timout"):
         monitor_factory(28, timout=1.0)
+    with pytest.raises(ValueError, match="timeout"):  # a change is checked as well
+        spec.with_(timeout=-1.0)
+    with pytest.raises(ValueError, match="health_after"):
+        StationMonitor("s3", spec, health_after=0)

@@ -90,3 +90,33 @@ def test_the_shipped_specs_are_the_names_the_command_line_offers():
         if s.band is not None and s.band[0] == "TICA":
             continue  # needs reference runs
         assert registry.make_detector(s.name).name == s.name
+
+
+def test_the_benchmark_takes_a_registered_detector_and_refuses_its_tuning_seeds():
+    """run_benchmark accepts a user's detector by name and refuses, before any work, the seeds
+    its Tuning names (as for a shipped one)."""
+    from hoid_fsim.experiment.benchmark import LeakError, run_benchmark
+
+    spec = registry.DetectorSpec(
+        "MY-TUNED",
+        lambda dt, t0=0.0, keep=True: registry.make_detector("CUSUM", dt, t0=t0, keep=keep),
+        registry.Tuning("a user's tuning run", "paper", (777,)),
+    )
+    registry.register(spec)
+    try:
+        with pytest.raises(LeakError, match="seed 777 tuned MY-TUNED"):
+            run_benchmark(("paper",), (777,), ("MY-TUNED",))
+        with pytest.raises(ValueError, match="unknown detector 'NOT-REGISTERED'"):
+            run_benchmark(("paper",), (778,), ("NOT-REGISTERED",))
+    finally:
+        from hoid_fsim.detect import names
+
+        registry.EXTRA.pop(spec.name)
+        names.REGISTERED.remove(spec.name)
+        registry.TUNED_ON.pop(spec.name)
+
+
+def test_a_spec_without_a_factory_is_refused_when_registered():
+    with pytest.raises(ValueError, match="needs a factory"):
+        registry.register(registry.DetectorSpec("NO-FACTORY"))
+    assert "NO-FACTORY" not in registry.EXTRA

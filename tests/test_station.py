@@ -478,3 +478,26 @@ def test_replay_streams_in_receive_order_on_the_runs_clock(tmp_path):
         bad = tmp_path / "other.jsonl"
         bad.write_text('{"a": 1}\n')
         ReplaySource(Views(), bad)
+
+
+def test_a_replay_whose_file_goes_away_ends_and_says_why(tmp_path):
+    from hoid_fsim.station.server import ReplaySource
+
+    path = tmp_path / "bus.jsonl"
+    rows = [
+        {"rx": 1.0 + i * 0.01, "key": "hoid/s1/loop", "msg": json.loads(_loop("r1", i, 0.1))}
+        for i in range(50)
+    ]
+    path.write_text("\n".join(json.dumps(r) for r in [{"hoid_recording": 1, "station": "s1"}, *rows]) + "\n")
+    src = ReplaySource(Views(), path, speed=100.0, loop=True)
+    try:
+        assert src.done.wait(10)  # the first pass
+        path.unlink()  # then the file is gone before the next one
+        end = time.monotonic() + 10
+        while src.error is None and time.monotonic() < end:
+            time.sleep(0.05)
+        assert src.error is not None and "FileNotFoundError" in src.error
+        src._t.join(5)
+        assert not src._t.is_alive()  # the replay ended
+    finally:
+        src.close()

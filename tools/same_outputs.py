@@ -6,7 +6,9 @@ restructuring that should change nothing (not a test: it takes a few minutes and
     python tools/same_outputs.py [BEFORE [AFTER]]     (defaults: HEAD~1 and the work tree)
 
 Each commit runs from a ``git worktree`` of its own with this interpreter and PYTHONPATH set to
-it, so the two share the installed dependencies. Exit status 0 when every output is identical,
+it, so the two share the installed dependencies. Limits: the data folders an editable install
+maps into the package (``scenarios/``, ``aircraft/``) come from the installed checkout for both,
+so a change to them is not compared; nor is ``run.png``. Exit status 0 when every output is identical,
 1 otherwise (the differing files are listed, with a unified diff of the text ones).
 """
 

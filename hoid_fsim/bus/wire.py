@@ -14,10 +14,6 @@ def is_number(x) -> bool:
     return isinstance(x, (int, float))
 
 
-def is_finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and x - x == 0
-
-
 def unpack_loops(msg: dict) -> list[tuple[int, object, object, object]]:
     """The samples ``(seq, t, e, u)`` of a checked ``hoid.loops`` message; a MessageError
     (``field``) when its lists differ in length or hold something other than numbers (a
@@ -35,9 +31,10 @@ def unpack_loops(msg: dict) -> list[tuple[int, object, object, object]]:
     return list(zip(seqs, t, e, u))
 
 
-def forcing_frequencies(w) -> list[float] | None:
-    """The start event's forcing frequencies [rad/s], or None (the paper's) when absent or not a
-    list of positive finite numbers."""
+def announced_frequencies(w) -> list[float] | None:
+    """The forcing frequencies [rad/s] a start event announces (``forcing_w``), or None (the
+    paper's) when absent or not a list of positive finite numbers. From a recorded signal, the
+    IV estimates them instead (:func:`hoid_fsim.ident.iv.forcing_frequencies`)."""
     if not isinstance(w, list) or not w or len(w) > 64:
         return None
     if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1e4 for x in w):

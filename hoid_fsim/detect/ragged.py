@@ -6,7 +6,8 @@ streams in rows of shared arrays (a :class:`Rows`) and advances every stream's q
 one compiled call; the numbers are those of the per-sample detector fed the same input, bit for
 bit (``tests/test_bank.py``). A detector without one (or whose ``ragged`` returns None) runs per
 sample on each block. The two kinds, by what the detector reads (its ``loop`` flag; the contract
-is :class:`~hoid_fsim.contracts.RaggedDetector`):
+are :class:`~hoid_fsim.contracts.RaggedOnEstimates` and
+:class:`~hoid_fsim.contracts.RaggedOnLoop`):
 
 - on estimates: ``run(slot, off, cnt, rows_by_lam) -> out``, ``clocks(slot)`` (sample count,
   alarm index, onset index per slot) and ``view(out, r, alarm, t_alarm, t_d)``;

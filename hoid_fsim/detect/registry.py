@@ -215,6 +215,11 @@ def register(spec: DetectorSpec) -> DetectorSpec:
 
     if not spec.name or spec.name in known():
         raise ValueError(f"detector name {spec.name!r} is empty or taken ({', '.join(known())})")
+    if not callable(spec.factory):
+        raise ValueError(
+            f"detector {spec.name!r}: its spec needs a factory(dt, t0=0.0, keep=True) -> detector "
+            "(a class taking those arguments will do)"
+        )
     EXTRA[spec.name] = spec
     REGISTERED.append(spec.name)
     TUNED_ON[spec.name] = spec.tuning

@@ -317,10 +317,10 @@ def registered(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def per_sample(d: ExperimentData, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(t_d, t_alarm)`` on every run of detector ``name`` run sample by sample, as the monitor
-    runs it (for a detector with no batch form: a user's own, registered with
-    :func:`~hoid_fsim.detect.registry.register`); it reads the paper's RLS estimates of each run,
-    or the run's e, u if it is a ``loop`` detector."""
+    """``(t_d, t_alarm)`` on every run of detector ``name`` run sample by sample (for a detector
+    with no batch form: a user's own, registered with :func:`~hoid_fsim.detect.registry.register`);
+    it reads the paper's RLS estimates of each run (Ke, Kedot, wnm, zeta_nm: the monitor gives
+    a whole estimate), or the run's e, u if it is a ``loop`` detector."""
     from ..detect.registry import run_on_traces
 
     t_d, t_alarm = np.full(d.n, np.nan), np.full(d.n, np.nan)

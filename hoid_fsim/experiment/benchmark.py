@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..detect.metrics import T_MAX, classify
-from ..detect.names import NAMES
+from ..detect.names import NAMES, check_names
 from ..pilot.names import BENCHMARK_SEEDS as SEEDS
 from ..pilot.names import CALIBRATION_SEEDS
 from ..pilot.names import VARIANT_NAMES as SUITE  # the suite: every population variant
@@ -232,9 +232,8 @@ def run_benchmark(
 
     for v in variants:
         get_variant(v)  # an unknown name fails before any work
-    for n in names:
-        if n not in NAMES:
-            raise ValueError(f"unknown detector {n!r} (choose from {', '.join(NAMES)})")
+    check_names(names)  # shipped and registered ones (a worker process sees a registration
+    # made before the pool starts: Linux forks it)
     leaks = check_seeds(seeds, names, allow_tuned)
     work = [(v, int(s), tuple(names)) for v in variants for s in seeds]
     t0 = time.perf_counter()

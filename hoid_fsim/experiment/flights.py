@@ -188,8 +188,8 @@ def detector_events(name: str, fl: Flight, settings: dict | None = None) -> list
 
 
 def per_sample_flight(name: str, fl: Flight) -> list:
-    """Detector ``name`` run sample by sample over each pilot's flight, as the monitor runs it
-    (reading the paper's RLS estimates, or the loop's e, u); the detectors, run."""
+    """Detector ``name`` run sample by sample over each pilot's flight (reading the paper's RLS
+    estimates Ke, Kedot, wnm, zeta_nm, or the loop's e, u); the detectors, run."""
     from ..detect.registry import run_on_traces
     from ..ident.replay import identify_arrays
     from ..params import LAMBDA

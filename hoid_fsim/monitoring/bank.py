@@ -122,13 +122,14 @@ class BankSlot:
 class MonitorBank:
     """Monitors of many stations in shared arrays (see the module docstring)."""
 
-    def __init__(self, factory: MonitorSpec, every: int = 1, capacity: int = 16):
+    def __init__(self, factory: MonitorSpec, every: int | None = None, capacity: int = 16):
         if factory.estimator != "rls" or factory.nk == "auto":
             raise ValueError(
                 "the batched monitor runs the paper's RLS with a fixed --nk; run the per-sample "
                 "monitor (without --batch) for --estimator iv or --nk auto"
             )
-        self.factory, self.every = factory, max(1, int(every))
+        self.factory = factory
+        self.every = max(1, int(factory.estimate_every if every is None else every))
         if factory.lam is None:  # monitor_factory always sets it (the estimator's default)
             raise ValueError(
                 "the batched monitor needs the spec's forgetting factor (monitor_factory sets it)"

@@ -42,9 +42,9 @@ import numpy as np
 
 from ..bus.schema import MAX_LIST, REASONS, MessageError, decode, loads
 from ..bus.wire import (
+    announced_frequencies,
     clean,
     finite_or_none,
-    forcing_frequencies,
     is_number,
     loose_envelope,
     sample_time,
@@ -388,7 +388,7 @@ class StationMonitor:
                     t=0.0,
                 )
             own = dt if fixed is None else None
-            freqs = forcing_frequencies(msg.get("forcing_w"))
+            freqs = announced_frequencies(msg.get("forcing_w"))
             self._new_run(msg["run"], float(msg.get("t") or 0.0), freqs, own)
         elif msg.get("kind") == "end" and msg.get("run") == self.run:
             self.ended = True

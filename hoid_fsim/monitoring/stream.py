@@ -220,8 +220,10 @@ class MonitorSpec:
     how a station's stream is watched. Called, it builds a monitor: ``spec(t0=0.0, dt_=None,
     freqs=None) -> Monitor`` (``dt_`` defaults to ``dt``; ``freqs``: the run's forcing
     frequencies, which the IV estimator uses: a run without them gets the paper's RLS,
-    :meth:`estimator_for`). Build one with :func:`monitor_factory`, which checks every field;
-    :meth:`with_` changes fields of a checked one.
+    :meth:`estimator_for`). Build one with :func:`monitor_factory`, which checks the names,
+    the estimator and the settings; the station fields are checked whenever a spec is made,
+    :meth:`with_` included. Frozen, not deep: ``settings`` and ``reference`` are shared by the
+    monitors it builds and must not be changed in place.
 
     The batched monitor (:class:`hoid_fsim.monitoring.bank.MonitorBank`) builds its shared
     state from the same fields."""
@@ -240,6 +242,20 @@ class MonitorSpec:
     max_gap: int = 500  # [samples] a longer gap restarts the estimator
     health_after: float = 2.0  # [s] without a usable estimate: estimator_health
     estimate_every: int = 1  # publish every n-th sample's estimate
+
+    def __post_init__(self):
+        for k in ("timeout", "max_gap", "health_after", "estimate_every"):
+            v = getattr(self, k)
+            whole = k in ("max_gap", "estimate_every")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not v > 0
+                or (whole and (not np.isfinite(v) or v != int(v)))
+            ):
+                raise ValueError(f"monitor {k} = {v!r}: a positive {'whole ' if whole else ''}number")
+            if whole:
+                object.__setattr__(self, k, int(v))
 
     def with_(self, **changes) -> MonitorSpec:
         return replace(self, **changes)
@@ -294,17 +310,6 @@ def monitor_factory(
     unknown = set(station) - {"timeout", "max_gap", "health_after", "estimate_every"}
     if unknown:
         raise TypeError(f"monitor_factory: unknown setting(s) {', '.join(sorted(unknown))}")
-    for k, v in station.items():
-        whole = k in ("max_gap", "estimate_every")
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not v > 0
-            or (whole and (not np.isfinite(v) or v != int(v)))
-        ):
-            raise ValueError(f"monitor {k} = {v!r}: a positive {'whole ' if whole else ''}number")
-        if whole:
-            station[k] = int(v)
     spec = MonitorSpec(nk, default_lam(estimator, lam), tuple(names), dt, keep, reference, estimator, own)
     return spec.with_(**station) if station else spec
 

@@ -148,13 +148,15 @@ class MonitorNode:
         before = {st: self.owners.owner(st) for st in (*self.stations, *self.foreign)}
         self.owners.update(self._members)
         out = []
+        leaving = [st for st in before if not self.owners.mine(st) and st in self.stations]
+        if self.bank is not None and leaving:
+            out += self.bank.flush()  # every station's queued samples: none of their messages lost
         for st, prev in before.items():
             if self.owners.mine(st):
                 continue
             self.foreign[st] = prev
             if st in self.stations:
                 if self.bank is not None:
-                    out += [x for x in self.bank.flush() if x[0] == st]
                     self.bank.release(st)
                 else:
                     del self.stations[st]

@@ -125,6 +125,7 @@ class ReplaySource:
         self.path = p
         self.station = self.log.header.get("station")
         self.played = 0
+        self.error: str | None = None  # why the replay stopped early, if it did
         self.done = threading.Event()
         self.stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
@@ -132,7 +133,7 @@ class ReplaySource:
 
     @property
     def skipped(self) -> int:
-        """Unreadable lines met so far."""
+        """Unreadable lines met so far in this pass over the file."""
         return self.log.bad
 
     def timed(self):
@@ -171,6 +172,15 @@ class ReplaySource:
             yield clocked(heapq.heappop(heap)[2])
 
     def _run(self) -> None:
+        try:
+            self._play()
+        except Exception as exc:  # the file went away or broke mid-replay: say so, end the replay
+            self.error = f"{type(exc).__name__}: {exc}"
+            print(f"[station] replay of {self.path} stopped: {self.error}", file=sys.stderr, flush=True)
+        finally:
+            self.done.set()
+
+    def _play(self) -> None:
         from ..bus import keys
 
         while not self.stop.is_set():
