@@ -133,3 +133,40 @@ def test_a_second_monitor_of_the_same_name_is_refused():
         lst.close()
         stop(first)
         hub.stop()
+
+
+def test_a_rebalance_of_the_batched_monitor_publishes_every_stations_queued_messages():
+    """A membership change flushes the bank: the messages of every station's queued samples
+    are published, those of the stations this monitor keeps as well as of those it lets go
+    (it kept only the released stations' once, and the alerts of the others were lost)."""
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.bus.session import open_session
+    from hoid_fsim.monitoring.stream import monitor_factory
+    from hoid_fsim.nodes.monitor import MonitorNode
+
+    stations = [f"rb{k}" for k in range(12)]
+    later = Ownership("m1", ["m1", "m2"])
+    stay = {s for s in stations if later.owner(s) == "m1"}
+    assert stay and stay != set(stations)  # some stay with m1, some move to m2
+    hub = Hub()
+    s = open_session("client", connect=[hub.endpoint])
+    node = MonitorNode(
+        s, monitor_factory(28, detectors=("CUSUM",), keep=False), batch=True, group="rbg", member="m1"
+    )
+    published: list = []
+    node._publish = lambda st, items: published.append((st, list(items)))  # type: ignore[method-assign]
+    try:
+        for st in stations:
+            for i in range(20):
+                msg = encode(make("hoid.loop", i, "r1", None, t=i * 0.01, e=0.1 * (i % 3), u=0.01 * (i % 5)))
+                node.handle("loop", f"hoid/{st}/loop", msg, float(i))
+        assert published == []  # queued in the bank, not flushed yet
+        node._members = {"m1", "m2"}
+        node.handle("members", "", b"", 1.0)
+        estimated = {st for st, items in published if any(t == "estimate" for t, _ in items)}
+        assert estimated == set(stations)
+        assert set(node.stations) == stay  # and the others were let go
+    finally:
+        node.close()
+        s.close()
+        hub.stop()
