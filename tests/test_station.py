@@ -307,7 +307,9 @@ def test_station_in_chromium_during_a_stack_run(tmp_path):
         _until(lambda: _text(d, "#conn") == "connected", 20, "the page to reconnect")
         n2 = _until(lambda: int(_text(d, panel + " .samples") or 0), 20, "samples after the reconnect")
         time.sleep(1.0)
-        assert int(_text(d, panel + " .samples")) > n2
+        # and they go on coming, unless the flight ended in that second (87 s at 2x: a loaded
+        # machine reaches this point late; n2 > 0 already shows data after the reconnect)
+        assert int(_text(d, panel + " .samples")) > n2 or _text(d, panel + " .badge") == "run ended"
         assert d.execute_script("return hoidStats.reconnects") >= 1
         out, err = stack.communicate(timeout=120)
         assert stack.returncode == 0, err[-2000:]
