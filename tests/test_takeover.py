@@ -1,5 +1,6 @@
 """Monitors that cover for each other (``monitor --group``) on a real hub on 127.0.0.1: a killed
-monitor's stations are watched again by the others, with a monitor_takeover alert."""
+monitor's stations are watched again by the others, with a monitor_takeover alert; the new
+owner resumes each from the old one's checkpoint, so its first estimate is a usable one."""
 
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ def test_rendezvous_moves_only_the_leavers_stations():
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["per-sample", "batch"])
 def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
+    """...and resumed from their checkpoints (every 1 s here): no warm-up after the takeover."""
     hub = Hub()
     extra = ["--batch"] if mode == "batch" else []
     mons = {
@@ -58,6 +60,8 @@ def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
             m,
             "--estimate-every",
             "10",
+            "--checkpoint-every",
+            "1",
             *extra,
         )
         for m in ("ma", "mb")
@@ -70,6 +74,7 @@ def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
         snd = sender(hub.endpoint, STATIONS)
         # every station watched by exactly one monitor
         assert est.wait(lambda: {k.split("/")[1] for _, k, _ in est.items} >= set(STATIONS), 30)
+        time.sleep(2.5)  # every station checkpointed at least once
         owners = Ownership("ma", mons)
         victim = owners.owner(STATIONS[0])
         theirs = [s for s in STATIONS if owners.owner(s) == victim]
@@ -85,17 +90,28 @@ def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
         assert got, f"no takeover of {theirs}: {[m for _, _, m in lst.items]}"
         delays = [got[s] - t_kill for s in theirs]
         assert max(delays) < 2.0, delays
-        # the survivor now publishes their estimates again (fresh estimators: they warm up)
-        n0 = len(est.items)
-        assert est.wait(
-            lambda: set(theirs) <= {k.split("/")[1] for t, k, _ in est.items[n0:] if t > max(got.values())},
-            10,
-        )
+        texts = {k.split("/")[1]: m["text"] for _, k, m in lst.items if m.get("kind") == "monitor_takeover"}
+        assert all("(it left): resumed from " in texts[s] for s in theirs), texts
+
+        def first_after():  # each station's first estimate from the survivor after its takeover
+            firsts: dict = {}
+            for t, k, m in est.items:
+                st = k.split("/")[1]
+                if st in got and t > got[st]:
+                    firsts.setdefault(st, (t - got[st], m["status"]))
+            return firsts if set(theirs) <= set(firsts) else None
+
+        firsts = est.wait(first_after, 10)
+        assert firsts, "the survivor publishes no estimate of the stations it took over"
+        # resumed, not restarted: usable from the first estimate on (a fresh RLS warms up)
+        assert all(status == "OK" for _, status in firsts.values()), firsts
         survivor = next(m for m in mons if m != victim)
         st = status(est.session, theirs[0])
         assert st is not None and st["node"]["member"] == survivor and st["node"]["taken_over"] >= len(theirs)
         print(
-            f"{mode}: {len(theirs)} stations taken over in {min(delays) * 1e3:.0f}-{max(delays) * 1e3:.0f} ms"
+            f"{mode}: {len(theirs)} stations taken over in "
+            f"{min(delays) * 1e3:.0f}-{max(delays) * 1e3:.0f} ms, "
+            f"first estimate {max(d for d, _ in firsts.values()) * 1e3:.0f} ms after at most"
         )
     finally:
         if snd is not None:

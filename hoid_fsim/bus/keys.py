@@ -13,6 +13,16 @@ key                             producer   payload schema
 ``hoid/S/node/NAME``            any node   liveliness token (no payload)
 ``hoid/S/monitor/status``       monitor    queryable, reply ``hoid.status``
 ==============================  =========  ==============================================
+
+A group of monitors (``monitor --group G``) also uses:
+
+======================================  =========  ======================================
+key                                     producer   payload
+======================================  =========  ======================================
+``hoid/_all/monitors/G/MEMBER``         monitor    liveliness token of a member
+``hoid/_all/monitors/G/state/S``        monitor    station S's checkpoint (binary,
+                                                   :mod:`hoid_fsim.monitoring.checkpoint`)
+======================================  =========  ======================================
 """
 
 from __future__ import annotations
@@ -59,3 +69,14 @@ def split(key_expr: str) -> tuple[str, str]:
     if len(parts) < 3 or parts[0] != ROOT or not STATION_RE.match(parts[1]):
         raise ValueError(f"not a hoid station key: {key_expr!r}")
     return parts[1], "/".join(parts[2:])
+
+
+def group_base(group: str) -> str:
+    """``hoid/_all/monitors/G``: the members' liveliness tokens are ``G/MEMBER``."""
+    return f"{ROOT}/{ANY_STATION}/monitors/{check_station(group)}"
+
+
+def checkpoint_key(group: str, station: str) -> str:
+    """``hoid/_all/monitors/G/state/S``: the owner's checkpoints of station S (out of the
+    station's own keys, so that its recorder does not log them)."""
+    return f"{group_base(group)}/state/{check_station(station)}"

@@ -8,6 +8,16 @@ from ..detect.names import BUS_DETECT
 from . import common
 
 
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number of seconds, got {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"a finite number of seconds >= 0, got {text!r}")
+    return v
+
+
 def add(sub) -> None:
     h = sub.add_parser("hub", help="the bus's zenoh router (default listens on tcp/127.0.0.1:7447 only)")
     h.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeatable)")
@@ -140,6 +150,15 @@ def add(sub) -> None:
         "rendezvous hashing over their liveliness tokens; a monitor that leaves is taken over",
     )
     mo.add_argument("--member", help="this monitor's name in its group (default HOST-PID)")
+    mo.add_argument(
+        "--checkpoint-every",
+        type=_nonneg,
+        default=5.0,
+        metavar="S",
+        help="with --group: checkpoint each owned station's monitor state every S s, so that the "
+        "member taking a station over resumes from it and replays the samples since (0: none, a "
+        "takeover starts the estimator and detectors afresh)",
+    )
     mo.add_argument(
         "--max-stations",
         type=int,

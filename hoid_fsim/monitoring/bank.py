@@ -195,6 +195,43 @@ class MonitorBank:
         s.e, s.u, s.seq = [], [], []
         return s
 
+    #: a slot's own fields (the rest, ``bank``, ``k``, ``dt``, ``nk``, are the bank's)
+    _SLOT_STATE = ("t0", "i", "last_row", "rejected", "detectors", "slow", "seen", "loop_ev")
+
+    def slot_state(self, s: BankSlot) -> dict:
+        """Slot ``s``'s monitor state: its fields and its row of every shared array (a
+        checkpoint's; nothing may be queued)."""
+        if s.seq:
+            raise RuntimeError("a slot with queued samples: run the bank first")
+        rows = [[a[s.k].copy() for a in g.arrays] for g in self._groups()]
+        return {"fields": {k: getattr(s, k) for k in self._SLOT_STATE}, "rows": rows}
+
+    def load_slot(self, s: BankSlot, state: dict) -> None:
+        """Slot ``s`` continued from :meth:`slot_state` of a bank of the same settings."""
+        from .checkpoint import CheckpointError
+
+        groups = self._groups()
+        try:
+            fields, rows = state["fields"], state["rows"]
+            ok = set(fields) == set(self._SLOT_STATE) and len(rows) == len(groups)
+            ok = ok and all(
+                len(r) == len(g.arrays)
+                and all(
+                    np.shape(x) == a.shape[1:] and np.asarray(x).dtype == a.dtype for x, a in zip(r, g.arrays)
+                )
+                for r, g in zip(rows, groups)
+            )
+        except (TypeError, KeyError):
+            ok = False
+        if not ok:
+            raise CheckpointError("malformed", "bank slot state that does not fit this bank's arrays")
+        for r, g in zip(rows, groups):
+            for x, a in zip(r, g.arrays):
+                a[s.k] = x
+        for k in self._SLOT_STATE:
+            setattr(s, k, fields[k])
+        s.e, s.u, s.seq = [], [], []
+
     def close(self, s: BankSlot) -> None:
         self.slots[s.k] = None
         self.free.append(s.k)

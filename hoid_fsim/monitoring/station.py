@@ -99,6 +99,40 @@ class StationMonitor:
         self.health_alerted = False
         self.seen_ok = False
 
+    # ------------------------------------------------------------------ checkpoints
+    #: what a station's own settings hold, not its state: a restored station keeps its own
+    _CONFIG = frozenset(
+        {
+            "station",
+            "spec",
+            "make_monitor",
+            "fixed_dt",
+            "timeout",
+            "max_gap",
+            "health_after",
+            "estimate_every",
+            "settle",
+        }
+    )
+
+    def state(self) -> dict:
+        """The station's monitoring state: sequencing, counters, the alert book and the run's
+        monitor (what a checkpoint holds, :mod:`.checkpoint`)."""
+        return {k: v for k, v in vars(self).items() if k not in self._CONFIG}
+
+    def restore(self, state: dict, now: float) -> None:
+        """Continue from ``state`` (:meth:`state` of this station in another monitor of the same
+        build and settings). ``now``: this process's clock (the stream's silence is timed from
+        it: the writer's monotonic clock means nothing here)."""
+        mine = set(self.state())
+        if not isinstance(state, dict) or set(state) != mine:
+            from .checkpoint import CheckpointError
+
+            got = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise CheckpointError("malformed", f"station state with fields {got}, not {sorted(mine)}")
+        self.__dict__.update(state)
+        self.last_rx = now
+
     # ------------------------------------------------------------------ helpers
     def _core(self) -> Monitor | BankSlot:
         """The run's monitor (a run has begun: every admitted sample has one)."""
@@ -592,6 +626,33 @@ class StationBank:
         slot.seq.extend(seqs)
         return True
 
+    def state(self, name: str) -> dict:
+        """Station ``name``'s state for a checkpoint, its bank slot's rows included (nothing may
+        be queued: :meth:`flush` first)."""
+        st = self.stations[name]
+        s = st.state()
+        if st.monitor is not None:
+            s["monitor"] = self.bank.slot_state(self._slot(st))
+        return s
+
+    def restore(self, name: str, state: dict, now: float) -> StationMonitor:
+        """Station ``name`` continued from ``state`` (:meth:`state` in another batched monitor
+        of this build and settings), in a slot of this bank."""
+        st = self.station(name)
+        slot = self._slots[name]
+        own = dict(state) if isinstance(state, dict) else state
+        ms = None
+        if isinstance(own, dict):
+            ms, own["monitor"] = own.get("monitor"), None
+        st.restore(own, now)
+        if ms is None:
+            st.monitor = None
+        else:
+            self.bank.load_slot(slot, ms)
+            st.monitor = slot
+        self._q.pop(name, None)
+        return st
+
     def release(self, name: str) -> None:
         """Forget a station (another monitor watches it now); its slot is reused."""
         self.stations.pop(name, None)
@@ -668,6 +729,7 @@ class Ownership:
         self.me = me
         self.members = set(members) | {me}
         self._cache: dict[str, str] = {}
+        self._heirs: dict[str, str | None] = {}
 
     @staticmethod
     def weight(member: str, station: str) -> int:
@@ -679,9 +741,17 @@ class Ownership:
             w = self._cache[station] = max(self.members, key=lambda m: (self.weight(m, station), m))
         return w
 
+    def heir(self, station: str) -> str | None:
+        """The member that takes ``station`` over if its owner leaves (None if it is alone)."""
+        if station not in self._heirs:
+            rest = self.members - {self.owner(station)}
+            self._heirs[station] = max(rest, key=lambda m: (self.weight(m, station), m)) if rest else None
+        return self._heirs[station]
+
     def mine(self, station: str) -> bool:
         return self.owner(station) == self.me
 
     def update(self, members) -> None:
         self.members = set(members) | {self.me}
         self._cache.clear()
+        self._heirs.clear()

@@ -220,6 +220,7 @@ def run_monitor(a) -> int:
             group=a.group,
             member=a.member,
             max_stations=a.max_stations,
+            checkpoint_every=a.checkpoint_every,
         )
     except BaseException:  # e.g. a member name already live: the sessions must not keep us alive
         out.close()
@@ -227,6 +228,8 @@ def run_monitor(a) -> int:
         raise
     mode = "batched" if a.batch else "per sample"
     group = f"; group {a.group} as {node.member}" if a.group else ""
+    if a.group:
+        group += f", checkpoints every {a.checkpoint_every:g}s" if a.checkpoint_every else ", no checkpoints"
     _log(
         "monitor",
         f"serving hoid/{a.stations}/loop(s) with {', '.join(names) or 'no detectors'} ({mode}){group}",

@@ -15,6 +15,7 @@ import time
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode, encode, encoding_for
+from ..monitoring.handover import Handover
 from ..monitoring.station import Ownership, StationBank, StationMonitor
 from ..monitoring.stream import MonitorSpec
 from .base import Outlet, undeclare
@@ -36,6 +37,7 @@ class MonitorNode:
         out_session=None,
         group: str | None = None,
         member: str | None = None,
+        checkpoint_every: float = 5.0,
     ):
         """``spec``: every setting of the stations' monitors (:class:`MonitorSpec`, from
         :func:`~hoid_fsim.monitoring.stream.monitor_factory`). ``batch``: a
@@ -49,7 +51,11 @@ class MonitorNode:
         the stations of ``stations`` between them (:class:`Ownership` over the members'
         liveliness tokens ``hoid/_all/monitors/GROUP/MEMBER``); when one leaves, the others
         take its stations over at their next sample, with fresh estimators and a
-        ``monitor_takeover`` alert. ``member``: this monitor's name (default host-pid)."""
+        ``monitor_takeover`` alert. ``member``: this monitor's name (default host-pid).
+        ``checkpoint_every``: [s] between the checkpoints of each station this member owns
+        (``hoid/_all/monitors/GROUP/state/S``); the member that would inherit a station keeps
+        the last one and the station's messages since, and resumes from them at a takeover
+        (:mod:`~hoid_fsim.monitoring.handover`); 0: no checkpoints, a takeover starts afresh."""
         import zenoh
 
         self.session, self.spec = session, spec
@@ -72,6 +78,12 @@ class MonitorNode:
         self.owners = Ownership(self.member) if group else None
         self.foreign: dict[str, str] = {}  # station -> the member that owned it when last seen
         self.released = self.taken = 0
+        self.handover = (
+            Handover(spec, "bank" if batch else "stream", self.member, checkpoint_every)
+            if group is not None and checkpoint_every
+            else None
+        )
+        self._ckpt_pubs: dict = {}
         self._warm_up()
         pat = f"{keys.ROOT}/{stations}"
         # samples wait in zenoh's own FIFO (no Python callback per sample, no GIL ping-pong);
@@ -91,8 +103,7 @@ class MonitorNode:
             keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor")
         )
         if group is not None:
-            keys.check_station(group)
-            base = f"{keys.ROOT}/{keys.ANY_STATION}/monitors/{group}"
+            base = keys.group_base(group)
             # the members alive now, before the first sample is served (a monitor that starts
             # must not take every station for itself until it hears of the others)
             self._members = {
@@ -112,6 +123,10 @@ class MonitorNode:
             )
             self._member_token = session.liveliness().declare_token(f"{base}/{self.member}")
             self._subs.append(self._member_token)
+        self._ckpt_sub = None
+        if self.handover is not None:
+            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.FifoChannel(4096))
+            self._subs.append(self._ckpt_sub)
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -155,6 +170,8 @@ class MonitorNode:
             if self.owners.mine(st):
                 continue
             self.foreign[st] = prev
+            if self.handover is not None:
+                self.handover.drop(st)
             if st in self.stations:
                 if self.bank is not None:
                     self.bank.release(st)
@@ -168,27 +185,64 @@ class MonitorNode:
                 )
         return out
 
-    def _owned(self, station: str) -> list | None:
-        """None if another member of the group watches ``station``; else the messages of a
-        takeover (empty when there is none)."""
+    def _owned(self, station: str, topic: str, payload: bytes, now: float) -> str | bool | None:
+        """False if another member of the group watches ``station`` (its message is kept if
+        this member would inherit the station); else the member this one takes it over from
+        now, or None (no takeover)."""
         if self.owners is None or station in self.stations:
-            return []
+            return None
         if not self.owners.mine(station):
             self.foreign[station] = self.owners.owner(station)
-            return None
-        prev = self.foreign.pop(station, None)
-        if prev is None:
-            return []
+            if self.handover is not None and self.owners.heir(station) == self.member:
+                self.handover.foreign(station, topic, payload, now)
+            return False
+        return self.foreign.pop(station, None)
+
+    def _take_over(self, station: str, prev: str, now: float) -> tuple[list, list]:
+        """Station ``station`` is this member's now (``prev`` watched it): resume from its
+        checkpoint and replay the messages since (a fresh start without one). Returns the
+        takeover alert and the replay's messages ``[(station, out)]``."""
         self.taken += 1
-        left = prev not in self.owners.members
+        left = prev not in self.owners.members if self.owners is not None else True
         why = "it left" if left else "rebalanced"
-        text = f"monitor {self.member} took over from {prev} ({why}): estimator restarted"
-        return [
+        how = "estimator restarted"
+        replay: list[tuple[str, bytes]] = []
+        if self.handover is not None:
+            how, replay = self.handover.resume(station, lambda state: self._restore(station, state, now), now)
+        text = f"monitor {self.member} took over from {prev} ({why}): {how}"
+        alert = [
             (
                 "alert",
                 dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None),
             )
         ]
+        st = self.stations[station]
+        # messages from before the checkpoint's sample are the old owner's, already counted:
+        # dropping them is not a rejection of this stream's input
+        dup = (st.rejected["duplicate"], st.rejected["out_of_order"])
+        outs: list = []
+        for topic, payload in replay:
+            if topic == "event":
+                if self.bank is not None:
+                    outs += self.bank.flush()
+                try:
+                    outs.append((station, st.on_event(decode(payload, "hoid.event"))))
+                except MessageError:
+                    pass
+            elif self.bank is not None:
+                outs += self.bank.feed(station, payload, now)
+            else:
+                outs.append((station, st.on_loop(payload, now)))
+        if self.bank is not None:
+            outs += self.bank.flush()
+        st.rejected["duplicate"], st.rejected["out_of_order"] = dup
+        return alert, outs
+
+    def _restore(self, station: str, state, now: float) -> None:
+        if self.bank is not None:
+            self.bank.restore(station, state, now)
+        else:
+            self.stations[station].restore(state, now)
 
     def _on_query(self, query) -> None:
         with self._lock:
@@ -231,6 +285,7 @@ class MonitorNode:
             "unroutable": self.unroutable,
             "station_limit": self.over_limit,
             "processed": self.processed,
+            "handover": self.handover.status() if self.handover is not None else None,
         }
 
     def _publish(self, station: str, items) -> None:
@@ -262,23 +317,27 @@ class MonitorNode:
             if len(self._key_station) < 65536:  # a key seen once is parsed once
                 self._key_station[key_expr] = station
         flushed: list = []
-        taken: list | None = []
+        taken: list = []
         with self._lock:
             if topic == "left":
                 st = self.stations.get(station)
             else:
-                taken = self._owned(station)
-                st = self.station(station) if taken is not None else None
+                prev = self._owned(station, topic, payload, now)
+                if prev is False:
+                    return
+                st = self.station(station)
+                if st is not None and isinstance(prev, str):
+                    taken, flushed = self._take_over(station, prev, now)
             if st is None:
                 return
             if topic == "loop" and self.bank is not None:
-                flushed = self.bank.feed(station, payload, now)
+                flushed += self.bank.feed(station, payload, now)
                 out = []
             elif topic == "loop":
                 out = st.on_loop(payload, now)
             else:
                 if self.bank is not None:  # what came before it is advanced first
-                    flushed = self.bank.flush()
+                    flushed += self.bank.flush()
                 if topic == "event":
                     try:
                         out = st.on_event(decode(payload, "hoid.event"))
@@ -287,12 +346,12 @@ class MonitorNode:
                 else:  # "left"
                     out = st.node_left(payload.decode(), now)
             self.processed += 1
+        if taken:  # the takeover's alert before what its replay gave
+            st.alerts.extend(a for _, a in taken)
+            self._publish(station, taken)
         for s, o in flushed:
             if o:
                 self._publish(s, o)
-        if taken:
-            st.alerts.extend(a for _, a in taken)
-            self._publish(station, taken)
         if out:
             self._publish(station, out)
 
@@ -333,10 +392,15 @@ class MonitorNode:
             while not ctl.empty():
                 self.handle(*ctl.get_nowait())
                 n += 1
+            if self._ckpt_sub is not None:
+                while (sample := self._ckpt_sub.try_recv()) is not None:
+                    self._on_checkpoint(str(sample.key_expr), sample.payload.to_bytes(), mono())
+                    n += 1
             now = mono()
             if now >= next_tick:
                 next_tick = now + tick
                 self.flush()
+                self._checkpoints(now)
                 with self._lock:
                     due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
                 for s, out in due:
@@ -345,7 +409,39 @@ class MonitorNode:
             if n == 0:
                 time.sleep(0.0005)
 
+    def _on_checkpoint(self, key_expr: str, blob: bytes, now: float) -> None:
+        """Another member's checkpoint: kept if this member would inherit its station."""
+        station = key_expr.rsplit("/", 1)[-1]
+        assert self.handover is not None and self.owners is not None
+        with self._lock:
+            if station not in self.stations and self.owners.heir(station) == self.member:
+                self.handover.checkpoint(station, blob, now)
+
+    def _checkpoints(self, now: float) -> None:
+        """Checkpoint the owned stations that are due (the batched monitor has just flushed)."""
+        if self.handover is None:
+            return
+        out = []
+        with self._lock:
+            for name, st in self.stations.items():
+                if st.run is None or st.last_seq is None or not self.handover.due(name, now):
+                    continue
+                state = self.bank.state(name) if self.bank is not None else st.state()
+                out.append(
+                    (name, self.handover.pack(name, st.run, st.last_seq, st.last_t, state, time.time()))
+                )
+        for name, blob in out:
+            pub = self._ckpt_pubs.get(name)
+            if pub is None:
+                assert self.group is not None
+                pub = self._ckpt_pubs[name] = self.out_session.declare_publisher(
+                    keys.checkpoint_key(self.group, name)
+                )
+            pub.put(blob)
+
     def close(self) -> None:
+        for p in self._ckpt_pubs.values():
+            p.undeclare()
         for o in self.pubs.values():
             o.close()
         undeclare(*self._subs, self._token)

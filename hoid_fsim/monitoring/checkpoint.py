@@ -1,0 +1,209 @@
+"""Checkpoints of one station's monitor state, so that a monitor taking a station over resumes
+where the last owner was instead of starting afresh (no I/O; the node moves the bytes).
+
+A checkpoint is one binary blob::
+
+    b"HOIDCKPT" | header length (4 bytes, big-endian) | header (JSON) | zlib(pickle(state))
+
+The header says what the state is, and is read without touching the state:
+
+=============  ==============================================================================
+field          meaning
+=============  ==============================================================================
+``format``     ``"hoid.checkpoint"``
+``version``    the blob's layout (:data:`VERSION`); another one is refused
+``build``      a hash of the source of the modules whose objects make up the state
+               (:func:`build_id`): a monitor of another build refuses it, because the objects
+               inside may have other fields
+``spec``       a hash of the monitor settings that shape the state (:func:`spec_id`: detectors,
+               their settings, nk, lam, dt, estimator): a monitor with other settings refuses it
+``kind``       ``"stream"`` (a per-sample monitor's) or ``"bank"`` (a batched monitor's)
+``station``,   the station, its run, the last sample in the state and its time, the member that
+``run``,       wrote it and its wall clock
+``seq``, ``t``,
+``member``,
+``stamp``
+=============  ==============================================================================
+
+The state is a pickle, read by :class:`_Restricted`: it builds only the monitor's own classes
+(``hoid_fsim.detect``, ``.ident``, ``.monitoring``), numpy arrays and plain containers, and
+refuses any other global, so a blob from the bus cannot run code. Every refusal is a
+:class:`CheckpointError` with its ``reason`` (``malformed``, ``version``, ``build``, ``spec``,
+``kind``, ``station``, ``refused``) and a sentence saying why.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import pickle
+import struct
+import zlib
+from functools import cache
+from pathlib import Path
+
+MAGIC = b"HOIDCKPT"
+FORMAT = "hoid.checkpoint"
+VERSION = 1
+_HEAD = struct.Struct(">I")
+_MAX_HEADER = 4096
+_FIELDS = ("format", "version", "build", "spec", "kind", "station", "run", "seq", "t", "member", "stamp")
+#: the packages whose source makes up a monitor's state (their hash is the build id)
+_STATE_PACKAGES = ("detect", "ident", "monitoring")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; ``reason`` is one word, the message a sentence."""
+
+    def __init__(self, reason: str, text: str):
+        super().__init__(text)
+        self.reason = reason
+
+
+@cache
+def build_id() -> str:
+    """A hash of the source files of the modules whose objects a monitor's state holds (and of
+    the kernels they run): two monitors of one build agree; any change of that code gives
+    another id."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.blake2b(digest_size=8)
+    files = sorted(p for pkg in _STATE_PACKAGES for p in (root / pkg).glob("*.py"))
+    for p in [root / "kernels.py", root / "params.py", *files]:
+        h.update(p.relative_to(root).as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def spec_id(spec) -> str:
+    """A hash of the settings of a :class:`~hoid_fsim.monitoring.stream.MonitorSpec` that shape
+    a monitor's state (not how a stream is watched: timeouts, ``estimate_every``)."""
+    ref = spec.reference
+    ref_h = None
+    if ref is not None:
+        rh = hashlib.blake2b(digest_size=8)
+        for k in sorted(ref):
+            rh.update(k.encode())
+            rh.update(repr(ref[k]).encode() if not hasattr(ref[k], "tobytes") else ref[k].tobytes())
+        ref_h = rh.hexdigest()
+    body = dict(
+        nk=spec.nk,
+        lam=spec.lam,
+        detectors=list(spec.detectors),
+        dt=spec.dt,
+        estimator=spec.estimator,
+        settings=spec.settings,
+        reference=ref_h,
+        needs_freqs=spec.needs_freqs,
+    )
+    text = json.dumps(body, sort_keys=True, default=repr)
+    return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
+
+
+def pack(header: dict, state) -> bytes:
+    """The blob of ``state`` with ``header`` (its ``format``, ``version`` and ``build`` are set
+    here)."""
+    head = dict(header, format=FORMAT, version=VERSION, build=build_id())
+    missing = [k for k in _FIELDS if k not in head]
+    if missing:
+        raise ValueError(f"checkpoint header without {', '.join(missing)}")
+    hb = json.dumps(head, separators=(",", ":"), allow_nan=False).encode()
+    body = zlib.compress(pickle.dumps(state, protocol=5), 1)
+    return MAGIC + _HEAD.pack(len(hb)) + hb + body
+
+
+def header(blob: bytes) -> dict:
+    """The header of a checkpoint, checked for form only (the state is not read)."""
+    if not isinstance(blob, (bytes, bytearray, memoryview)):
+        raise CheckpointError("malformed", f"a checkpoint is bytes, not {type(blob).__name__}")
+    blob = bytes(blob)
+    n0 = len(MAGIC) + _HEAD.size
+    if len(blob) < n0 or blob[: len(MAGIC)] != MAGIC:
+        raise CheckpointError("malformed", "not a hoid checkpoint (no HOIDCKPT mark)")
+    (n,) = _HEAD.unpack_from(blob, len(MAGIC))
+    if n > _MAX_HEADER or len(blob) < n0 + n:
+        raise CheckpointError("malformed", f"checkpoint header of {n} bytes in a blob of {len(blob)}")
+    try:
+        head = json.loads(blob[n0 : n0 + n])
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CheckpointError("malformed", f"checkpoint header is not JSON ({exc})") from None
+    if not isinstance(head, dict) or head.get("format") != FORMAT:
+        raise CheckpointError("malformed", "checkpoint header of another format")
+    if head.get("version") != VERSION:
+        raise CheckpointError(
+            "version", f"checkpoint format version {head.get('version')!r}; this monitor reads {VERSION}"
+        )
+    missing = [k for k in _FIELDS if k not in head]
+    if missing:
+        raise CheckpointError("malformed", f"checkpoint header without {', '.join(missing)}")
+    if type(head["seq"]) is not int or head["seq"] < 0:
+        raise CheckpointError("malformed", f"checkpoint seq {head['seq']!r} is not a sample number")
+    return head
+
+
+def unpack(blob: bytes, *, spec: str, kind: str, station: str) -> tuple[dict, object]:
+    """The header and state of a checkpoint that this monitor can use: of this build, of
+    monitor settings hashing to ``spec``, of ``kind`` and ``station``; a
+    :class:`CheckpointError` saying why not otherwise."""
+    head = header(blob)
+    if head["build"] != build_id():
+        raise CheckpointError(
+            "build", f"checkpoint of another monitor build ({head['build']}; this one is {build_id()})"
+        )
+    if head["spec"] != spec:
+        raise CheckpointError(
+            "spec", "checkpoint of a monitor with other settings (detectors, nk, lam or dt)"
+        )
+    if head["kind"] != kind:
+        raise CheckpointError("kind", f"checkpoint of a {head['kind']} monitor; this one is {kind}")
+    if head["station"] != station:
+        raise CheckpointError("station", f"checkpoint of station {head['station']!r}, not {station!r}")
+    (n,) = _HEAD.unpack_from(blob, len(MAGIC))
+    try:
+        raw = zlib.decompress(bytes(blob[len(MAGIC) + _HEAD.size + n :]))
+        state = _Restricted(io.BytesIO(raw)).load()
+    except CheckpointError:
+        raise
+    except Exception as exc:  # a damaged body: zlib, pickle or a constructor refused it
+        raise CheckpointError(
+            "malformed", f"checkpoint state unreadable ({type(exc).__name__}: {exc})"
+        ) from None
+    return head, state
+
+
+_NUMPY = {
+    ("numpy", "dtype"),
+    ("numpy", "ndarray"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy.core.numeric", "_frombuffer"),
+}
+_PLAIN = {
+    ("array", "array"),
+    ("array", "_array_reconstructor"),
+    ("collections", "deque"),
+    ("collections", "OrderedDict"),
+    ("builtins", "set"),
+    ("builtins", "frozenset"),
+    ("builtins", "complex"),
+}
+_OWN = tuple(f"hoid_fsim.{p}." for p in _STATE_PACKAGES)
+
+
+class _Restricted(pickle.Unpickler):
+    """An unpickler that builds the monitor's own classes and data only (see the module
+    docstring): a function, or a class from anywhere else, is refused."""
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in _NUMPY or (module, name) in _PLAIN:
+            return super().find_class(module, name)
+        if module.startswith(_OWN) and "." not in name:
+            obj = super().find_class(module, name)
+            if isinstance(obj, type):
+                return obj
+        raise CheckpointError(
+            "refused", f"checkpoint state names {module}.{name}, which a monitor state never holds"
+        )

@@ -1,0 +1,146 @@
+"""What a monitor of a group keeps so that a station it takes over loses no detection (no I/O;
+the monitor node moves the bytes).
+
+- **The owner** of a station checkpoints its state every ``every`` s (:meth:`Handover.due`,
+  staggered over the stations, then :func:`~hoid_fsim.monitoring.checkpoint.pack`).
+- **The heir** (the member that takes the station over if the owner leaves,
+  :meth:`~hoid_fsim.monitoring.station.Ownership.heir`) keeps the owner's last checkpoint
+  (:meth:`Handover.checkpoint`) and the station's messages since it (:meth:`Handover.foreign`:
+  every ``loop`` / ``loops`` / ``event`` payload it receives of that station, the last ``keep``
+  s of them by its own clock).
+- **At the takeover** (:meth:`Handover.resume`) the heir starts the station from that
+  checkpoint and replays the buffered messages after it, so its estimator and detectors are
+  where the old owner's were, minus nothing. Where there is no checkpoint, or it is refused
+  (another build, other settings: :class:`~hoid_fsim.monitoring.checkpoint.CheckpointError`),
+  the station starts afresh, as a monitor without a group does; the takeover alert says which.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import deque
+
+from . import checkpoint as ck
+
+
+class Handover:
+    """Checkpoint schedule, kept checkpoints and replay buffers of one monitor of a group."""
+
+    def __init__(self, spec, kind: str, member: str, every: float = 5.0, keep: float | None = None):
+        """``spec``: this monitor's :class:`~hoid_fsim.monitoring.stream.MonitorSpec` (a
+        checkpoint of other settings is refused); ``kind``: ``"stream"`` or ``"bank"``;
+        ``every``: [s] between one station's checkpoints; ``keep``: [s] of messages kept after a
+        checkpoint (default ``2 every + 2``: a checkpoint lost on the way still leaves the one
+        before it usable)."""
+        if not every > 0:
+            raise ValueError(f"checkpoint interval must be > 0 s, got {every!r}")
+        self.spec_id = ck.spec_id(spec)
+        self.kind, self.member, self.every = kind, member, float(every)
+        self.keep = 2.0 * self.every + 2.0 if keep is None else float(keep)
+        self._due: dict[str, float] = {}
+        self.kept: dict[str, tuple[dict, bytes, float]] = {}  # station -> (header, blob, rx)
+        self.buffers: dict[str, deque] = {}  # station -> (rx, topic, payload) since its checkpoint
+        self.rejected: dict[str, int] = {}  # checkpoints refused on receipt, by reason
+        self.sent = self.resumed = self.fresh = 0
+
+    # ---------------------------------------------------------------- the owner
+    def due(self, station: str, now: float) -> bool:
+        """Whether the owner checkpoints ``station`` now (each station at its own phase of the
+        interval, so that a monitor's checkpoints do not all go out in one tick)."""
+        t = self._due.get(station)
+        if t is None:
+            h = int.from_bytes(hashlib.blake2b(station.encode(), digest_size=4).digest(), "big")
+            self._due[station] = now + self.every * (h / 2**32)
+            return False
+        if now < t:
+            return False
+        self._due[station] = now + self.every
+        return True
+
+    def pack(self, station: str, run, seq, t, state, stamp: float) -> bytes:
+        """The checkpoint of ``station``'s ``state`` after sample ``seq`` (time ``t``)."""
+        head = dict(
+            kind=self.kind,
+            spec=self.spec_id,
+            station=station,
+            run=run,
+            seq=int(seq),
+            t=t,
+            member=self.member,
+            stamp=stamp,
+        )
+        self.sent += 1
+        return ck.pack(head, state)
+
+    def drop(self, station: str) -> None:
+        """``station`` is no longer this monitor's to checkpoint or to inherit."""
+        self._due.pop(station, None)
+        self.kept.pop(station, None)
+        self.buffers.pop(station, None)
+
+    # ---------------------------------------------------------------- the heir
+    def checkpoint(self, station: str, blob: bytes, now: float) -> bool:
+        """Keep a checkpoint received for ``station`` (the newest of a run; its header checked,
+        the state is not read until it is needed); False, counted by reason, if refused."""
+        try:
+            head = ck.header(blob)
+            if head["station"] != station:
+                raise ck.CheckpointError("station", "a checkpoint on another station's key")
+        except ck.CheckpointError as exc:
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return False
+        old = self.kept.get(station)
+        if old is not None and old[0]["run"] == head["run"] and old[0]["seq"] > head["seq"]:
+            return False  # an older one arriving late
+        self.kept[station] = (head, bytes(blob), now)
+        buf = self.buffers.get(station)
+        if buf is not None:  # what came before the checkpoint arrived is in it (by a margin)
+            while buf and buf[0][0] < now - self.keep:
+                buf.popleft()
+        return True
+
+    def foreign(self, station: str, topic: str, payload: bytes, now: float) -> None:
+        """A message of a station this monitor would inherit."""
+        buf = self.buffers.get(station)
+        if buf is None:
+            buf = self.buffers[station] = deque()
+        buf.append((now, topic, payload))
+        while buf[0][0] < now - self.keep:
+            buf.popleft()
+
+    def resume(self, station: str, restore, now: float) -> tuple[str, list[tuple[str, bytes]]]:
+        """Take ``station`` over: ``restore(state)`` is called with the kept checkpoint's state
+        if it can be used. Returns what the takeover alert says and the messages to replay
+        (``[(topic, payload)]``, in order; those before the checkpoint's sample are the monitor's
+        to drop as duplicates, and it does)."""
+        kept = self.kept.pop(station, None)
+        buf = self.buffers.pop(station, deque())
+        replay = [(topic, p) for _, topic, p in buf]
+        if kept is None:
+            self.fresh += 1
+            return "estimator restarted (no checkpoint of it)", replay
+        head, blob, rx = kept
+        try:
+            _, state = ck.unpack(blob, spec=self.spec_id, kind=self.kind, station=station)
+            restore(state)
+        except ck.CheckpointError as exc:
+            self.fresh += 1
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return f"estimator restarted (its checkpoint refused: {exc})", replay
+        self.resumed += 1
+        age = now - rx
+        return (
+            f"resumed from {head['member']}'s checkpoint at sample {head['seq']} "
+            f"(received {age:.1f}s before), {len(replay)} messages replayed"
+        ), replay
+
+    def status(self) -> dict:
+        return dict(
+            every=self.every,
+            sent=self.sent,
+            kept=len(self.kept),
+            buffered=sum(len(b) for b in self.buffers.values()),
+            resumed=self.resumed,
+            fresh=self.fresh,
+            rejected=dict(self.rejected),
+        )

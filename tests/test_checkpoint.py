@@ -1,0 +1,171 @@
+"""Checkpoints of a station's monitor state (hoid_fsim.monitoring.checkpoint) and the takeover
+that resumes from one (hoid_fsim.monitoring.handover, MonitorNode): a station continued from a
+checkpoint gives the messages the uninterrupted one gives, bit for bit; a fresh start does not
+see a change the resumed one sees; a checkpoint it cannot use is refused with its reason."""
+
+from __future__ import annotations
+
+import pickle
+import time
+import zlib
+
+import pytest
+from busutil import gain_steps
+
+from hoid_fsim.bus.schema import encode, make
+from hoid_fsim.monitoring import checkpoint as ck
+from hoid_fsim.monitoring.handover import Handover
+from hoid_fsim.monitoring.station import Ownership, StationBank, StationMonitor
+from hoid_fsim.monitoring.stream import monitor_factory
+
+N = 6000  # 60 s at 100 Hz: gain_steps changes the gain x3 at 40 s
+CUT = 3700  # the takeover, 3 s before the change
+
+
+@pytest.fixture(scope="module")
+def stream():
+    e, u = gain_steps(N, seed=2)
+    return [encode(make("hoid.loop", i, "run1", t=i * 0.01, e=float(e[i]), u=float(u[i]))) for i in range(N)]
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return monitor_factory(keep=False, detectors=("LOOP-W", "CUSUM", "MA-Kedot"), estimate_every=10)
+
+
+def feed(target, payloads, bank=None, block=10):
+    """The messages of feeding ``payloads`` to a StationMonitor (or a StationBank's ``s1``,
+    flushed every ``block`` samples)."""
+    out = []
+    for i, p in enumerate(payloads):
+        if bank is None:
+            out += target.on_loop(p, 0.0)
+        else:
+            bank.feed("s1", p, 0.0)
+            if i % block == block - 1:
+                out += [m for _, o in bank.flush() for m in o]
+    if bank is not None:
+        out += [m for _, o in bank.flush() for m in o]
+    return out
+
+
+def header(st, spec, kind):
+    return dict(kind=kind, spec=ck.spec_id(spec), station="s1", run=st.run, seq=st.last_seq, t=st.last_t,
+                member="m1", stamp=time.time())  # fmt: skip
+
+
+def adaptations(out):
+    return [(m["id"], m["state"], m["t_alarm"]) for t, m in out if t == "alert" and m["kind"] == "adaptation"]
+
+
+def test_a_station_continued_from_its_checkpoint_gives_the_same_messages(stream, spec):
+    a = StationMonitor("s1", spec)
+    feed(a, stream[:CUT])
+    blob = ck.pack(header(a, spec, "stream"), a.state())
+    head, state = ck.unpack(blob, spec=ck.spec_id(spec), kind="stream", station="s1")
+    assert head["seq"] == CUT - 1 and head["run"] == "run1"
+    b = StationMonitor("s1", spec)
+    b.restore(state, now=0.0)
+    rest_a, rest_b = feed(a, stream[CUT:]), feed(b, stream[CUT:])
+    assert rest_b == rest_a
+    assert adaptations(rest_a), "the change at 40 s is alerted"  # the comparison is not of nothing
+    assert b.status()["accepted"] == N
+
+
+def test_a_fresh_start_misses_the_change_that_the_resumed_one_alerts(stream, spec):
+    """The blind spot a checkpoint removes: started afresh 3 s before the change, the
+    detectors are still learning their reference when it comes."""
+    a = StationMonitor("s1", spec)
+    feed(a, stream[:CUT])
+    fresh = StationMonitor("s1", spec)
+    resumed = StationMonitor("s1", spec)
+    resumed.restore(pickle.loads(pickle.dumps(a.state())), now=0.0)
+    got = adaptations(feed(resumed, stream[CUT:]))
+    missed = adaptations(feed(fresh, stream[CUT:]))
+    first = min(t for _, state, t in got if state == "raised")
+    assert 40.0 <= first < 55.0
+    assert not any(state == "raised" and t < first + 1.0 for _, state, t in missed), (got, missed)
+    print(f"resumed: first alarm at {first:.2f} s; fresh: {[t for _, s, t in missed if s == 'raised']}")
+
+
+def test_a_bank_slot_continued_from_its_checkpoint_gives_the_same_messages(stream, spec):
+    a = StationBank(spec)
+    feed(None, stream[:CUT], bank=a)
+    blob = ck.pack(header(a.stations["s1"], spec, "bank"), a.state("s1"))
+    _, state = ck.unpack(blob, spec=ck.spec_id(spec), kind="bank", station="s1")
+    b = StationBank(spec)
+    b.station("other")  # s1 gets another slot than in a
+    b.restore("s1", state, now=0.0)
+    rest_a, rest_b = feed(None, stream[CUT:], bank=a), feed(None, stream[CUT:], bank=b)
+    assert rest_b == rest_a and adaptations(rest_a)
+
+
+def test_checkpoints_that_cannot_be_used_are_refused_with_their_reason(stream, spec):
+    a = StationMonitor("s1", spec)
+    feed(a, stream[:500])
+    blob = ck.pack(header(a, spec, "stream"), a.state())
+    sid = ck.spec_id(spec)
+
+    def refused(b, **kw):
+        with pytest.raises(ck.CheckpointError) as exc:
+            ck.unpack(b, **{**dict(spec=sid, kind="stream", station="s1"), **kw})
+        return exc.value.reason, str(exc.value)
+
+    other = monitor_factory(keep=False, detectors=("CUSUM",))
+    assert refused(blob, spec=ck.spec_id(other))[0] == "spec"
+    assert refused(blob, kind="bank") == ("kind", "checkpoint of a stream monitor; this one is bank")
+    assert refused(blob, station="s2")[0] == "station"
+    assert refused(b"garbage")[0] == "malformed"
+    assert refused(blob[:60])[0] == "malformed"
+    assert refused(blob[:-40])[0] == "malformed"  # a truncated state
+    n = int.from_bytes(blob[8:12], "big")
+    head = blob[12 : 12 + n]
+    for field, value, reason in (
+        (b'"version":1', b'"version":9', "version"),
+        (f'"build":"{ck.build_id()}"'.encode(), b'"build":"0000000000000000"', "build"),
+    ):
+        assert field in head
+        h2 = head.replace(field, value)
+        assert refused(blob[:8] + len(h2).to_bytes(4, "big") + h2 + blob[12 + n :])[0] == reason
+
+    class Evil:  # a pickle that would run a command when read
+        def __reduce__(self):
+            import os
+
+            return (os.system, ("touch /tmp/hoid-ckpt-pwned",))
+
+    evil = blob[: 12 + n] + zlib.compress(pickle.dumps({"x": Evil()}))
+    reason, text = refused(evil)
+    assert reason == "refused" and "system" in text
+
+
+def test_a_restored_station_refuses_state_of_another_shape(spec):
+    st = StationMonitor("s1", spec)
+    with pytest.raises(ck.CheckpointError):
+        st.restore({"run": "x"}, now=0.0)
+    assert st.run is None  # nothing changed
+
+
+def test_the_heir_resumes_from_the_owners_checkpoint_and_replays_what_came_since(stream, spec):
+    """Handover alone (no bus): the heir keeps the owner's checkpoint and the messages since,
+    and the station it resumes gives what the owner would have given."""
+    own = Ownership("m2", ["m1", "m2"])
+    st_name = next(s for s in (f"s{k}" for k in range(50)) if own.owner(s) == "m1")
+    assert own.heir(st_name) == "m2"
+    owner = StationMonitor(st_name, spec)
+    feed(owner, stream[:3000])
+    h1 = Handover(spec, "stream", "m1", every=5.0)
+    h2 = Handover(spec, "stream", "m2", every=5.0)
+    blob = h1.pack(st_name, owner.run, owner.last_seq, owner.last_t, owner.state(), time.time())
+    assert h2.checkpoint(st_name, blob, now=30.0)
+    assert not h2.checkpoint("s-other", blob, now=30.0) and h2.rejected == {"station": 1}
+    for i in range(2990, CUT):  # what the heir heard since shortly before the checkpoint
+        h2.foreign(st_name, "loop", stream[i], now=30.0 + (i - 2990) * 0.01)
+    feed(owner, stream[3000:CUT])
+    heir = StationMonitor(st_name, spec)
+    text, replay = h2.resume(st_name, lambda state: heir.restore(state, now=37.0), now=37.0)
+    assert text.startswith("resumed from m1's checkpoint at sample 2999") and len(replay) == CUT - 2990
+    feed(heir, [p for _, p in replay])
+    assert heir.last_seq == owner.last_seq == CUT - 1
+    assert heir.rejected["duplicate"] == 10  # the 10 before the checkpoint, dropped
+    assert feed(heir, stream[CUT:]) == feed(owner, stream[CUT:])
