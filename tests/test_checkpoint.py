@@ -169,3 +169,18 @@ def test_the_heir_resumes_from_the_owners_checkpoint_and_replays_what_came_since
     assert heir.last_seq == owner.last_seq == CUT - 1
     assert heir.rejected["duplicate"] == 10  # the 10 before the checkpoint, dropped
     assert feed(heir, stream[CUT:]) == feed(owner, stream[CUT:])
+
+
+def test_a_station_coming_at_a_rebalance_waits_for_the_final_checkpoint_or_the_grace(stream, spec):
+    owner = StationMonitor("s1", spec)
+    feed(owner, stream[:500])
+    h1 = Handover(spec, "stream", "m1")
+    h2 = Handover(spec, "stream", "m2", grace=1.0)
+    assert not h2.ready("s1", "m1", now=10.0) and not h2.ready("s1", "m1", now=10.5)
+    periodic = h1.pack("s1", owner.run, owner.last_seq, owner.last_t, owner.state(), time.time())
+    assert h2.checkpoint("s1", periodic, now=10.6) and not h2.ready("s1", "m1", now=10.6)
+    final = h1.pack("s1", owner.run, owner.last_seq, owner.last_t, owner.state(), time.time(), final=True)
+    assert h2.checkpoint("s1", final, now=10.7) and h2.ready("s1", "m1", now=10.7)
+    # no final checkpoint: the station is taken after the grace, not before
+    assert not h2.ready("s2", "m1", now=20.0) and not h2.ready("s2", "m1", now=20.99)
+    assert h2.ready("s2", "m1", now=21.0)

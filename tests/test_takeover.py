@@ -123,6 +123,66 @@ def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
         hub.stop()
 
 
+@pytest.mark.parametrize("mode", ["stream", "batch"])
+def test_a_joining_monitor_gets_its_stations_with_their_state(mode):
+    """A rebalance (a member joins the group) hands each moving station's state over: the member
+    letting it go sends a final checkpoint, the one getting it holds its samples until that
+    arrives and resumes from it, so the first estimate of the new owner is a usable one."""
+    hub = Hub()
+    extra = ["--batch"] if mode == "batch" else []
+
+    def monitor(m):
+        return node("monitor", "--connect", hub.endpoint, "--group", "g", "--member", m,
+                    "--estimate-every", "10", *extra)  # fmt: skip
+
+    mons = {"ma": monitor("ma")}
+    lst = Listener(hub.endpoint, "hoid/*/alert")
+    est = Listener(hub.endpoint, "hoid/*/estimate")
+    snd = None
+    try:
+        assert lst.wait(lambda: _member_alive(lst.session, "ma"), 30)
+        snd = sender(hub.endpoint, STATIONS)
+        assert est.wait(lambda: {k.split("/")[1] for _, k, _ in est.items} >= set(STATIONS), 30)
+        time.sleep(2.5)  # ma's estimators are past their warm-up
+        t_join = time.monotonic()
+        mons["mb"] = monitor("mb")
+        moving = [s for s in STATIONS if Ownership("ma", mons).owner(s) == "mb"]
+        assert moving
+
+        def takeovers():
+            got = {
+                (k.split("/")[1], "ma" if " takes over " in m["text"] else "mb"): (t, m["text"])
+                for t, k, m in lst.items
+                if m.get("kind") == "monitor_takeover" and t > t_join
+            }
+            return got if all((s, "mb") in got and (s, "ma") in got for s in moving) else None
+
+        got = lst.wait(takeovers, 30)
+        assert got, f"no rebalance of {moving}: {[m for _, _, m in lst.items]}"
+        for s in moving:
+            assert got[(s, "ma")][1].endswith("(rebalanced): its state handed over"), got[(s, "ma")]
+            assert "took over from ma (rebalanced): resumed from ma's checkpoint" in got[(s, "mb")][1], got
+
+        def first_after():
+            firsts = {}
+            for t, k, m in est.items:
+                st = k.split("/")[1]
+                if st in moving and t > got[(st, "mb")][0]:
+                    firsts.setdefault(st, m["status"])
+            return firsts if set(moving) <= set(firsts) else None
+
+        firsts = est.wait(first_after, 10)
+        assert firsts and all(v == "OK" for v in firsts.values()), firsts
+    finally:
+        if snd is not None:
+            snd.kill()
+            snd.wait()
+        lst.close()
+        est.close()
+        stop(*mons.values())
+        hub.stop()
+
+
 def _member_alive(session, name):
     return any(
         r.ok is not None for r in session.liveliness().get(f"hoid/_all/monitors/g/{name}", timeout=1.0)

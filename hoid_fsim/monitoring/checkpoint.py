@@ -23,6 +23,8 @@ field          meaning
 ``seq``, ``t``,
 ``member``,
 ``stamp``
+``final``      (optional) the member lets the station go: the state it hands over at a
+               rebalance
 =============  ==============================================================================
 
 The state is a pickle, read by :class:`_Restricted`: it builds only the monitor's own classes

@@ -13,6 +13,10 @@ the monitor node moves the bytes).
   where the old owner's were, minus nothing. Where there is no checkpoint, or it is refused
   (another build, other settings: :class:`~hoid_fsim.monitoring.checkpoint.CheckpointError`),
   the station starts afresh, as a monitor without a group does; the takeover alert says which.
+- **At a rebalance** (a member joins, and stations move to it from a member still alive) the
+  member that lets a station go sends its state at once (a *final* checkpoint, ``final`` in
+  its header), and the one that gets it holds the station's messages back (:meth:`Handover.ready`)
+  until that checkpoint is there, or ``grace`` s have passed, and then resumes as above.
 """
 
 from __future__ import annotations
@@ -26,18 +30,29 @@ from . import checkpoint as ck
 class Handover:
     """Checkpoint schedule, kept checkpoints and replay buffers of one monitor of a group."""
 
-    def __init__(self, spec, kind: str, member: str, every: float = 5.0, keep: float | None = None):
+    def __init__(
+        self,
+        spec,
+        kind: str,
+        member: str,
+        every: float = 5.0,
+        keep: float | None = None,
+        grace: float = 1.0,
+    ):
         """``spec``: this monitor's :class:`~hoid_fsim.monitoring.stream.MonitorSpec` (a
         checkpoint of other settings is refused); ``kind``: ``"stream"`` or ``"bank"``;
         ``every``: [s] between one station's checkpoints; ``keep``: [s] of messages kept after a
         checkpoint (default ``2 every + 2``: a checkpoint lost on the way still leaves the one
-        before it usable)."""
+        before it usable); ``grace``: [s] a station coming to this member at a rebalance waits
+        for the final checkpoint of the member that lets it go."""
         if not every > 0:
             raise ValueError(f"checkpoint interval must be > 0 s, got {every!r}")
         self.spec_id = ck.spec_id(spec)
         self.kind, self.member, self.every = kind, member, float(every)
         self.keep = 2.0 * self.every + 2.0 if keep is None else float(keep)
+        self.grace = float(grace)
         self._due: dict[str, float] = {}
+        self._waiting: dict[str, float] = {}  # station -> when it started waiting (rebalance)
         self.kept: dict[str, tuple[dict, bytes, float]] = {}  # station -> (header, blob, rx)
         self.buffers: dict[str, deque] = {}  # station -> (rx, topic, payload) since its checkpoint
         self.rejected: dict[str, int] = {}  # checkpoints refused on receipt, by reason
@@ -57,9 +72,11 @@ class Handover:
         self._due[station] = now + self.every
         return True
 
-    def pack(self, station: str, run, seq, t, state, stamp: float) -> bytes:
-        """The checkpoint of ``station``'s ``state`` after sample ``seq`` (time ``t``)."""
+    def pack(self, station: str, run, seq, t, state, stamp: float, final: bool = False) -> bytes:
+        """The checkpoint of ``station``'s ``state`` after sample ``seq`` (time ``t``);
+        ``final``: this member lets the station go (a rebalance)."""
         head = dict(
+            final=bool(final),
             kind=self.kind,
             spec=self.spec_id,
             station=station,
@@ -77,6 +94,7 @@ class Handover:
         self._due.pop(station, None)
         self.kept.pop(station, None)
         self.buffers.pop(station, None)
+        self._waiting.pop(station, None)
 
     # ---------------------------------------------------------------- the heir
     def checkpoint(self, station: str, blob: bytes, now: float) -> bool:
@@ -108,17 +126,31 @@ class Handover:
         while buf[0][0] < now - self.keep:
             buf.popleft()
 
-    def resume(self, station: str, restore, now: float) -> tuple[str, list[tuple[str, bytes]]]:
+    def ready(self, station: str, prev: str, now: float) -> bool:
+        """Whether a station coming to this member from ``prev`` (alive: a rebalance) can be
+        taken over now: ``prev``'s final checkpoint of it is here, or the ``grace`` is over.
+        Until then the caller keeps its messages (:meth:`foreign`)."""
+        kept = self.kept.get(station)
+        if kept is not None and kept[0].get("final") and kept[0]["member"] == prev:
+            self._waiting.pop(station, None)
+            return True
+        t0 = self._waiting.setdefault(station, now)
+        if now - t0 >= self.grace:
+            del self._waiting[station]
+            return True
+        return False
+
+    def resume(self, station: str, restore, now: float) -> tuple[str | None, list[tuple[str, bytes]]]:
         """Take ``station`` over: ``restore(state)`` is called with the kept checkpoint's state
-        if it can be used. Returns what the takeover alert says and the messages to replay
-        (``[(topic, payload)]``, in order; those before the checkpoint's sample are the monitor's
-        to drop as duplicates, and it does)."""
+        if it can be used. Returns what the takeover alert says (None: there was no checkpoint)
+        and the messages to replay (``[(topic, payload)]``, in order; those before the
+        checkpoint's sample are the monitor's to drop as duplicates, and it does)."""
         kept = self.kept.pop(station, None)
         buf = self.buffers.pop(station, deque())
         replay = [(topic, p) for _, topic, p in buf]
         if kept is None:
             self.fresh += 1
-            return "estimator restarted (no checkpoint of it)", replay
+            return None, replay
         head, blob, rx = kept
         try:
             _, state = ck.unpack(blob, spec=self.spec_id, kind=self.kind, station=station)

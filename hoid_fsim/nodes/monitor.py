@@ -173,13 +173,16 @@ class MonitorNode:
             if self.handover is not None:
                 self.handover.drop(st)
             if st in self.stations:
+                how = "estimator restarted"
+                if self.handover is not None and self._send_state(st, final=True):
+                    how = "its state handed over"
                 if self.bank is not None:
                     self.bank.release(st)
                 else:
                     del self.stations[st]
                 self.released += 1
                 new = self.owners.owner(st)
-                text = f"monitor {new} takes over from {self.member} (rebalanced): estimator restarted"
+                text = f"monitor {new} takes over from {self.member} (rebalanced): {how}"
                 out.append(
                     (st, [("alert", dict(kind="monitor_takeover", severity="info", text=text, t=None))])
                 )
@@ -188,7 +191,8 @@ class MonitorNode:
     def _owned(self, station: str, topic: str, payload: bytes, now: float) -> str | bool | None:
         """False if another member of the group watches ``station`` (its message is kept if
         this member would inherit the station); else the member this one takes it over from
-        now, or None (no takeover)."""
+        now (``"?NAME"``: NAME may have watched it, this member did not see it do so), or None
+        (no takeover)."""
         if self.owners is None or station in self.stations:
             return None
         if not self.owners.mine(station):
@@ -196,26 +200,43 @@ class MonitorNode:
             if self.handover is not None and self.owners.heir(station) == self.member:
                 self.handover.foreign(station, topic, payload, now)
             return False
-        return self.foreign.pop(station, None)
+        prev = self.foreign.get(station)
+        if self.handover is None:
+            return self.foreign.pop(station, None)
+        # a station this member never saw may be another's that lets it go because this member
+        # joined: the one it would have without this member (its heir now)
+        was = prev or self.owners.heir(station)
+        if was is not None and was in self.owners.members and not self.handover.ready(station, was, now):
+            self.handover.foreign(station, topic, payload, now)  # its final state is on the way
+            return False
+        self.foreign.pop(station, None)
+        return prev or f"?{was or ''}"
 
     def _take_over(self, station: str, prev: str, now: float) -> tuple[list, list]:
-        """Station ``station`` is this member's now (``prev`` watched it): resume from its
-        checkpoint and replay the messages since (a fresh start without one). Returns the
-        takeover alert and the replay's messages ``[(station, out)]``."""
-        self.taken += 1
-        left = prev not in self.owners.members if self.owners is not None else True
-        why = "it left" if left else "rebalanced"
-        how = "estimator restarted"
+        """Station ``station`` is this member's now (``prev`` watched it; ``"?NAME"``: NAME may
+        have): resume from its checkpoint and replay the messages since (a fresh start without
+        one). Returns the takeover alert (none for a station that no member was seen to watch and
+        no checkpoint came of) and the replay's messages ``[(station, out)]``."""
+        how: str | None = "estimator restarted"
         replay: list[tuple[str, bytes]] = []
+        seen = not prev.startswith("?")
+        prev = prev.lstrip("?")
         if self.handover is not None:
             how, replay = self.handover.resume(station, lambda state: self._restore(station, state, now), now)
-        text = f"monitor {self.member} took over from {prev} ({why}): {how}"
-        alert = [
-            (
-                "alert",
-                dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None),
-            )
-        ]
+            if how is None and seen:
+                how = "estimator restarted (no checkpoint of it)"
+        alert = []
+        if prev and how is not None:
+            self.taken += 1
+            left = prev not in self.owners.members if self.owners is not None else True
+            why = "it left" if left else "rebalanced"
+            text = f"monitor {self.member} took over from {prev} ({why}): {how}"
+            alert = [
+                (
+                    "alert",
+                    dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None),
+                )
+            ]
         st = self.stations[station]
         # messages from before the checkpoint's sample are the old owner's, already counted:
         # dropping them is not a rejection of this stream's input
@@ -233,7 +254,7 @@ class MonitorNode:
                 outs += self.bank.feed(station, payload, now)
             else:
                 outs.append((station, st.on_loop(payload, now)))
-        if self.bank is not None:
+        if self.bank is not None and replay:
             outs += self.bank.flush()
         st.rejected["duplicate"], st.rejected["out_of_order"] = dup
         return alert, outs
@@ -414,30 +435,35 @@ class MonitorNode:
         station = key_expr.rsplit("/", 1)[-1]
         assert self.handover is not None and self.owners is not None
         with self._lock:
-            if station not in self.stations and self.owners.heir(station) == self.member:
+            if station not in self.stations and self.member in (
+                self.owners.heir(station),
+                self.owners.owner(station),  # coming to this member, its state on the way
+            ):
                 self.handover.checkpoint(station, blob, now)
 
     def _checkpoints(self, now: float) -> None:
         """Checkpoint the owned stations that are due (the batched monitor has just flushed)."""
         if self.handover is None:
             return
-        out = []
         with self._lock:
-            for name, st in self.stations.items():
-                if st.run is None or st.last_seq is None or not self.handover.due(name, now):
-                    continue
-                state = self.bank.state(name) if self.bank is not None else st.state()
-                out.append(
-                    (name, self.handover.pack(name, st.run, st.last_seq, st.last_t, state, time.time()))
-                )
-        for name, blob in out:
-            pub = self._ckpt_pubs.get(name)
-            if pub is None:
-                assert self.group is not None
-                pub = self._ckpt_pubs[name] = self.out_session.declare_publisher(
-                    keys.checkpoint_key(self.group, name)
-                )
-            pub.put(blob)
+            for name in [n for n in self.stations if self.handover.due(n, now)]:
+                self._send_state(name)
+
+    def _send_state(self, name: str, final: bool = False) -> bool:
+        """Publish the checkpoint of owned station ``name`` (under the lock; False if it has no
+        sample yet)."""
+        assert self.handover is not None and self.group is not None
+        st = self.stations[name]
+        if st.run is None or st.last_seq is None:
+            return False
+        state = self.bank.state(name) if self.bank is not None else st.state()
+        blob = self.handover.pack(name, st.run, st.last_seq, st.last_t, state, time.time(), final=final)
+        pub = self._ckpt_pubs.get(name)
+        if pub is None:
+            key = keys.checkpoint_key(self.group, name)
+            pub = self._ckpt_pubs[name] = self.out_session.declare_publisher(key)
+        pub.put(blob)
+        return True
 
     def close(self) -> None:
         for p in self._ckpt_pubs.values():
