@@ -48,7 +48,8 @@ def say(**kw):
 def on(sample):
     m = json.loads(sample.payload.to_bytes())
     k = str(sample.key_expr)
-    say(key=k, kind=m.get("kind"), text=m.get("text"), sample=m.get("sample"), status=m.get("status"))
+    say(key=k, kind=m.get("kind"), text=m.get("text"), sample=m.get("sample"), status=m.get("status"),
+        detector=m.get("detector"), t_alarm=m.get("t_alarm"), state=m.get("state"))
 s = open_session("client", connect=[sys.argv[1]])
 subs = [s.declare_subscriber("hoid/*/alert", on), s.declare_subscriber("hoid/*/estimate", on)]
 def member(sample):
@@ -109,15 +110,40 @@ class Watch:
         return wait_for(pred, timeout)
 
 
-def start_monitor(hosts, m):
+def start_monitor(hosts, m, extra=()):
     i = MEMBERS.index(m)
     return hosts.run(i, *NODE, "monitor", "--connect", hosts.endpoint(i), "--group", "g", "--member", m,
-                     "--batch", "--estimate-every", "10")  # fmt: skip
+                     "--batch", "--estimate-every", "10", *extra)  # fmt: skip
 
 
-def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_station=None):
+#: the SENDER's gain changes: station k of a host's list at the samples i where
+#: (i + 97 k) % 4000 == 0, but not where its 600 s record wraps ((i + 97 k) % 60000 == 0)
+CHANGE_EVERY, STAGGER, RECORD = 4000, 97, 60000
+
+
+def sample_clock(watch, names) -> float | None:
+    """The wall time of sample 0 of the SENDER of stations ``names`` (the namespaces share the
+    wall clock): the earliest arrival of an estimate, less its sample's time."""
+    ts = [m["t"] - 0.01 * m["sample"] for m in watch.since(0)
+          if m.get("sample") is not None and m.get("key", "").split("/")[1] in names]  # fmt: skip
+    return min(ts) if ts else None
+
+
+def next_change(t0: float, k: int, after: float) -> int:
+    """The first sample of a gain change of station ``k`` whose wall time is after ``after``."""
+    i = CHANGE_EVERY * (int((after - t0) / 0.01 + STAGGER * k) // CHANGE_EVERY + 1) - STAGGER * k
+    while (i + STAGGER * k) % RECORD == 0 or t0 + 0.01 * i <= after:
+        i += CHANGE_EVERY
+    return i
+
+
+def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_station=None, aim=None,
+                   extra=()):  # fmt: skip
     """Kill ``victim``; the seconds from the kill to each of its stations' monitor_takeover
-    alert at host 3; then restart it and wait until it has its stations back."""
+    alert at host 3; then restart it and wait until it has its stations back. ``aim``: (the
+    wall time to kill at, the wall time to restart after), default now and at once."""
+    if aim is not None:
+        time.sleep(max(0.0, aim[0] - time.time()))
     t_kill = time.time()
     mons[victim].kill()
     mons[victim].wait()
@@ -148,8 +174,10 @@ def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_st
             lambda: "took over" in "".join(m.get("mavlink") or "" for m in watch.since(t_kill)),
             5,
         ), "the takeover alert did not reach the ground station on host 3"
+    if aim is not None:
+        time.sleep(max(0.0, aim[1] - time.time()))
     t_back = time.time()
-    mons[victim] = start_monitor(hosts, victim)
+    mons[victim] = start_monitor(hosts, victim, extra)
 
     def watched_again():
         # the old owner's monitor_takeover alert says it let the station go; an estimate after
@@ -168,10 +196,15 @@ def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_st
     assert watch.wait(watched_again, 30), (
         f"{victim} did not take its stations back: {watch.since(t_back)[-5:]}"
     )
-    return [got[s] for s in owned]
+    return [got[s] for s in owned], dict(t_kill=t_kill, victim=victim, taken=got, t_back=t_back)
 
 
-def run_hosts(tmp_path, kills: int, cut: bool = True):
+def run_hosts(tmp_path, kills: int, cut: bool = True, change_after: float | None = None, extra=()):
+    """The hosts, ``kills`` rounds and the cable cut. ``change_after``: each kill is timed so
+    that one of the victim's stations (each in turn) changes its gain that many seconds later,
+    and its monitor is restarted 12 s after that change; ``extra``: the monitors' further
+    arguments. Returns the figures (``delays``, ``warmups``, ``cut``, ``dead``) and what was
+    seen (``lines``, ``rounds``, ``stations``)."""
     hosts = Hosts(3, tmp_path)
     try:
         hosts.start_routers()
@@ -180,7 +213,7 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
         assert watch.wait(lambda: any(m.get("ready") for m in watch.lines), 30), (
             "host 3's listener did not start"
         )
-        mons = {m: start_monitor(hosts, m) for m in MEMBERS}
+        mons = {m: start_monitor(hosts, m, extra) for m in MEMBERS}
 
         def members():
             alive: dict[str, bool] = {}
@@ -221,12 +254,25 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
         delays: list[float] = []
         warmups: list[float] = []
         killed: list = []
+        rounds: list[dict] = []
         for n in range(kills):
             victim = MEMBERS[n % 2]
             owned = [s for s in everyone if own.owner(s) == victim]
-            delays += takeover_round(
-                hosts, watch, mons, victim, owned, killed, warmups, bridge_station if victim == "m1" else None
-            )
+            aim = None
+            if change_after is not None:
+                target = owned[(n // 2) % len(owned)]
+                h = 1 if target in stations[1] else 2
+                t0 = sample_clock(watch, stations[h])
+                assert t0 is not None
+                i = next_change(t0, stations[h].index(target), time.time() + change_after + 1.0)
+                t_change = t0 + 0.01 * i
+                aim = (t_change - change_after, t_change + 12.0)
+            via = bridge_station if victim == "m1" else None
+            d, info = takeover_round(hosts, watch, mons, victim, owned, killed, warmups, via, aim, extra)
+            delays += d
+            if aim is not None:
+                info.update(target=target, change=i)
+            rounds.append(info)
         lost_resumed = None
         if cut:
             # host 1's cable: its stations owned by m2 (on host 2) lose their samples there
@@ -268,7 +314,8 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
                 30,
             ), "not every station is watched after the cable came back"
         dead = [p.args[3:6] for p in hosts.procs if p.poll() is not None and p not in killed]
-        return delays, warmups, lost_resumed, dead
+        return dict(delays=delays, warmups=warmups, cut=lost_resumed, dead=dead, lines=watch.since(0),
+                    rounds=rounds, stations=stations)  # fmt: skip
     finally:
         hosts.close()
 
@@ -276,7 +323,8 @@ def run_hosts(tmp_path, kills: int, cut: bool = True):
 @pytest.mark.skipif(WHY is not None, reason=f"no network namespaces: {WHY}")
 def test_three_hosts_monitor_takeover_and_a_cut_cable(tmp_path):
     kills = int(os.environ.get("HOID_NETNS_KILLS", "6"))
-    delays, warmups, _, dead = run_hosts(tmp_path, kills)
+    r = run_hosts(tmp_path, kills)
+    delays, dead = r["delays"], r["dead"]
     assert not dead, f"processes that exited: {dead}"
     assert len(delays) >= kills and max(delays) < 2.0, delays
     print(f"{kills} kills: takeover {min(delays) * 1e3:.0f} / {sorted(delays)[len(delays) // 2] * 1e3:.0f} / "

@@ -246,3 +246,65 @@ def test_a_rebalance_of_the_batched_monitor_publishes_every_stations_queued_mess
         node.close()
         s.close()
         hub.stop()
+
+
+@pytest.mark.parametrize("relayed", [True, False])
+def test_a_replay_after_a_takeover_does_not_raise_again_what_the_old_owner_said(relayed):
+    """The heir replays the samples since the owner's checkpoint, and its detectors alarm again
+    on a change the owner had alarmed on after that checkpoint: the heir keeps the owner's
+    alerts of the station and drops the replay's repeats. (``relayed=False``: the heir did not
+    hear those alerts, and the repeat is published; the filter is what removes it.)"""
+    from busutil import gain_steps
+
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.bus.session import open_session
+    from hoid_fsim.monitoring.stream import monitor_factory
+    from hoid_fsim.nodes.monitor import MonitorNode
+
+    spec = monitor_factory(keep=False, detectors=("LOOP-W", "CUSUM"), estimate_every=10)
+    e, u = gain_steps(4600, seed=2)  # the gain changes at sample 4000
+    loop = lambda i: encode(make("hoid.loop", i, "r1", t=i * 0.01, e=float(e[i]), u=float(u[i])))  # noqa: E731
+    loops = [loop(i) for i in range(4600)]
+    own = Ownership("m1", ["m1", "m2"])
+    name = next(s for s in (f"dd{k}" for k in range(50)) if own.owner(s) == "m1")
+    hub = Hub()
+    s = open_session("client", connect=[hub.endpoint])
+    nodes = {m: MonitorNode(s, spec, group="dd", member=m) for m in ("m1", "m2")}
+    said: dict = {m: [] for m in nodes}
+    for m, nd in nodes.items():
+        nd._publish = lambda st, items, m=m: said[m].extend(items)  # type: ignore[method-assign]
+        nd._members = {"m1", "m2"}
+        nd.handle("members", "", b"", 0.0)
+    try:
+        key = f"hoid/{name}/loop"
+        for i in range(4400):
+            now = i * 0.01
+            if i == 3800:  # the owner's last checkpoint before the change
+                st = nodes["m1"].stations[name]
+                blob = nodes["m1"].handover.pack(name, st.run, st.last_seq, st.last_t, st.state(), now)
+                nodes["m2"]._on_checkpoint(f"hoid/_all/monitors/dd/state/{name}", blob, now)
+            n1 = len(said["m1"])
+            for nd in nodes.values():
+                nd.handle("loop", key, loops[i], now)
+            for topic, fields in said["m1"][n1:]:
+                if topic == "alert" and relayed:
+                    alert = encode(make("hoid.alert", 0, "r1", **fields))
+                    nodes["m2"]._on_alert(f"hoid/{name}/alert", alert, now)
+        raised = [f["id"] for t, f in said["m1"] if t == "alert" and f.get("state") == "raised"]
+        assert raised, "the owner did not alarm on the change"
+        assert said["m2"] == []  # the heir said nothing while the owner lived
+        nodes["m2"]._members = {"m2"}  # m1 dies
+        nodes["m2"].handle("members", "", b"", 44.0)
+        nodes["m2"].handle("loop", key, loops[4400], 44.0)
+        texts = [f["text"] for t, f in said["m2"] if f.get("kind") == "monitor_takeover"]
+        assert len(texts) == 1 and "resumed from m1's checkpoint at sample 3799" in texts[0], texts
+        again = [f["id"] for t, f in said["m2"] if t == "alert" and f.get("state") == "raised"]
+        if relayed:
+            assert not set(again) & set(raised), again
+        else:
+            assert set(raised) <= set(again), (raised, again)
+    finally:
+        for nd in nodes.values():
+            nd.close()
+        s.close()
+        hub.stop()

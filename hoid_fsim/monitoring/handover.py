@@ -6,8 +6,9 @@ the monitor node moves the bytes).
 - **The heir** (the member that takes the station over if the owner leaves,
   :meth:`~hoid_fsim.monitoring.station.Ownership.heir`) keeps the owner's last checkpoint
   (:meth:`Handover.checkpoint`) and the station's messages since it (:meth:`Handover.foreign`:
-  every ``loop`` / ``loops`` / ``event`` payload it receives of that station, the last ``keep``
-  s of them by its own clock).
+  every ``loop`` / ``loops`` / ``event`` payload it receives of that station, and the owner's
+  ``alert`` payloads, so that a replay does not raise again what the owner said; the last
+  ``keep`` s of them by its own clock).
 - **At the takeover** (:meth:`Handover.resume`) the heir starts the station from that
   checkpoint and replays the buffered messages after it, so its estimator and detectors are
   where the old owner's were, minus nothing. Where there is no checkpoint, or it is refused

@@ -123,10 +123,13 @@ class MonitorNode:
             )
             self._member_token = session.liveliness().declare_token(f"{base}/{self.member}")
             self._subs.append(self._member_token)
-        self._ckpt_sub = None
+        self._ckpt_sub = self._alert_sub = None
         if self.handover is not None:
             self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.FifoChannel(4096))
-            self._subs.append(self._ckpt_sub)
+            # the owners' alerts of the stations this member would inherit: a replay after a
+            # takeover does not say again what the old owner said
+            self._alert_sub = session.declare_subscriber(f"{pat}/alert", zenoh.handlers.FifoChannel(4096))
+            self._subs += [self._ckpt_sub, self._alert_sub]
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -241,8 +244,19 @@ class MonitorNode:
         # messages from before the checkpoint's sample are the old owner's, already counted:
         # dropping them is not a rejection of this stream's input
         dup = (st.rejected["duplicate"], st.rejected["out_of_order"])
+        said = set()  # the alerts the old owner published since its checkpoint
+        for topic, payload in replay:
+            if topic == "alert":
+                try:
+                    m = decode(payload, "hoid.alert")
+                except MessageError:
+                    continue
+                if m.get("id"):
+                    said.add((m["id"], m.get("state")))
         outs: list = []
         for topic, payload in replay:
+            if topic == "alert":
+                continue
             if topic == "event":
                 if self.bank is not None:
                     outs += self.bank.flush()
@@ -257,6 +271,9 @@ class MonitorNode:
         if self.bank is not None and replay:
             outs += self.bank.flush()
         st.rejected["duplicate"], st.rejected["out_of_order"] = dup
+        if said:
+            fresh = lambda t, m: not (t == "alert" and (m.get("id"), m.get("state")) in said)  # noqa: E731
+            outs = [(s, [(t, m) for t, m in o if fresh(t, m)]) for s, o in outs]
         return alert, outs
 
     def _restore(self, station: str, state, now: float) -> None:
@@ -413,9 +430,12 @@ class MonitorNode:
             while not ctl.empty():
                 self.handle(*ctl.get_nowait())
                 n += 1
-            if self._ckpt_sub is not None:
+            if self._ckpt_sub is not None and self._alert_sub is not None:
                 while (sample := self._ckpt_sub.try_recv()) is not None:
                     self._on_checkpoint(str(sample.key_expr), sample.payload.to_bytes(), mono())
+                    n += 1
+                while (sample := self._alert_sub.try_recv()) is not None:
+                    self._on_alert(str(sample.key_expr), sample.payload.to_bytes(), mono())
                     n += 1
             now = mono()
             if now >= next_tick:
@@ -440,6 +460,21 @@ class MonitorNode:
                 self.owners.owner(station),  # coming to this member, its state on the way
             ):
                 self.handover.checkpoint(station, blob, now)
+
+    def _on_alert(self, key_expr: str, payload: bytes, now: float) -> None:
+        """An alert on the bus: kept with the station's messages if this member would inherit
+        the station (its own alerts come back here too, and are not)."""
+        assert self.handover is not None and self.owners is not None
+        try:
+            station, _ = keys.split(key_expr)
+        except ValueError:
+            return
+        with self._lock:
+            if station not in self.stations and self.member in (
+                self.owners.heir(station),
+                self.owners.owner(station),
+            ):
+                self.handover.foreign(station, "alert", payload, now)
 
     def _checkpoints(self, now: float) -> None:
         """Checkpoint the owned stations that are due (the batched monitor has just flushed)."""
