@@ -112,9 +112,43 @@ def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
         sa, sb = ref[name + ":status"], bank.stations[name].status()
         assert json.dumps(sa, sort_keys=True) == json.dumps(sb, sort_keys=True)  # NaN == NaN here
     assert sum(sa["rejected"].values()) > 0 and sa["restarts"] >= 1 and sa["runs"] == 2
-    for loop in {"LOOP", "LOOP-W"} & set(names):  # the comparison covered later detections too
-        by = [f.get("detector") for name in streams for t, f in ref[name] if t == "alert"]
-        assert by.count(loop) >= 2, by
+
+
+@pytest.mark.parametrize(
+    "names", [("LOOP-W", "CUSUM"), pytest.param(("LOOP", "GLR"), marks=pytest.mark.slow)]
+)
+def test_a_re_arming_detectors_later_detections_are_alerted_by_the_bank_too(names):
+    """Each change of a clean stream (the gain x3 at 40 s, back at 80 s, x3 at 120 s) is one
+    raised alert of a re-arming detector, in the bank as in the per-sample monitor (the bank
+    once dropped every detection after a run's first: it handed only the new ones to a method
+    that skipped as many as were already alerted)."""
+    fac = monitor_factory(28, detectors=names, keep=False)
+    e, u = gain_steps(13000, seed=2)
+    payloads = [loop(i, i * 0.01, float(e[i]), float(u[i])) for i in range(13000)]
+    st = StationMonitor("s1", fac)
+    ref = [m for p in payloads for m in st.on_loop(p, now=0.0)]
+    bank = StationBank(fac)
+    got: list = []
+    rng = np.random.default_rng(1)
+    i = 0
+    while i < len(payloads):
+        k = int(rng.integers(1, 40))
+        for p in payloads[i : i + k]:
+            bank.feed("s1", p, now=0.0)
+        i += k
+        got += [m for _, out in bank.flush() for m in out]
+
+    def raised(ms):
+        return [
+            (f["detector"], f["n"], f["t_alarm"])
+            for t, f in ms
+            if t == "alert" and f.get("state") == "raised"
+        ]
+
+    rearming = names[0]
+    assert len([r for r in raised(ref) if r[0] == rearming]) >= 3, raised(ref)
+    assert raised(got) == raised(ref)
+    assert [f for t, f in got if t == "alert"] == [f for t, f in ref if t == "alert"]
 
 
 def test_slots_are_reused_and_grow():

@@ -309,10 +309,8 @@ class StationMonitor:
             for k, a in self.book.samples(ts[i:end], X[i:end]):
                 tagged.append((booked[i + k], 2, ("alert", a)))
             i = end
-            if j is not None and name is not None:
-                h: list = []
-                self._raise(h, name, evs, q.t[j])
-                tagged.extend((j, 3, m) for m in h)
+            if j is not None and name is not None:  # evs: the detections new at this row
+                tagged.extend((j, 3, ("alert", self.book.raise_(name, ev, q.t[j]))) for ev in evs)
         for r, views in blk.views.items():
             j = r if row_op is None else row_op[r]
             v = rows[r].tolist()
