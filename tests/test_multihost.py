@@ -199,12 +199,12 @@ def takeover_round(hosts, watch, mons, victim, owned, killed, warmups, bridge_st
     return [got[s] for s in owned], dict(t_kill=t_kill, victim=victim, taken=got, t_back=t_back)
 
 
-def run_hosts(tmp_path, kills: int, cut: bool = True, change_after: float | None = None, extra=()):
-    """The hosts, ``kills`` rounds and the cable cut. ``change_after``: each kill is timed so
-    that one of the victim's stations (each in turn) changes its gain that many seconds later,
-    and its monitor is restarted 12 s after that change; ``extra``: the monitors' further
-    arguments. Returns the figures (``delays``, ``warmups``, ``cut``, ``dead``) and what was
-    seen (``lines``, ``rounds``, ``stations``)."""
+def run_hosts(tmp_path, kills: int, cut: bool = True, change_after=(), extra=()):
+    """The hosts, ``kills`` rounds and the cable cut. ``change_after``: seconds; each kill is
+    timed so that one of the victim's stations (each in turn) changes its gain that many seconds
+    later (the values in turn), and the victim is restarted 12 s after that change; ``extra``:
+    the monitors' further arguments. Returns the figures (``delays``, ``warmups``, ``cut``,
+    ``dead``) and what was seen (``lines``, ``rounds``, ``stations``)."""
     hosts = Hosts(3, tmp_path)
     try:
         hosts.start_routers()
@@ -259,19 +259,20 @@ def run_hosts(tmp_path, kills: int, cut: bool = True, change_after: float | None
             victim = MEMBERS[n % 2]
             owned = [s for s in everyone if own.owner(s) == victim]
             aim = None
-            if change_after is not None:
+            if change_after:
                 target = owned[(n // 2) % len(owned)]
+                after = change_after[(n // 2) % len(change_after)]
                 h = 1 if target in stations[1] else 2
                 t0 = sample_clock(watch, stations[h])
                 assert t0 is not None
-                i = next_change(t0, stations[h].index(target), time.time() + change_after + 1.0)
+                i = next_change(t0, stations[h].index(target), time.time() + after + 1.0)
                 t_change = t0 + 0.01 * i
-                aim = (t_change - change_after, t_change + 12.0)
+                aim = (t_change - after, t_change + 12.0)
             via = bridge_station if victim == "m1" else None
             d, info = takeover_round(hosts, watch, mons, victim, owned, killed, warmups, via, aim, extra)
             delays += d
             if aim is not None:
-                info.update(target=target, change=i)
+                info.update(target=target, change=i, after=after)
             rounds.append(info)
         lost_resumed = None
         if cut:

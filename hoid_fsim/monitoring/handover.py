@@ -39,19 +39,23 @@ class Handover:
         every: float = 5.0,
         keep: float | None = None,
         grace: float = 1.0,
+        lag: float = 3.0,
     ):
         """``spec``: this monitor's :class:`~hoid_fsim.monitoring.stream.MonitorSpec` (a
         checkpoint of other settings is refused); ``kind``: ``"stream"`` or ``"bank"``;
         ``every``: [s] between one station's checkpoints; ``keep``: [s] of messages kept after a
         checkpoint (default ``2 every + 2``: a checkpoint lost on the way still leaves the one
         before it usable); ``grace``: [s] a station coming to this member at a rebalance waits
-        for the final checkpoint of the member that lets it go."""
+        for the final checkpoint of the member that lets it go; ``lag``: [s] of messages kept
+        from before a checkpoint's arrival (the samples after its own came here earlier than the
+        checkpoint did, by the owner's queue and one hop: well under a second unless the owner
+        is saturated)."""
         if not every > 0:
             raise ValueError(f"checkpoint interval must be > 0 s, got {every!r}")
         self.spec_id = ck.spec_id(spec)
         self.kind, self.member, self.every = kind, member, float(every)
         self.keep = 2.0 * self.every + 2.0 if keep is None else float(keep)
-        self.grace = float(grace)
+        self.grace, self.lag = float(grace), float(lag)
         self._due: dict[str, float] = {}
         self._waiting: dict[str, float] = {}  # station -> when it started waiting (rebalance)
         self.kept: dict[str, tuple[dict, bytes, float]] = {}  # station -> (header, blob, rx)
@@ -114,7 +118,7 @@ class Handover:
         self.kept[station] = (head, bytes(blob), now)
         buf = self.buffers.get(station)
         if buf is not None:  # what came before the checkpoint arrived is in it (by a margin)
-            while buf and buf[0][0] < now - self.keep:
+            while buf and buf[0][0] < now - self.lag:
                 buf.popleft()
         return True
 

@@ -310,7 +310,7 @@ class StationMonitor:
                 tagged.append((booked[i + k], 2, ("alert", a)))
             i = end
             if j is not None and name is not None:  # evs: the detections new at this row
-                tagged.extend((j, 3, ("alert", self.book.raise_(name, ev, q.t[j]))) for ev in evs)
+                tagged.extend((j, 3, ("alert", self.book.raise_(name, ev, q.t[j]))) for ev in evs or ())
         for r, views in blk.views.items():
             j = r if row_op is None else row_op[r]
             v = rows[r].tolist()

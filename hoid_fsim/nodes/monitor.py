@@ -215,11 +215,11 @@ class MonitorNode:
         self.foreign.pop(station, None)
         return prev or f"?{was or ''}"
 
-    def _take_over(self, station: str, prev: str, now: float) -> tuple[list, list]:
+    def _take_over(self, station: str, prev: str, now: float) -> list:
         """Station ``station`` is this member's now (``prev`` watched it; ``"?NAME"``: NAME may
         have): resume from its checkpoint and replay the messages since (a fresh start without
-        one). Returns the takeover alert (none for a station that no member was seen to watch and
-        no checkpoint came of) and the replay's messages ``[(station, out)]``."""
+        one). Publishes the takeover alert (none for a station that no member was seen to watch
+        and no checkpoint came of); returns the replay's messages ``[(station, out)]``."""
         how: str | None = "estimator restarted"
         replay: list[tuple[str, bytes]] = []
         seen = not prev.startswith("?")
@@ -228,19 +228,15 @@ class MonitorNode:
             how, replay = self.handover.resume(station, lambda state: self._restore(station, state, now), now)
             if how is None and seen:
                 how = "estimator restarted (no checkpoint of it)"
-        alert = []
-        if prev and how is not None:
+        st = self.stations[station]
+        if prev and how is not None:  # said before the replay, which may take some ms
             self.taken += 1
             left = prev not in self.owners.members if self.owners is not None else True
             why = "it left" if left else "rebalanced"
             text = f"monitor {self.member} took over from {prev} ({why}): {how}"
-            alert = [
-                (
-                    "alert",
-                    dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None),
-                )
-            ]
-        st = self.stations[station]
+            alert = dict(kind="monitor_takeover", severity="warning" if left else "info", text=text, t=None)
+            st.alerts.append(alert)
+            self._publish(station, [("alert", alert)])
         # messages from before the checkpoint's sample are the old owner's, already counted:
         # dropping them is not a rejection of this stream's input
         dup = (st.rejected["duplicate"], st.rejected["out_of_order"])
@@ -274,7 +270,7 @@ class MonitorNode:
         if said:
             fresh = lambda t, m: not (t == "alert" and (m.get("id"), m.get("state")) in said)  # noqa: E731
             outs = [(s, [(t, m) for t, m in o if fresh(t, m)]) for s, o in outs]
-        return alert, outs
+        return outs
 
     def _restore(self, station: str, state, now: float) -> None:
         if self.bank is not None:
@@ -355,7 +351,6 @@ class MonitorNode:
             if len(self._key_station) < 65536:  # a key seen once is parsed once
                 self._key_station[key_expr] = station
         flushed: list = []
-        taken: list = []
         with self._lock:
             if topic == "left":
                 st = self.stations.get(station)
@@ -365,7 +360,7 @@ class MonitorNode:
                     return
                 st = self.station(station)
                 if st is not None and isinstance(prev, str):
-                    taken, flushed = self._take_over(station, prev, now)
+                    flushed = self._take_over(station, prev, now)
             if st is None:
                 return
             if topic == "loop" and self.bank is not None:
@@ -384,9 +379,6 @@ class MonitorNode:
                 else:  # "left"
                     out = st.node_left(payload.decode(), now)
             self.processed += 1
-        if taken:  # the takeover's alert before what its replay gave
-            st.alerts.extend(a for _, a in taken)
-            self._publish(station, taken)
         for s, o in flushed:
             if o:
                 self._publish(s, o)
