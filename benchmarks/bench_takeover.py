@@ -45,8 +45,8 @@ NEAR = 15.0  # [s] a change this soon after a kill or a restart of its monitor i
 
 
 def changes_and_alarms(r: dict):
-    """Per change of every station: (station, its wall time, its sample time, LOOP-W's delays
-    after it within WINDOW)."""
+    """Per change of every station: (station, its wall time, its sample, LOOP-W's alarms within
+    WINDOW after it as (delay, latency of the alert at host 3))."""
     from test_multihost import CHANGE_EVERY, RECORD, STAGGER, sample_clock
 
     class _W:  # sample_clock reads a Watch's since()
@@ -69,7 +69,7 @@ def changes_and_alarms(r: dict):
             seen[st] = (min(a, m["t"]), max(b, m["t"]))
         raised = m.get("state") in (None, "raised")
         if m.get("kind") == "adaptation" and m.get("detector") == "LOOP-W" and raised:
-            alarms.setdefault(st, []).append(m["t_alarm"])
+            alarms.setdefault(st, []).append((m["t_alarm"], m["t"]))
     out = []
     for names in r["stations"].values():
         t0 = sample_clock(_W(lines), names)
@@ -86,7 +86,8 @@ def changes_and_alarms(r: dict):
                 if j % CHANGE_EVERY or j % RECORD == 0:
                     continue
                 tc = 0.01 * i
-                after = sorted(a - tc for a in alarms.get(st, ()) if 0 < a - tc <= WINDOW)
+                # (delay on the sample clock, the alert's arrival at host 3 after its sample's time)
+                after = sorted((a - tc, rx - t0 - a) for a, rx in alarms.get(st, ()) if 0 < a - tc <= WINDOW)
                 out.append((st, t0 + tc, i, after))
     return out
 
@@ -121,16 +122,54 @@ def classify(r: dict, changes):
 
 def table(rows):
     order = sorted({b for b, _ in rows}, key=lambda b: (b != "undisturbed", b))
-    print(f"{'LOOP-W, change':<36} {'n':>4} {'found':>7} {'median':>7} {'p90':>6} {'max':>6} {'twice':>6}")
+    print(f"{'LOOP-W alarm delay [s], change':<36} {'n':>4} {'found':>7} {'median':>7} {'p90':>6} {'max':>6} "
+          f"{'twice':>6}  alert at host 3 after its sample: median / max [ms]")  # fmt: skip
     for b in order:
         ds = [a for bb, a in rows if bb == b]
-        found = [a[0] for a in ds if a]
+        found = [a[0][0] for a in ds if a]
+        late = np.array([a[0][1] for a in ds if a]) * 1e3
         twice = sum(1 for a in ds if len(a) > 1)
         f = np.array(found)
         stats = f"{'-':>7} {'-':>6} {'-':>6}"
         if f.size:
             stats = f"{np.median(f):7.2f} {np.percentile(f, 90):6.2f} {f.max():6.2f}"
-        print(f"{b:<36} {len(ds):>4} {len(found):>3}/{len(ds):<3} {stats} {twice:>6}")
+            stats += f" {twice:>6}  {np.median(late):.0f} / {late.max():.0f}"
+        print(f"{b:<36} {len(ds):>4} {len(found):>3}/{len(ds):<3} {stats}")
+
+
+def checkpoint_size() -> None:
+    """The size of one station's checkpoint after 60 s of a gain-step stream, the batched
+    monitor's default detectors (what each owner sends every --checkpoint-every s)."""
+    import time
+
+    from busutil import gain_steps
+
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.detect.names import BUS_NAMES
+    from hoid_fsim.monitoring import checkpoint as ck
+    from hoid_fsim.monitoring.station import StationBank
+    from hoid_fsim.monitoring.stream import monitor_factory
+
+    spec = monitor_factory(keep=False, detectors=BUS_NAMES, estimate_every=10)
+    e, u = gain_steps(6000, seed=2)
+    bank = StationBank(spec)
+    for i in range(6000):
+        bank.feed("s1", encode(make("hoid.loop", i, "r", t=i * 0.01, e=float(e[i]), u=float(u[i]))), 0.0)
+        if i % 10 == 9:
+            bank.flush()
+    st = bank.stations["s1"]
+    head = dict(kind="bank", spec=ck.spec_id(spec), station="s1", run=st.run, seq=st.last_seq, t=st.last_t,
+                member="m1", stamp=0.0)  # fmt: skip
+    blob = ck.pack(head, bank.state("s1"))  # the first also hashes the build's source
+    t = time.perf_counter()
+    for _ in range(20):
+        blob = ck.pack(head, bank.state("s1"))
+    dt = (time.perf_counter() - t) / 20
+    print(
+        f"one station's checkpoint ({','.join(BUS_NAMES)}): {len(blob) / 1e3:.0f} kB, packed in "
+        f"{dt * 1e3:.2f} ms; every 5 s: {len(blob) / 5e3:.0f} kB/s per station, "
+        f"{len(blob) / 5e3:.0f} MB/s and {dt * 200:.2f} monitor cores for 1000"
+    )
 
 
 def main():
@@ -142,7 +181,11 @@ def main():
     ap.add_argument("--change-after", default="3,0.5", help="[s] from a kill to the aimed change, in turn")
     ap.add_argument("--checkpoint-every", type=float, default=None, help="the monitors' (default: 5 s)")
     ap.add_argument("--save", type=Path, help="write what host 3 saw and the rounds here (JSON)")
+    ap.add_argument("--size-only", action="store_true", help="only the checkpoint's size (no root needed)")
     a = ap.parse_args()
+    checkpoint_size()
+    if a.size_only:
+        return
     why = netns_unavailable()
     if why:
         sys.exit(f"bench_takeover: {why}")

@@ -134,8 +134,13 @@ def test_checkpoints_that_cannot_be_used_are_refused_with_their_reason(stream, s
 
             return (os.system, ("touch /tmp/hoid-ckpt-pwned",))
 
-    evil = blob[: 12 + n] + zlib.compress(pickle.dumps({"x": Evil()}))
+    evil = blob[: 12 + n] + pickle.dumps({"x": Evil()})
     reason, text = refused(evil)
+    assert reason == "refused" and "system" in text
+    zipped = ck.pack(header(a, spec, "stream"), a.state(), codec="zlib")
+    assert ck.unpack(zipped, spec=sid, kind="stream", station="s1")[1].keys() == a.state().keys()
+    nz = int.from_bytes(zipped[8:12], "big")
+    reason, text = refused(zipped[: 12 + nz] + zlib.compress(pickle.dumps({"x": Evil()})))
     assert reason == "refused" and "system" in text
 
 

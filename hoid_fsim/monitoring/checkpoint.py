@@ -3,7 +3,11 @@ where the last owner was instead of starting afresh (no I/O; the node moves the 
 
 A checkpoint is one binary blob::
 
-    b"HOIDCKPT" | header length (4 bytes, big-endian) | header (JSON) | zlib(pickle(state))
+    b"HOIDCKPT" | header length (4 bytes, big-endian) | header (JSON) | pickle(state)
+
+(the pickle compressed with zlib where the header's ``codec`` says ``"zlib"``; the default is
+``"raw"``: a monitor's state is mostly floating-point estimates, which zlib shrinks by a quarter
+at 30 times the cost of the pickle, 4.6 against 0.15 ms per station)
 
 The header says what the state is, and is read without touching the state:
 
@@ -18,6 +22,7 @@ field          meaning
 ``spec``       a hash of the monitor settings that shape the state (:func:`spec_id`: detectors,
                their settings, nk, lam, dt, estimator): a monitor with other settings refuses it
 ``kind``       ``"stream"`` (a per-sample monitor's) or ``"bank"`` (a batched monitor's)
+``codec``      ``"raw"`` or ``"zlib"``: how the state's pickle is stored
 ``station``,   the station, its run, the last sample in the state and its time, the member that
 ``run``,       wrote it and its wall clock
 ``seq``, ``t``,
@@ -50,7 +55,11 @@ FORMAT = "hoid.checkpoint"
 VERSION = 1
 _HEAD = struct.Struct(">I")
 _MAX_HEADER = 4096
-_FIELDS = ("format", "version", "build", "spec", "kind", "station", "run", "seq", "t", "member", "stamp")
+_FIELDS = (
+    *("format", "version", "build", "spec", "kind", "codec"),
+    *("station", "run", "seq", "t", "member", "stamp"),
+)
+CODECS = ("raw", "zlib")
 #: the packages whose source makes up a monitor's state (their hash is the build id)
 _STATE_PACKAGES = ("detect", "ident", "monitoring")
 
@@ -102,15 +111,19 @@ def spec_id(spec) -> str:
     return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
 
 
-def pack(header: dict, state) -> bytes:
-    """The blob of ``state`` with ``header`` (its ``format``, ``version`` and ``build`` are set
-    here)."""
-    head = dict(header, format=FORMAT, version=VERSION, build=build_id())
+def pack(header: dict, state, codec: str = "raw") -> bytes:
+    """The blob of ``state`` with ``header`` (its ``format``, ``version``, ``build`` and
+    ``codec`` are set here)."""
+    if codec not in CODECS:
+        raise ValueError(f"checkpoint codec {codec!r}: one of {', '.join(CODECS)}")
+    head = dict(header, format=FORMAT, version=VERSION, build=build_id(), codec=codec)
     missing = [k for k in _FIELDS if k not in head]
     if missing:
         raise ValueError(f"checkpoint header without {', '.join(missing)}")
     hb = json.dumps(head, separators=(",", ":"), allow_nan=False).encode()
-    body = zlib.compress(pickle.dumps(state, protocol=5), 1)
+    body = pickle.dumps(state, protocol=5)
+    if codec == "zlib":
+        body = zlib.compress(body, 1)
     return MAGIC + _HEAD.pack(len(hb)) + hb + body
 
 
@@ -138,6 +151,8 @@ def header(blob: bytes) -> dict:
     missing = [k for k in _FIELDS if k not in head]
     if missing:
         raise CheckpointError("malformed", f"checkpoint header without {', '.join(missing)}")
+    if head["codec"] not in CODECS:
+        raise CheckpointError("malformed", f"checkpoint codec {head['codec']!r}; this monitor reads {CODECS}")
     if type(head["seq"]) is not int or head["seq"] < 0:
         raise CheckpointError("malformed", f"checkpoint seq {head['seq']!r} is not a sample number")
     return head
@@ -162,7 +177,9 @@ def unpack(blob: bytes, *, spec: str, kind: str, station: str) -> tuple[dict, ob
         raise CheckpointError("station", f"checkpoint of station {head['station']!r}, not {station!r}")
     (n,) = _HEAD.unpack_from(blob, len(MAGIC))
     try:
-        raw = zlib.decompress(bytes(blob[len(MAGIC) + _HEAD.size + n :]))
+        raw = bytes(blob[len(MAGIC) + _HEAD.size + n :])
+        if head["codec"] == "zlib":
+            raw = zlib.decompress(raw)
         state = _Restricted(io.BytesIO(raw)).load()
     except CheckpointError:
         raise

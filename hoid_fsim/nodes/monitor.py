@@ -50,12 +50,13 @@ class MonitorNode:
         ``group``: monitors started with the same group (on any host of the zenoh mesh) share
         the stations of ``stations`` between them (:class:`Ownership` over the members'
         liveliness tokens ``hoid/_all/monitors/GROUP/MEMBER``); when one leaves, the others
-        take its stations over at their next sample, with fresh estimators and a
-        ``monitor_takeover`` alert. ``member``: this monitor's name (default host-pid).
-        ``checkpoint_every``: [s] between the checkpoints of each station this member owns
-        (``hoid/_all/monitors/GROUP/state/S``); the member that would inherit a station keeps
-        the last one and the station's messages since, and resumes from them at a takeover
-        (:mod:`~hoid_fsim.monitoring.handover`); 0: no checkpoints, a takeover starts afresh."""
+        take its stations over at their next sample, with a ``monitor_takeover`` alert.
+        ``member``: this monitor's name (default host-pid). ``checkpoint_every``: [s] between
+        the checkpoints of each station this member owns (``hoid/_all/monitors/GROUP/state/S``);
+        the member that would inherit a station keeps the last one and the station's messages
+        since, and resumes from them at a takeover; a rebalance hands the state over at once
+        (:mod:`~hoid_fsim.monitoring.handover`); 0: no checkpoints, the new owner starts the
+        station afresh."""
         import zenoh
 
         self.session, self.spec = session, spec
