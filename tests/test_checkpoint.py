@@ -144,6 +144,66 @@ def test_checkpoints_that_cannot_be_used_are_refused_with_their_reason(stream, s
     assert reason == "refused" and "system" in text
 
 
+def test_a_state_that_would_call_numpy_or_foreign_code_or_unpack_too_far_is_refused(stream, spec):
+    """The state's pickle may name the monitor's own classes, plain containers and numeric
+    arrays (as dtype, shape, bytes) only: numpy's own reconstructors, an object array, a class
+    that a state module merely imports, and a state that unpacks past MAX_STATE are refused."""
+    import numpy as np
+
+    a = StationMonitor("s1", spec)
+    feed(a, stream[:300])
+    sid = ck.spec_id(spec)
+    blob = ck.pack(header(a, spec, "stream"), a.state())
+    n = int.from_bytes(blob[8:12], "big")
+
+    def refused(body, codec="raw"):
+        head = blob[12 : 12 + n].replace(b'"codec":"raw"', f'"codec":"{codec}"'.encode())
+        b = blob[:8] + len(head).to_bytes(4, "big") + head + body
+        with pytest.raises(ck.CheckpointError) as exc:
+            ck.unpack(b, spec=sid, kind="stream", station="s1")
+        return exc.value.reason, str(exc.value)
+
+    # numpy's own pickle of an array (its reconstructor builds any dtype, objects included)
+    assert refused(pickle.dumps({"x": np.zeros(3)}))[0] == "refused"
+
+    # an object array in our own form
+    class Call:  # a pickle that calls ck._array with these arguments when read
+        def __init__(self, *args):
+            self.args = args
+
+        def __reduce__(self):
+            return ck._array, self.args
+
+    assert refused(pickle.dumps({"x": Call("|O", (1,), b"\0" * 8)}))[0] == "refused"
+    assert refused(pickle.dumps({"x": Call("<f8", (4,), b"\0" * 8)}))[0] == "malformed"  # bytes short
+    assert "Path" in refused(pickle.dumps(ck.Path))[1]  # imported by checkpoint.py, not defined there
+    bomb = zlib.compress(b"\0" * (ck.MAX_STATE + 1), 9)
+    assert refused(bomb, codec="zlib") == (
+        "malformed",
+        f"checkpoint state over {ck.MAX_STATE} bytes unpacked",
+    )
+    with pytest.raises(ck.CheckpointError, match="at most"):
+        ck.header(b"HOIDCKPT" + bytes(ck.MAX_BLOB))
+    # and the real state, numpy arrays and scalars in it, comes back equal
+    _, state = ck.unpack(blob, spec=sid, kind="stream", station="s1")
+    b = StationMonitor("s1", spec)
+    b.restore(state, now=0.0)
+    assert feed(b, stream[300:400]) == feed(a, stream[300:400])
+
+
+def test_a_bank_station_whose_slot_state_does_not_fit_is_left_fresh(stream, spec):
+    a = StationBank(spec)
+    feed(None, stream[:300], bank=a)
+    state = a.state("s1")
+    state["monitor"]["rows"] = [r[:-1] for r in state["monitor"]["rows"]]  # one array short
+    b = StationBank(spec)
+    with pytest.raises(ck.CheckpointError):
+        b.restore("s1", state, now=0.0)
+    assert "s1" not in b.stations  # not half restored: the next sample starts it afresh
+    out = feed(None, stream[:50], bank=b)
+    assert b.stations["s1"].last_seq == 49 and any(t == "estimate" for t, _ in out)
+
+
 def test_a_restored_station_refuses_state_of_another_shape(spec):
     st = StationMonitor("s1", spec)
     with pytest.raises(ck.CheckpointError):

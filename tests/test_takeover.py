@@ -308,3 +308,53 @@ def test_a_replay_after_a_takeover_does_not_raise_again_what_the_old_owner_said(
             nd.close()
         s.close()
         hub.stop()
+
+
+def test_a_member_joining_does_not_cost_the_heir_its_checkpoint():
+    """m2 would inherit the station from m1 before and after m3 joins: the checkpoint it holds
+    survives the membership change, and m1's death after it is still a resumed takeover."""
+    from busutil import gain_steps
+
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.bus.session import open_session
+    from hoid_fsim.monitoring.stream import monitor_factory
+    from hoid_fsim.nodes.monitor import MonitorNode
+
+    three, two = Ownership("m1", ["m1", "m2", "m3"]), Ownership("m1", ["m1", "m2"])
+    name = next(
+        s for s in (f"hk{k}" for k in range(500))
+        if three.owner(s) == two.owner(s) == "m1" and three.heir(s) == two.heir(s) == "m2"
+    )  # fmt: skip
+    spec = monitor_factory(keep=False, detectors=("CUSUM",), estimate_every=10)
+    e, u = gain_steps(700, seed=3)
+    loops = [encode(make("hoid.loop", i, "r1", t=i * 0.01, e=float(e[i]), u=float(u[i]))) for i in range(700)]
+    hub = Hub()
+    s = open_session("client", connect=[hub.endpoint])
+    nodes = {m: MonitorNode(s, spec, group="hk", member=m) for m in ("m1", "m2")}
+    said: list = []
+    nodes["m2"]._publish = lambda st, items: said.extend(items)  # type: ignore[method-assign]
+    nodes["m1"]._publish = lambda st, items: None  # type: ignore[method-assign]
+    try:
+        for nd in nodes.values():
+            nd._members = {"m1", "m2"}
+            nd.handle("members", "", b"", 0.0)
+        for i in range(600):
+            for nd in nodes.values():
+                nd.handle("loop", f"hoid/{name}/loop", loops[i], i * 0.01)
+        st = nodes["m1"].stations[name]
+        blob = nodes["m1"].handover.pack(name, st.run, st.last_seq, st.last_t, st.state(), 6.0)
+        nodes["m2"]._on_checkpoint(f"hoid/_all/monitors/hk/state/{name}", blob, 6.0)
+        nodes["m2"]._members = {"m1", "m2", "m3"}  # m3 joins
+        nodes["m2"].handle("members", "", b"", 6.1)
+        assert name in nodes["m2"].handover.kept
+        nodes["m2"]._members = {"m2", "m3"}  # m1 dies
+        nodes["m2"].handle("members", "", b"", 6.2)
+        for i in range(600, 700):
+            nodes["m2"].handle("loop", f"hoid/{name}/loop", loops[i], i * 0.01)
+        texts = [f["text"] for t, f in said if f.get("kind") == "monitor_takeover"]
+        assert texts and "resumed from m1's checkpoint at sample 599" in texts[0], texts
+    finally:
+        for nd in nodes.values():
+            nd.close()
+        s.close()
+        hub.stop()

@@ -221,7 +221,7 @@ class MonitorBank:
                 )
                 for r, g in zip(rows, groups)
             )
-        except (TypeError, KeyError):
+        except (TypeError, KeyError, ValueError, AttributeError):
             ok = False
         if not ok:
             raise CheckpointError("malformed", "bank slot state that does not fit this bank's arrays")

@@ -32,11 +32,16 @@ field          meaning
                rebalance
 =============  ==============================================================================
 
-The state is a pickle, read by :class:`_Restricted`: it builds only the monitor's own classes
-(``hoid_fsim.detect``, ``.ident``, ``.monitoring``), numpy arrays and plain containers, and
-refuses any other global, so a blob from the bus cannot run code. Every refusal is a
-:class:`CheckpointError` with its ``reason`` (``malformed``, ``version``, ``build``, ``spec``,
-``kind``, ``station``, ``refused``) and a sentence saying why.
+The state is a pickle, read by :class:`_Restricted`: it builds only classes defined in the
+monitor's own packages (``hoid_fsim.detect``, ``.ident``, ``.monitoring``), plain containers and
+numeric arrays (written by :class:`_Pickler` as dtype, shape and bytes, and rebuilt with
+``numpy.frombuffer``: no numpy reconstructor is called), and refuses any other global. A blob is
+at most :data:`MAX_BLOB` bytes and its state at most :data:`MAX_STATE` unpacked. That keeps a
+damaged or foreign blob from calling functions; it does not make a checkpoint trustworthy (a
+well-formed state with wrong numbers is still wrong numbers): the group's keys are for its
+members, and a bus that others can write to needs zenoh's access control (docs/bus.md). Every
+refusal is a :class:`CheckpointError` with its ``reason`` (``malformed``, ``version``, ``build``,
+``spec``, ``kind``, ``station``, ``refused``) and a sentence saying why.
 """
 
 from __future__ import annotations
@@ -46,9 +51,12 @@ import io
 import json
 import pickle
 import struct
+import sys
 import zlib
 from functools import cache
 from pathlib import Path
+
+import numpy as np
 
 MAGIC = b"HOIDCKPT"
 FORMAT = "hoid.checkpoint"
@@ -60,6 +68,9 @@ _FIELDS = (
     *("station", "run", "seq", "t", "member", "stamp"),
 )
 CODECS = ("raw", "zlib")
+MAX_BLOB = 32 << 20  # [bytes] a checkpoint (a station's state is about 0.25 MB)
+MAX_STATE = 64 << 20  # [bytes] its state unpacked
+_KINDS = "biufc"  # the array kinds a state holds: bool, int, uint, float, complex
 #: the packages whose source makes up a monitor's state (their hash is the build id)
 _STATE_PACKAGES = ("detect", "ident", "monitoring")
 
@@ -75,14 +86,15 @@ class CheckpointError(ValueError):
 @cache
 def build_id() -> str:
     """A hash of the source files of the modules whose objects a monitor's state holds (and of
-    the kernels they run): two monitors of one build agree; any change of that code gives
-    another id."""
+    the kernels they run), and of numpy's version and the byte order: two monitors of one build
+    agree; any change of that code gives another id."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.blake2b(digest_size=8)
     files = sorted(p for pkg in _STATE_PACKAGES for p in (root / pkg).glob("*.py"))
     for p in [root / "kernels.py", root / "params.py", *files]:
         h.update(p.relative_to(root).as_posix().encode())
         h.update(p.read_bytes())
+    h.update(f"numpy {np.__version__} {sys.byteorder}".encode())  # the arrays' layout
     return h.hexdigest()
 
 
@@ -121,7 +133,9 @@ def pack(header: dict, state, codec: str = "raw") -> bytes:
     if missing:
         raise ValueError(f"checkpoint header without {', '.join(missing)}")
     hb = json.dumps(head, separators=(",", ":"), allow_nan=False).encode()
-    body = pickle.dumps(state, protocol=5)
+    buf = io.BytesIO()
+    _Pickler(buf, protocol=5).dump(state)
+    body = buf.getvalue()
     if codec == "zlib":
         body = zlib.compress(body, 1)
     return MAGIC + _HEAD.pack(len(hb)) + hb + body
@@ -131,6 +145,8 @@ def header(blob: bytes) -> dict:
     """The header of a checkpoint, checked for form only (the state is not read)."""
     if not isinstance(blob, (bytes, bytearray, memoryview)):
         raise CheckpointError("malformed", f"a checkpoint is bytes, not {type(blob).__name__}")
+    if len(blob) > MAX_BLOB:
+        raise CheckpointError("malformed", f"a checkpoint of {len(blob)} bytes (at most {MAX_BLOB})")
     blob = bytes(blob)
     n0 = len(MAGIC) + _HEAD.size
     if len(blob) < n0 or blob[: len(MAGIC)] != MAGIC:
@@ -179,7 +195,10 @@ def unpack(blob: bytes, *, spec: str, kind: str, station: str) -> tuple[dict, ob
     try:
         raw = bytes(blob[len(MAGIC) + _HEAD.size + n :])
         if head["codec"] == "zlib":
-            raw = zlib.decompress(raw)
+            z = zlib.decompressobj()
+            raw = z.decompress(raw, MAX_STATE)
+            if z.unconsumed_tail:
+                raise CheckpointError("malformed", f"checkpoint state over {MAX_STATE} bytes unpacked")
         state = _Restricted(io.BytesIO(raw)).load()
     except CheckpointError:
         raise
@@ -190,16 +209,6 @@ def unpack(blob: bytes, *, spec: str, kind: str, station: str) -> tuple[dict, ob
     return head, state
 
 
-_NUMPY = {
-    ("numpy", "dtype"),
-    ("numpy", "ndarray"),
-    ("numpy._core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy._core.numeric", "_frombuffer"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy.core.numeric", "_frombuffer"),
-}
 _PLAIN = {
     ("array", "array"),
     ("array", "_array_reconstructor"),
@@ -212,16 +221,55 @@ _PLAIN = {
 _OWN = tuple(f"hoid_fsim.{p}." for p in _STATE_PACKAGES)
 
 
+def _array(dtype: str, shape: tuple, data: bytes) -> np.ndarray:
+    """A numeric array from its dtype string, shape and bytes (what :class:`_Pickler` wrote)."""
+    try:
+        dt = np.dtype(dtype)
+        shape = tuple(int(k) for k in shape)
+    except (TypeError, ValueError):
+        raise CheckpointError("malformed", f"checkpoint array of dtype {dtype!r}, shape {shape!r}") from None
+    if dt.kind not in _KINDS or dt.fields is not None or dt.subdtype is not None or min(shape, default=0) < 0:
+        raise CheckpointError(
+            "refused", f"checkpoint array of dtype {dtype!r}, which a monitor state never holds"
+        )
+    if not isinstance(data, bytes) or len(data) != int(np.prod(shape)) * dt.itemsize:
+        raise CheckpointError("malformed", f"checkpoint array of shape {shape} with {len(data)} bytes")
+    return np.frombuffer(data, dt).reshape(shape).copy()
+
+
+def _scalar(dtype: str, data: bytes):
+    """A numpy scalar (as :func:`_array`, shape ())."""
+    return _array(dtype, (), data)[()]
+
+
+class _Pickler(pickle.Pickler):
+    """Writes numpy arrays and scalars as (dtype, shape, bytes), read back by :func:`_array`."""
+
+    def reducer_override(self, obj):
+        if isinstance(obj, np.ndarray):
+            if obj.dtype.kind not in _KINDS or type(obj) is not np.ndarray:
+                raise ValueError(f"a monitor state holds numeric arrays only, not {obj.dtype} {type(obj)}")
+            return _array, (obj.dtype.str, obj.shape, np.ascontiguousarray(obj).tobytes())
+        if isinstance(obj, np.generic):
+            if obj.dtype.kind not in _KINDS:
+                raise ValueError(f"a monitor state holds numeric scalars only, not {obj.dtype}")
+            return _scalar, (obj.dtype.str, obj.tobytes())
+        return NotImplemented
+
+
 class _Restricted(pickle.Unpickler):
     """An unpickler that builds the monitor's own classes and data only (see the module
     docstring): a function, or a class from anywhere else, is refused."""
 
     def find_class(self, module: str, name: str):
-        if (module, name) in _NUMPY or (module, name) in _PLAIN:
+        if (module, name) in _PLAIN:
             return super().find_class(module, name)
+        if module == __name__ and name in ("_array", "_scalar"):
+            return globals()[name]
         if module.startswith(_OWN) and "." not in name:
             obj = super().find_class(module, name)
-            if isinstance(obj, type):
+            # a class defined there (not one its module imports from elsewhere)
+            if isinstance(obj, type) and getattr(obj, "__module__", "") == module:
                 return obj
         raise CheckpointError(
             "refused", f"checkpoint state names {module}.{name}, which a monitor state never holds"

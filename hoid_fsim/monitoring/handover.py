@@ -62,6 +62,8 @@ class Handover:
         self.buffers: dict[str, deque] = {}  # station -> (rx, topic, payload) since its checkpoint
         self.rejected: dict[str, int] = {}  # checkpoints refused on receipt, by reason
         self.sent = self.resumed = self.fresh = 0
+        self._sent: dict[str, tuple] = {}  # station -> (run, seq) of its last checkpoint sent
+        self.stale = max(60.0, 4.0 * self.every)  # [s] a kept checkpoint with no newer one
 
     # ---------------------------------------------------------------- the owner
     def due(self, station: str, now: float) -> bool:
@@ -76,6 +78,19 @@ class Handover:
             return False
         self._due[station] = now + self.every
         return True
+
+    def unchanged(self, station: str, run, seq) -> bool:
+        """Whether the last checkpoint sent of ``station`` is already of sample ``seq`` of
+        ``run`` (a quiet or ended station is not sent again)."""
+        return self._sent.get(station) == (run, seq)
+
+    def expire(self, now: float) -> None:
+        """Forget the checkpoints and messages of stations gone quiet: a checkpoint with no newer
+        one for :attr:`stale` s, a buffer with nothing new for ``keep`` s."""
+        for st in [s for s, (_, _, rx) in self.kept.items() if rx < now - self.stale]:
+            del self.kept[st]
+        for st in [s for s, b in self.buffers.items() if not b or b[-1][0] < now - self.keep]:
+            del self.buffers[st]
 
     def pack(self, station: str, run, seq, t, state, stamp: float, final: bool = False) -> bytes:
         """The checkpoint of ``station``'s ``state`` after sample ``seq`` (time ``t``);
@@ -92,11 +107,13 @@ class Handover:
             stamp=stamp,
         )
         self.sent += 1
+        self._sent[station] = (run, int(seq))
         return ck.pack(head, state)
 
     def drop(self, station: str) -> None:
         """``station`` is no longer this monitor's to checkpoint or to inherit."""
         self._due.pop(station, None)
+        self._sent.pop(station, None)
         self.kept.pop(station, None)
         self.buffers.pop(station, None)
         self._waiting.pop(station, None)

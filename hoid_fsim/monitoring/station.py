@@ -124,12 +124,21 @@ class StationMonitor:
         """Continue from ``state`` (:meth:`state` of this station in another monitor of the same
         build and settings). ``now``: this process's clock (the stream's silence is timed from
         it: the writer's monotonic clock means nothing here)."""
-        mine = set(self.state())
-        if not isinstance(state, dict) or set(state) != mine:
-            from .checkpoint import CheckpointError
+        from .checkpoint import CheckpointError
 
+        cur = self.state()
+        if not isinstance(state, dict) or set(state) != set(cur):
             got = sorted(state) if isinstance(state, dict) else type(state).__name__
-            raise CheckpointError("malformed", f"station state with fields {got}, not {sorted(mine)}")
+            raise CheckpointError("malformed", f"station state with fields {got}, not {sorted(cur)}")
+        odd = [
+            k
+            for k, v in cur.items()
+            if v is not None and state[k] is not None and type(v) is not type(state[k])
+        ]
+        if odd:
+            raise CheckpointError(
+                "malformed", f"station state whose {', '.join(sorted(odd))} are of other types"
+            )
         self.__dict__.update(state)
         self.last_rx = now
 
@@ -642,12 +651,14 @@ class StationBank:
         ms = None
         if isinstance(own, dict):
             ms, own["monitor"] = own.get("monitor"), None
-        st.restore(own, now)
-        if ms is None:
-            st.monitor = None
-        else:
-            self.bank.load_slot(slot, ms)
-            st.monitor = slot
+        try:
+            if ms is not None:  # the slot first: a refused one leaves the station as it was
+                self.bank.load_slot(slot, ms)
+            st.restore(own, now)
+        except Exception:
+            self.release(name)  # the next sample starts it afresh
+            raise
+        st.monitor = None if ms is None else slot
         self._q.pop(name, None)
         return st
 

@@ -15,6 +15,7 @@ import time
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode, encode, encoding_for
+from ..monitoring.checkpoint import CheckpointError
 from ..monitoring.handover import Handover
 from ..monitoring.station import Ownership, StationBank, StationMonitor
 from ..monitoring.stream import MonitorSpec
@@ -126,7 +127,8 @@ class MonitorNode:
             self._subs.append(self._member_token)
         self._ckpt_sub = self._alert_sub = None
         if self.handover is not None:
-            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.FifoChannel(4096))
+            # the newest 64 (a stalled loop drops the oldest, not the owners' sessions)
+            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.RingChannel(64))
             # the owners' alerts of the stations this member would inherit: a replay after a
             # takeover does not say again what the old owner said
             self._alert_sub = session.declare_subscriber(f"{pat}/alert", zenoh.handlers.FifoChannel(4096))
@@ -174,8 +176,8 @@ class MonitorNode:
             if self.owners.mine(st):
                 continue
             self.foreign[st] = prev
-            if self.handover is not None:
-                self.handover.drop(st)
+            if self.handover is not None and self.member not in (self.owners.heir(st), self.owners.owner(st)):
+                self.handover.drop(st)  # neither this member's to own nor to inherit now
             if st in self.stations:
                 how = "estimator restarted"
                 if self.handover is not None and self._send_state(st, final=True):
@@ -270,14 +272,25 @@ class MonitorNode:
         st.rejected["duplicate"], st.rejected["out_of_order"] = dup
         if said:
             fresh = lambda t, m: not (t == "alert" and (m.get("id"), m.get("state")) in said)  # noqa: E731
-            outs = [(s, [(t, m) for t, m in o if fresh(t, m)]) for s, o in outs]
+            outs = [(s, [(t, m) for t, m in o if s != station or fresh(t, m)]) for s, o in outs]
         return outs
 
     def _restore(self, station: str, state, now: float) -> None:
-        if self.bank is not None:
-            self.bank.restore(station, state, now)
-        else:
-            self.stations[station].restore(state, now)
+        """``station`` continued from a checkpoint's state; one that does not fit leaves it
+        fresh (a CheckpointError says why)."""
+        try:
+            if self.bank is not None:
+                self.bank.restore(station, state, now)
+            else:
+                self.stations[station].restore(state, now)
+        except Exception as exc:
+            self.stations.pop(station, None)
+            self.station(station)
+            if isinstance(exc, CheckpointError):
+                raise
+            raise CheckpointError(
+                "malformed", f"checkpoint state that does not fit ({type(exc).__name__}: {exc})"
+            ) from None
 
     def _on_query(self, query) -> None:
         with self._lock:
@@ -425,7 +438,7 @@ class MonitorNode:
                 n += 1
             if self._ckpt_sub is not None and self._alert_sub is not None:
                 while (sample := self._ckpt_sub.try_recv()) is not None:
-                    self._on_checkpoint(str(sample.key_expr), sample.payload.to_bytes(), mono())
+                    self._on_checkpoint(str(sample.key_expr), sample.payload, mono())
                     n += 1
                 while (sample := self._alert_sub.try_recv()) is not None:
                     self._on_alert(str(sample.key_expr), sample.payload.to_bytes(), mono())
@@ -443,8 +456,9 @@ class MonitorNode:
             if n == 0:
                 time.sleep(0.0005)
 
-    def _on_checkpoint(self, key_expr: str, blob: bytes, now: float) -> None:
-        """Another member's checkpoint: kept if this member would inherit its station."""
+    def _on_checkpoint(self, key_expr: str, payload, now: float) -> None:
+        """Another member's checkpoint (bytes, or a zenoh payload: copied only if kept): kept
+        if this member would inherit its station."""
         station = key_expr.rsplit("/", 1)[-1]
         assert self.handover is not None and self.owners is not None
         with self._lock:
@@ -452,6 +466,7 @@ class MonitorNode:
                 self.owners.heir(station),
                 self.owners.owner(station),  # coming to this member, its state on the way
             ):
+                blob = bytes(payload) if isinstance(payload, (bytes, bytearray)) else payload.to_bytes()
                 self.handover.checkpoint(station, blob, now)
 
     def _on_alert(self, key_expr: str, payload: bytes, now: float) -> None:
@@ -476,6 +491,7 @@ class MonitorNode:
         with self._lock:
             for name in [n for n in self.stations if self.handover.due(n, now)]:
                 self._send_state(name)
+            self.handover.expire(now)
 
     def _send_state(self, name: str, final: bool = False) -> bool:
         """Publish the checkpoint of owned station ``name`` (under the lock; False if it has no
@@ -483,6 +499,8 @@ class MonitorNode:
         assert self.handover is not None and self.group is not None
         st = self.stations[name]
         if st.run is None or st.last_seq is None:
+            return False
+        if not final and self.handover.unchanged(name, st.run, st.last_seq):
             return False
         state = self.bank.state(name) if self.bank is not None else st.state()
         blob = self.handover.pack(name, st.run, st.last_seq, st.last_t, state, time.time(), final=final)
