@@ -27,6 +27,16 @@ def sender(endpoint, stations):
     return subprocess.Popen([sys.executable, "-c", SENDER, endpoint, ",".join(stations), here])
 
 
+def _teardown(snd, lst, est, mons, hub):
+    if snd is not None:
+        snd.kill()
+        snd.wait()
+    lst.close()
+    est.close()
+    stop(*mons.values())
+    hub.stop()
+
+
 def test_rendezvous_moves_only_the_leavers_stations():
     members = [f"m{k}" for k in range(4)]
     st = [f"s{k}" for k in range(400)]
@@ -114,13 +124,7 @@ def test_a_killed_monitors_stations_are_taken_over_within_2_s(mode):
             f"first estimate {max(d for d, _ in firsts.values()) * 1e3:.0f} ms after at most"
         )
     finally:
-        if snd is not None:
-            snd.kill()
-            snd.wait()
-        lst.close()
-        est.close()
-        stop(*mons.values())
-        hub.stop()
+        _teardown(snd, lst, est, mons, hub)
 
 
 @pytest.mark.parametrize("mode", ["stream", "batch"])
@@ -174,13 +178,7 @@ def test_a_joining_monitor_gets_its_stations_with_their_state(mode):
         firsts = est.wait(first_after, 10)
         assert firsts and all(v == "OK" for v in firsts.values()), firsts
     finally:
-        if snd is not None:
-            snd.kill()
-            snd.wait()
-        lst.close()
-        est.close()
-        stop(*mons.values())
-        hub.stop()
+        _teardown(snd, lst, est, mons, hub)
 
 
 def _member_alive(session, name):
