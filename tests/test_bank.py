@@ -119,9 +119,8 @@ def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
 )
 def test_a_re_arming_detectors_later_detections_are_alerted_by_the_bank_too(names):
     """Each change of a clean stream (the gain x3 at 40 s, back at 80 s, x3 at 120 s) is one
-    raised alert of a re-arming detector, in the bank as in the per-sample monitor (the bank
-    once dropped every detection after a run's first: it handed only the new ones to a method
-    that skipped as many as were already alerted)."""
+    raised alert of a re-arming detector, in the bank as in the per-sample monitor: a run's
+    second and later detections as well as its first."""
     fac = monitor_factory(28, detectors=names, keep=False)
     e, u = gain_steps(13000, seed=2)
     payloads = [loop(i, i * 0.01, float(e[i]), float(u[i])) for i in range(13000)]

@@ -6,8 +6,8 @@ A checkpoint is one binary blob::
     b"HOIDCKPT" | header length (4 bytes, big-endian) | header (JSON) | pickle(state)
 
 (the pickle compressed with zlib where the header's ``codec`` says ``"zlib"``; the default is
-``"raw"``: a monitor's state is mostly floating-point estimates, which zlib shrinks by a quarter
-at 30 times the cost of the pickle, 4.6 against 0.15 ms per station)
+``"raw"``: a monitor's state is mostly floating-point estimates, which zlib shrinks little at
+many times the cost of the pickle; docs/scaling.md has the figures)
 
 The header says what the state is, and is read without touching the state:
 

@@ -127,7 +127,8 @@ class MonitorNode:
             self._subs.append(self._member_token)
         self._ckpt_sub = self._alert_sub = None
         if self.handover is not None:
-            # the newest 64 (a stalled loop drops the oldest, not the owners' sessions)
+            # a ring of the newest 64 (each about 0.25 MB): a stalled loop drops old ones here
+            # instead of queueing them
             self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.RingChannel(64))
             # the owners' alerts of the stations this member would inherit: a replay after a
             # takeover does not say again what the old owner said
