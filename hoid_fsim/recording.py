@@ -104,9 +104,36 @@ def read_recording(path: str | Path, required=("t", "e", "u"), rel_tol: float = 
 def write_columns(path: Path, columns: dict, fmt: str = "%.17g") -> None:
     """Write ``columns`` (equal-length arrays) as CSV with a header row; deterministic, and
     ``%.17g`` round-trips every float exactly (a replay reproduces the online numbers)."""
-    names = list(columns)
-    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmt)
+    with ColumnWriter(path, list(columns), fmt) as w:
+        w.add(columns)
+
+
+class ColumnWriter:
+    """A ``recording.csv`` written a chunk of rows at a time, as a long flight goes (the bytes
+    :func:`write_columns` writes of the whole): a context manager; :meth:`add` takes a chunk's
+    columns, by the names given here."""
+
+    def __init__(self, path: Path, names: list[str], fmt: str = "%.17g"):
+        self.path, self.names, self.fmt = Path(path), list(names), fmt
+        self._f = self.path.open("w", encoding="utf-8", newline="")
+        self._header = True
+
+    def add(self, columns: dict) -> None:
+        data = np.column_stack([np.asarray(columns[k], dtype=float) for k in self.names])
+        header = ",".join(self.names) if self._header else ""
+        np.savetxt(self._f, data, delimiter=",", header=header, comments="", fmt=self.fmt)
+        self._header = False
+
+    def close(self) -> None:
+        if self._header:  # no rows: the header alone
+            self._f.write(",".join(self.names) + "\n")
+        self._f.close()
+
+    def __enter__(self) -> ColumnWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 # ---------------------------------------------------------------------- bus.jsonl

@@ -140,16 +140,71 @@ def test_the_run_figure_shows_every_line_and_every_detection():
 
 def test_a_long_trace_is_drawn_as_its_envelope():
     """An hour's trace is drawn as the min and max of 2000 bins: the same extremes, the same
-    time span, a gap where a bin holds no finite sample, and a short trace as it is."""
-    from hoid_fsim.experiment.plots import _env
+    time span, a gap where a bin holds no finite sample, the same line whether the trace came
+    whole or a chunk at a time, and a short trace as it is."""
+    from hoid_fsim.experiment.plots import Envelope
 
     t = np.arange(360_000) * 0.01
     x = np.sin(0.05 * t) + 0.01 * np.random.default_rng(1).normal(size=t.size)
     x[1000:2000] = np.nan
     x[200_000] = 9.0  # one spike
-    tt, xx = _env(t, x)
+    whole = Envelope(t.size)
+    whole.add(0, t, x)
+    tt, xx = whole.line()
     assert xx.size == 4000 and tt[0] == 0.0 and tt[-1] <= t[-1]
     assert np.nanmax(xx) == 9.0 and np.nanmin(xx) == np.nanmin(x)
     assert np.isnan(xx).any()  # the gap stays a gap
-    ts, xs = _env(t[:3000], x[:3000])
-    assert xs is not None and xs.size == 3000
+    chunked = Envelope(t.size)
+    for a in range(0, t.size, 32768):  # chunks that do not fall on the bins' edges
+        chunked.add(a, t[a : a + 32768], x[a : a + 32768])
+    tc, xc = chunked.line()
+    assert np.array_equal(tc, tt) and np.array_equal(xc, xx, equal_nan=True)
+    short = Envelope(3000)
+    short.add(0, t[:3000], x[:3000])
+    ts, xs = short.line()
+    assert np.array_equal(xs, x[:3000], equal_nan=True) and np.array_equal(ts, t[:3000])
+    odd = Envelope(4001)  # more bins than samples fill: the empty ones start at the last time
+    odd.add(0, t[:4001], x[:4001])
+    assert np.all(np.diff(odd.line()[0]) >= 0) and odd.line()[0][-1] == t[4000]
+
+
+def test_a_flight_streamed_in_chunks_writes_what_one_held_in_memory_writes(tmp_path, monkeypatch):
+    """``run`` streams a flight a chunk at a time, writing recording.csv as it goes and keeping
+    nothing per sample: with chunks of 1000 samples (the run-in, the window, M and the last 20 s
+    fall in different chunks) it writes the bytes and the summary of the same run kept whole."""
+    import json
+
+    from hoid_fsim.experiment.single import run_scenario
+    from hoid_fsim.monitoring.stream import monitor_factory
+    from hoid_fsim.sim import loop as simloop
+    from hoid_fsim.task.scenario import load_scenario
+
+    sc = load_scenario("tv12f-t5")
+    fac = monitor_factory(detectors=["LOOP-W", "CUSUM"])
+    whole = run_scenario(sc, subject=2, seed=3, engine="native", monitor_factory=fac)
+    whole.write(tmp_path / "whole")
+    monkeypatch.setattr(simloop, "CHUNK", 1000)
+    out = tmp_path / "streamed"
+    res = run_scenario(sc, subject=2, seed=3, engine="native", monitor_factory=fac, keep=False,
+                       recording=out / "recording.csv")  # fmt: skip
+    assert res.columns == {} and "estimate_traces" not in res.extra
+    res.write(out)
+    assert (out / "recording.csv").read_bytes() == (tmp_path / "whole" / "recording.csv").read_bytes()
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (tmp_path / "whole", out))
+    for s in (a, b):
+        s.pop("wall_time_s")
+    fa, fb = a["remnant_fraction"].pop("achieved"), b["remnant_fraction"].pop("achieved")
+    assert abs(fa - fb) <= 1e-12 * fa  # the variance of the pieces together, not one array's
+    assert a == b
+    assert (out / "run.png").stat().st_size > 0
+    # and what the summary read of the flight's end and of M's neighbourhood is what the whole
+    # traces say (the digest kept enough of them)
+    from hoid_fsim.ident.summary import summarize_traces
+    from hoid_fsim.monitoring.stream import around
+
+    tr, cols = whole.extra["estimate_traces"], whole.columns
+    tr = {**tr, "status": tr["status"].astype(int)}
+    full = summarize_traces(tr["t"], tr)
+    for k in ("final", "median_last_20s", "status_counts", "fraction_ok_last_20s"):
+        assert b["estimates"][k] == full[k], k
+    assert b["estimates"]["around_M"] == around(tr, cols, sc.M_abs)

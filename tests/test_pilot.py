@@ -140,3 +140,27 @@ def test_a_regressing_pilots_truth_flown_again_gives_the_same_flight():
     np.testing.assert_array_equal(e1, e2)
     np.testing.assert_array_equal(ke1, tr.Ke)
     np.testing.assert_array_equal(tr.nominal[0][0], 0.09 * ramp)
+
+
+def test_a_pilot_fed_its_truth_in_chunks_keeps_its_delay_line_when_the_delay_grows():
+    """A pilot fed its truth a chunk at a time holds the flight's longest delay (``tau_max``)
+    from the first chunk on: the stick is the one fed the whole truth at once, and a delay
+    beyond its delay line is refused, not flown with samples it never kept."""
+    from hoid_fsim.pilot.model import PilotTruth, SimulatedPilot
+
+    N, dt = 600, 0.01
+    tau = np.where(np.arange(N) < 300, 0.1, 0.3)[None, :]  # 10 samples, then 30
+    truth = PilotTruth(*(np.full((1, N), v) for v in (0.09, 0.036, 11.25, 0.35)), tau=tau, dt=dt,
+                       remnant_unit=np.zeros((1, N)), Kn=np.zeros(1), tau_max=np.array([0.3]))  # fmt: skip
+    e = np.sin(0.05 * np.arange(N))[:, None]
+    whole = SimulatedPilot(truth)
+    u_whole = [whole.act(i, e[i])[0] for i in range(N)]
+    part = SimulatedPilot(truth.span(0, 300))
+    u_part = [part.act(i, e[i])[0] for i in range(300)]
+    part.feed(truth.span(300, N), 300)
+    u_part += [part.act(i, e[i])[0] for i in range(300, N)]
+    assert part.L == 31 and u_part == u_whole
+    truth.tau_max = None
+    blind = SimulatedPilot(truth.span(0, 300))
+    with pytest.raises(ValueError, match="beyond its delay line"):
+        blind.feed(truth.span(300, N), 300)

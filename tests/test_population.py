@@ -187,3 +187,50 @@ def test_a_constant_remnant_level_does_not_follow_the_adaptation():
     assert kn[1].max() > 1.2 * kn[1].min()  # the phase rule: a larger level in H_c2
     # in H_c1 both give the share asked for (the constant one in closed form, within sampling)
     assert kn[0, 2000] == pytest.approx(kn[1, 2000], rel=0.15)
+
+
+@pytest.mark.parametrize("variant", ["paper", "sweep-rem-tau04-o2", "observation-remnant", "high-wander"])
+def test_a_flights_truth_a_chunk_at_a_time_is_the_whole_flights(variant):
+    """A long flight makes its pilot's truth a chunk at a time: every random stream replayed
+    from its saved state and every filter carried on, so the chunks hold exactly the whole
+    flight's values (drifts, wanders, lapses, the delay, a second-order remnant)."""
+    from hoid_fsim.sim.loop import TruthChunks
+    from hoid_fsim.task.scenario import load_scenario, with_duration
+
+    sc = with_duration(load_scenario("ce-switch-1h"), 300.0)  # three changes
+    specs = [RunSpec(sc, s, seed=5) for s in population(5, variant=variant)[:3]]
+    N = sc.n_samples
+    whole = next(iter(TruthChunks(specs, N, sc.dt, [(0, N)])))[2]
+    bounds = [(0, 777), (777, 1000), (1000, 20_000), (20_000, N)]  # uneven, one shorter than a delay
+    parts = [tr for _, _, tr in TruthChunks(specs, N, sc.dt, bounds)]
+    for k in ("Ke", "Kedot", "wnm", "zeta_nm", "remnant_unit"):
+        np.testing.assert_array_equal(
+            np.concatenate([getattr(p, k) for p in parts], axis=1), getattr(whole, k), k
+        )
+    tau = [np.broadcast_to(p.tau if p.tau.ndim == 2 else p.tau[:, None], p.Ke.shape) for p in parts]
+    np.testing.assert_array_equal(np.concatenate(tau, axis=1), whole.tau_trace(N))
+
+
+def test_a_pilot_flown_a_chunk_at_a_time_flies_as_one_flown_whole(monkeypatch):
+    """The loop and the bus pilot node (:class:`PilotCursor`) feed the pilot its truth a chunk
+    at a time, its state (delay line, neuromuscular state) carried on: with chunks of 1000
+    samples the stick is the one-chunk flight's, bit for bit, and so is the remnant gain."""
+    from hoid_fsim.plant.native import NativeCE
+    from hoid_fsim.sim import loop as simloop
+
+    sc = load_scenario("tv12f-t5")
+    spec = RunSpec(sc, population(4)[2], seed=4)
+    one = simulate([spec])
+    monkeypatch.setattr(simloop, "CHUNK", 1000)
+    chunked = simulate([spec])
+    np.testing.assert_array_equal(chunked["u"], one["u"])
+    np.testing.assert_array_equal(chunked.truth.Kn, one.truth.Kn)
+    prep = simloop.prepare([spec])
+    cursor, ce = simloop.PilotCursor(prep), NativeCE(1, sc.dt)
+    u = np.empty(prep.N)
+    for ch in prep.chunks():
+        for i in range(ch.a, ch.b):
+            u[i] = cursor.act(i, ch.f[:, i - ch.a] - ce.y)[0]
+            ce.step(u[i : i + 1], ch.Kc[:, i - ch.a], ch.wc[:, i - ch.a])
+    np.testing.assert_array_equal(u, one["u"][0])
+    assert cursor.truth_at(prep.N - 1)["Ke"] == one.truth.Ke[0, -1]

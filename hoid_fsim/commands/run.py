@@ -62,22 +62,26 @@ def main(a) -> int:
         except ValueError as exc:
             return common.err(str(exc))
         common.compile_notice()
-    try:
+    out = Path(a.out) if a.out else None
+    try:  # streamed: recording.csv is written as the flight goes, nothing per sample is kept
         with common.progress_bar(sc.n_samples, "flight") as bar:
             res = run_scenario(
                 sc, subject=a.subject, seed=a.seed, engine=a.engine, monitor_factory=factory,
-                variant=a.population, progress=bar,
+                variant=a.population, progress=bar, keep=False,
+                recording=out / "recording.csv" if out else None,
             )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         return common.err(str(exc))
+    except OSError as exc:
+        return common.err(f"cannot write the recording: {exc}")
     if factory is not None:
         from ..kernels import mark_compiled
 
         mark_compiled()
-    if a.out:
-        paths = res.write(Path(a.out))
+    if out:
+        paths = res.write(out)
         res.summary["files"] = [str(p) for p in paths]
-        (Path(a.out) / "summary.json").write_text(json.dumps(res.summary, indent=2) + "\n")
+        (out / "summary.json").write_text(json.dumps(res.summary, indent=2) + "\n")
     if a.json:
         print(json.dumps(res.summary))
     else:

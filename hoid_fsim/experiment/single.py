@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..params import ESTIMATED
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
-from ..recording import write_columns
-from ..sim.loop import RunSpec, SimResult, simulate
+from ..recording import ColumnWriter, write_columns
+from ..sim.loop import Chunk, Prepared, RunSpec, fly
 from ..task.expect import change_times
 from ..task.scenario import Scenario
 
@@ -33,23 +34,116 @@ RECORDING_COLUMNS = (
 
 @dataclass
 class RunResult:
+    """One run: its summary, the envelopes its figure draws, and (kept in memory: ``columns``)
+    every recording column, or (streamed to ``recording``) none."""
+
     scenario: Scenario
-    loop: SimResult
     columns: dict[str, np.ndarray]
     summary: dict
     monitor: object = None
     extra: dict = field(default_factory=dict)
+    recording: Path | None = None  # the recording.csv written as the run flew
 
     def write(self, out: Path) -> list[Path]:
+        """recording.csv (unless it was written as the run flew), summary.json and run.png."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         paths = [out / "recording.csv", out / "summary.json", out / "run.png"]
-        write_columns(paths[0], self.columns)
+        if self.recording is None or self.recording.resolve() != paths[0].resolve():
+            if not self.columns:
+                raise ValueError("this run kept no columns and wrote its recording elsewhere")
+            write_columns(paths[0], self.columns)
         paths[1].write_text(json.dumps(self.summary, indent=2) + "\n")
         from .plots import plot_run
 
         plot_run(self, paths[2])
         return paths
+
+
+def _moments(x: np.ndarray) -> tuple[int, float, float]:
+    """``(n, mean, var)`` of a piece of a trace (what :func:`_var` combines)."""
+    return x.size, float(x.mean()), float(x.var())
+
+
+def _var(pieces: list[tuple[int, float, float]]) -> float:
+    """The variance of the samples of ``pieces`` together, from each one's :func:`_moments`
+    (one piece: its own ``var``)."""
+    pieces = [m for m in pieces if m[0]]
+    if len(pieces) == 1:
+        return pieces[0][2]
+    n, mean, var = (np.array(c, float) for c in zip(*pieces))
+    mu = float(np.sum(n * mean) / n.sum())
+    return float((np.sum(n * var) + np.sum(n * (mean - mu) ** 2)) / n.sum())
+
+
+class _Flight:
+    """The sink of a run's flight (:func:`~hoid_fsim.sim.loop.fly`): each chunk's recording
+    columns go to ``recording.csv`` (``path``), to the figure's envelopes, to what the summary
+    reads (the measurement window, the remnant's share, the monitor's :class:`TraceDigest`) and,
+    with ``keep``, to memory. What it holds does not grow with the flight unless it keeps."""
+
+    def __init__(self, sc: Scenario, p: Prepared, monitor, path: Path | None, keep: bool):
+        from ..monitoring.stream import TraceDigest
+        from .plots import envelopes
+
+        self.p, self.monitor, self.keep = p, monitor, keep
+        self.traced = hasattr(monitor, "drain")
+        N = p.N
+        self.names = list(RECORDING_COLUMNS) + (
+            [f"{k}_est" for k in (*ESTIMATED, "status")] if self.traced else []
+        )
+        self.writer = ColumnWriter(path, self.names) if path is not None else None
+        self.env = envelopes(N, self.traced)
+        M = sc.M_abs
+        self.digest = TraceDigest(sc.dt, windows=[(M - 20.0, M + 30.0)] if M is not None else [],
+                                  keep=keep) if self.traced else None  # fmt: skip
+        self.parts: list[dict] = []
+        self.win = p.window  # the measurement window: RMS(e), RMS(u)
+        self.e_win: list[np.ndarray] = []
+        self.u_win: list[np.ndarray] = []
+        self.rem: list[tuple] = []  # after the run-in, a chunk's moments: the remnant's share
+        self.ref: list[tuple] = []
+
+    def __call__(self, ch: Chunk, e, u, y) -> None:
+        tr, a, b = ch.truth, ch.a, ch.a + e.shape[1]
+        cols = {"t": ch.t, "e": e[0], "u": u[0], "ft": ch.f[0], "y": y[0], "Kc": ch.Kc[0], "wc": ch.wc[0],
+                "Ke_true": tr.Ke[0], "Kedot_true": tr.Kedot[0], "wnm_true": tr.wnm[0],
+                "zeta_true": tr.zeta_nm[0], "tau_true": tr.tau_trace(b - a)[0]}  # fmt: skip
+        if self.digest is not None:  # the monitor's estimates, drained a chunk at a time
+            est = self.monitor.drain()
+            for k in (*ESTIMATED, "status"):
+                cols[f"{k}_est"] = est[k]
+            self.digest.add({**est, **{k: cols[k] for k in ("e", "Ke_true", "Kedot_true", "wnm_true",
+                                                            "zeta_true", "tau_true")}})  # fmt: skip
+            ok = est["status"] == 0
+            for k in ("Ke", "Kedot", "wnm", "zeta_nm"):
+                self.env[k].add(a, cols["t"], est[k])
+                self.env[f"{k}_ok"].add(a, cols["t"], np.where(ok, est[k], np.nan))
+        from .plots import FIGURE_COLUMNS
+
+        for k in FIGURE_COLUMNS:
+            self.env[k].add(a, cols["t"], cols[k])
+        if self.writer is not None:
+            self.writer.add(cols)
+        if self.keep:
+            self.parts.append(cols)
+        w0, w1 = max(a, self.win.start), min(b, self.win.stop)
+        if w1 > w0:
+            self.e_win.append(e[0, w0 - a : w1 - a])
+            self.u_win.append(u[0, w0 - a : w1 - a])
+        r0 = max(a, self.win.start)  # the flight after the run-in, as the remnant gain was solved on
+        if b > r0:
+            Kn = tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, r0 - a :]
+            self.rem.append(_moments((Kn * tr.remnant_unit[:, r0 - a :])[0]))
+            ref = u if tr.observe is None or not tr.observe[0] else e
+            self.ref.append(_moments(ref[0, r0 - a :]))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([c[k] for c in self.parts]) for k in self.names} if self.parts else {}
 
 
 def run_scenario(
@@ -60,25 +154,47 @@ def run_scenario(
     monitor_factory=None,
     progress=None,
     variant: str = DEFAULT_VARIANT,
+    recording: Path | None = None,
+    keep: bool = True,
 ) -> RunResult:
     """Fly ``scenario`` with a simulated subject; deterministic from ``seed``.
 
     ``monitor_factory(t0, dt) -> monitor`` (:func:`hoid_fsim.monitoring.stream.monitor_factory`) builds the
     online monitor (estimator + detectors);
-    it is fed every sample inside the loop, exactly as the bus monitor node would be.
+    it is fed every sample inside the loop, exactly as the bus monitor node would be. The flight
+    is flown a chunk at a time (:data:`~hoid_fsim.sim.loop.CHUNK`): ``recording`` is written as
+    it goes, and without ``keep`` nothing per sample is held but the pilot's truth and the task's
+    signals (the result then has no ``columns``: a long flight in little memory).
     """
     engine = engine or scenario.engine or "jsbsim"
     sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
     monitor = monitor_factory(0.0, scenario.dt, scenario.forcing.omega) if monitor_factory else None
+    if monitor is not None and not keep and hasattr(monitor, "detectors"):
+        for d in monitor.detectors:  # no per-sample statistics kept: the events are what is read
+            if hasattr(d, "keep"):
+                d.keep = False
     feed = (lambda i, e, u, y: monitor.update(float(e[0]), float(u[0]))) if monitor else None
     t0 = time.perf_counter()
-    lr = simulate([spec], engine=engine, monitor=feed, progress=progress)
+    sinks: list[_Flight] = []
+
+    def sink(ch, e, u, y):
+        sinks[0](ch, e, u, y)
+
+    def prepared(p: Prepared) -> None:
+        if recording is not None:
+            Path(recording).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(_Flight(scenario, p, monitor, recording, keep))
+
+    try:
+        p, pilot = fly([spec], engine=engine, monitor=feed, progress=progress, sink=sink, prepared=prepared)
+    finally:
+        if sinks:
+            sinks[0].close()
     wall = time.perf_counter() - t0
-    cols = {"t": lr.t}
-    for k in RECORDING_COLUMNS[1:]:
-        cols[k] = lr[k][0]
-    w = lr.window(0)
+    fl = sinks[0]
+    w = p.window
+    rms = lambda x: float(np.sqrt(np.mean(np.concatenate(x) ** 2)))  # noqa: E731
     summary = {
         "scenario": scenario.name,
         "scenario_file": scenario.path,
@@ -90,20 +206,23 @@ def run_scenario(
         "M": scenario.M_abs,
         "changes": change_times(scenario),
         "duration": scenario.duration,
-        "n_samples": int(lr.t.size),
-        "window": [float(lr.t[w.start]), float(lr.t[w.stop - 1])],
-        "rms_e": float(lr.rms_e()[0]),
-        "rms_u": float(np.sqrt(np.mean(lr["u"][0, w] ** 2))),
+        "n_samples": int(p.N),
+        "window": [float(w.start * p.dt), float((min(w.stop, p.N) - 1) * p.dt)],
+        "rms_e": rms(fl.e_win),
+        "rms_u": rms(fl.u_win),
         "remnant_fraction": {
-            "target": float(lr.remnant_target[0]),
-            "achieved": float(lr.remnant_achieved[0]),
+            "target": float(p.frac[0]),
+            "achieved": _var(fl.rem) / _var(fl.ref),
         },
         "pilot": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in sub.asdict().items()},
         "wall_time_s": round(wall, 3),
     }
-    res = RunResult(scenario, lr, cols, summary, monitor)
-    if monitor is not None and hasattr(monitor, "finish"):
-        monitor.finish(res)
+    extra: dict = {"envelopes": fl.env}
+    if pilot.regressing is not None:  # the lowest gain factor the pilot backed off to
+        extra["regression_lowest"] = pilot.regressing.lowest.copy()
+    res = RunResult(scenario, fl.columns(), summary, monitor, extra, Path(recording) if recording else None)
+    if monitor is not None and fl.digest is not None:
+        monitor.finish(res, fl.digest)
     return res
 
 

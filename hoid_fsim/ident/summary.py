@@ -16,18 +16,21 @@ def _f(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def summarize_traces(t: np.ndarray, tr: dict, last: float = 20.0) -> dict:
+def summarize_traces(t: np.ndarray, tr: dict, last: float = 20.0, counts: dict | None = None) -> dict:
     """``tr``: 1-D traces by field name over times ``t``. Medians skip samples without
-    parameters (status not OK), and say how many samples had which status."""
+    parameters (status not OK), and say how many samples had which status (``counts``, status
+    -> samples, when ``tr`` holds only the flight's end: see
+    :class:`~hoid_fsim.monitoring.stream.TraceDigest`)."""
     st = np.asarray(tr["status"]).astype(int)
     tail = t >= t[-1] - last + 1e-9
+    counted = sorted(counts.items()) if counts is not None else zip(*np.unique(st, return_counts=True))
     ok = st == Status.OK
     out = {
         "final": {k: _f(tr[k][-1]) for k in PARAMS},
         "median_last_20s" if last == 20.0 else f"median_last_{last:g}s": {
             k: _f(np.median(tr[k][tail & ok])) if np.any(tail & ok) else None for k in PARAMS
         },
-        "status_counts": {Status(s).name: int(c) for s, c in zip(*np.unique(st, return_counts=True))},
+        "status_counts": {Status(s).name: int(c) for s, c in counted},
         "fraction_ok_last_20s": float(np.mean(ok[tail])),
     }
     return out

@@ -19,7 +19,7 @@ from ..ident.estimator import Estimate
 from ..ident.rls import FIELDS, NF
 from ..ident.select import make_estimator
 from ..ident.summary import summarize_traces
-from ..params import ESTIMATED, PARAMS, TRUTH, nk_at
+from ..params import PARAMS, TRUTH, nk_at
 
 ESTIMATOR_MODELS = {"rls": "ARX(2,2) RLS", "iv": "ARX(2,2) recursive IV, forcing-function instruments"}
 
@@ -55,6 +55,7 @@ class Monitor:
         estimator: str = "rls",
         freqs=None,
         settings: dict | None = None,
+        history: bool | None = None,
     ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
         ``reference``). ``nk``: the ARX delay in samples, ``"auto"`` for the delay bank, or
@@ -66,7 +67,8 @@ class Monitor:
         (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`). The detectors read
         the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`).
         ``settings``: changes to the detectors' registered configurations, ``{name: {field:
-        value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`)."""
+        value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`). ``history``: the
+        detectors keep their per-sample statistics (None: as ``keep``)."""
         from ..detect.registry import make_detector
         from ..ident.select import default_lam
 
@@ -81,7 +83,10 @@ class Monitor:
         kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
         self.est: StreamEstimator = make_estimator(self.nk, self.lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
-            make_detector(n, dt, reference, t0=self.t0, keep=keep, settings=settings) for n in detectors
+            make_detector(
+                n, dt, reference, t0=self.t0, keep=keep if history is None else history, settings=settings
+            )
+            for n in detectors
         ]
         # each detector reads the RLS it was tuned on: the paper's (lam None) or one of its own
         # memory (``d.lam``, e.g. the projected CUSUM's slower detection estimator). It is run
@@ -95,6 +100,7 @@ class Monitor:
         self._sample = LoopSample()  # what a ``loop`` detector reads (the loop's e, u)
         self.det_states: list = [None] * len(self.detectors)  # each detector's last output
         self._rows = np.empty((4096 if keep else 1, NF))
+        self._n = 0  # rows in the trace buffer (all since the start, or since the last drain)
         self.i = 0
         self.last: Estimate | None = None
 
@@ -108,9 +114,10 @@ class Monitor:
 
     def _advance(self, row, x) -> None:
         if self.keep:
-            if self.i == self._rows.shape[0]:
+            if self._n == self._rows.shape[0]:
                 self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
-            self._rows[self.i] = row
+            self._rows[self._n] = row
+            self._n += 1
         t = self.t0 + self.i * self.dt
         for j, (d, dl) in enumerate(zip(self.detectors, self._sources)):
             src = self._sample if d.loop else x if dl is None else self._det_x[dl]
@@ -153,22 +160,29 @@ class Monitor:
         return {d.name: d.view(st) for d, st in zip(self.detectors, self.det_states)}
 
     def traces(self) -> dict[str, np.ndarray]:
+        """Every estimate since the start (or since the last :meth:`drain`), by field, with
+        ``t``."""
         if not self.keep:
             raise RuntimeError("this Monitor keeps no traces (keep=False)")
-        rows = self._rows[: self.i]
+        rows = self._rows[: self._n]
         tr: dict[str, np.ndarray] = {k: rows[:, j].copy() for j, k in enumerate(FIELDS)}
         tr["status"] = tr["status"].astype(int)
-        tr["t"] = self.t0 + np.arange(self.i) * self.dt
+        tr["t"] = self.t0 + np.arange(self.i - self._n, self.i) * self.dt
         return tr
 
-    def finish(self, res) -> None:
-        """Add the estimate traces and their summary to a :class:`RunResult`."""
+    def drain(self) -> dict[str, np.ndarray]:
+        """:meth:`traces`, then forgets them: a long flight's estimates a chunk at a time."""
         tr = self.traces()
-        for k in (*ESTIMATED, "status"):
-            res.columns[f"{k}_est"] = tr[k]
-        s = summarize_traces(tr["t"], tr)
-        tail = res.columns["t"] >= res.columns["t"][-1] - 20.0 + 1e-9
-        s["truth_last_20s"] = {k: float(np.median(res.columns[v][tail])) for k, v in TRUTH.items()}
+        self._n = 0
+        return tr
+
+    def finish(self, res, digest: TraceDigest) -> None:
+        """Add the estimates' summary to a :class:`RunResult` from what ``digest`` kept of the
+        run's columns (and the estimate traces, when it kept everything)."""
+        tail = digest.tail
+        s = summarize_traces(tail["t"], tail, counts=digest.counts)
+        last = tail["t"] >= tail["t"][-1] - 20.0 + 1e-9
+        s["truth_last_20s"] = {k: float(np.median(tail[v][last])) for k, v in TRUTH.items()}
         s["status_codes"] = {int(st): st.name for st in Status}  # the recording's status_est column
         s["estimator"] = {
             "model": ESTIMATOR_MODELS[self.estimator],
@@ -179,20 +193,60 @@ class Monitor:
         }
         M = res.summary.get("M")
         if M is not None:  # what the estimator saw around the event / transition
-            s["around_M"] = around(tr, res.columns, M)
+            near = digest.window(0)
+            s["around_M"] = around(near, near, M)
         res.summary["estimates"] = s
-        res.extra["estimate_traces"] = tr
+        if digest.parts is not None:
+            kept = digest.everything()
+            res.extra["estimate_traces"] = {k: kept[k] for k in (*FIELDS, "t")}
         if self.detectors:
             if self.settings:
                 res.summary["detector_settings"] = self.settings
             res.summary["detections"] = {d.name: d.t_d for d in self.detectors}
             res.summary["alarms"] = {d.name: d.t_alarm for d in self.detectors}
             res.summary["detection_events"] = {d.name: detection_events(d) for d in self.detectors}
-            t = tr["t"]
-            res.extra["detector_traces"] = {  # the latched step of each detector (Figs. 11-12 g)
-                d.name: ((t >= d.t_alarm) if d.t_alarm is not None else np.zeros(t.size, bool)).astype(int)
-                for d in self.detectors
-            }
+
+
+class TraceDigest:
+    """What a run's summary reads of its per-sample columns, kept while a flight streams by a
+    chunk at a time: the count of each estimate status, the last ``last`` s, the samples in
+    each of ``windows`` ([s], a sample either side to spare) and, with ``keep``, everything.
+    A chunk is a dict of equal-length columns with ``t`` and ``status``."""
+
+    def __init__(self, dt: float, last: float = 20.0, windows=(), keep: bool = False):
+        self.m = int(np.ceil(last / dt)) + 2
+        self.windows = [(a - dt, b + dt) for a, b in windows]
+        self.counts: dict[int, int] = {}
+        self.tail: dict[str, np.ndarray] = {}
+        self.near: list[list[dict]] = [[] for _ in self.windows]
+        self.parts: list[dict] | None = [] if keep else None
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        for st, c in zip(*np.unique(np.asarray(cols["status"]).astype(int), return_counts=True)):
+            self.counts[int(st)] = self.counts.get(int(st), 0) + int(c)
+        self.tail = {k: np.concatenate([self.tail[k], v])[-self.m :] if self.tail else v[-self.m :]
+                     for k, v in cols.items()}  # fmt: skip
+        t = cols["t"]
+        for kept, (a, b) in zip(self.near, self.windows):
+            m = (t >= a) & (t < b)
+            if m.any():
+                kept.append({k: v[m] for k, v in cols.items()})
+        if self.parts is not None:
+            self.parts.append(cols)
+
+    @staticmethod
+    def _joined(parts: list[dict]) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
+
+    def window(self, k: int) -> dict[str, np.ndarray]:
+        """The samples kept of window ``k`` (none: empty columns)."""
+        return self._joined(self.near[k]) or {k: v[:0] for k, v in self.tail.items()}
+
+    def everything(self) -> dict[str, np.ndarray]:
+        """Every column, whole (``keep`` only)."""
+        if self.parts is None:
+            raise RuntimeError("this digest keeps only what the summary reads (keep=False)")
+        return self._joined(self.parts)
 
 
 def around(tr: dict, columns: dict, M: float, before=(-20.0, 0.0), after=(10.0, 30.0)) -> dict:

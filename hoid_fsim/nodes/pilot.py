@@ -17,9 +17,8 @@ import numpy as np
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
-from ..pilot.model import SimulatedPilot
 from ..pilot.population import DEFAULT_VARIANT, pick_subject
-from ..sim.loop import RunSpec, prepare
+from ..sim.loop import PilotCursor, RunSpec, prepare
 from ..task.scenario import Scenario
 from .base import Node
 
@@ -43,7 +42,7 @@ class SimulatedPilotNode(Node):
         self.pushes = sorted(float(p) for p in pushes)  # run time [s] of each button push
         sub = pick_subject(subject, seed, variant)
         self.prep = prepare([RunSpec(scenario, sub, seed=seed, rep=0)])  # truth + remnant gain
-        self.N = self.prep.t.size
+        self.N = self.prep.N
         self.rejected: dict[str, int] = {}
         self.answered = 0
         self._lock = threading.Lock()
@@ -54,19 +53,9 @@ class SimulatedPilotNode(Node):
 
     def _reset(self, run: str) -> None:
         self.run = run
-        self.pilot = SimulatedPilot(self.prep.truth)
+        self.pilot = PilotCursor(self.prep)  # the truth a chunk at a time, as the run goes
         self.next_i = 0
         self.last: dict | None = None
-
-    def truth_at(self, i: int) -> dict:
-        tr = self.prep.truth
-        return {
-            "Ke": float(tr.Ke[0, i]),
-            "Kedot": float(tr.Kedot[0, i]),
-            "wnm": float(tr.wnm[0, i]),
-            "zeta_nm": float(tr.zeta_nm[0, i]),
-            "tau": float(tr.tau_at(i)[0]),
-        }
 
     def _on_display(self, sample) -> None:
         try:
@@ -87,9 +76,9 @@ class SimulatedPilotNode(Node):
                 return
             u = float(self.pilot.act(i, np.array([msg["e"]]))[0])
             self.stick.run = run
-            t = float(self.prep.t[i])
+            t = i * self.prep.dt
             button = any(p <= t + 1e-9 < p + self.PUSH_S for p in self.pushes)
-            self.last = dict(u=u, button=button, ref=i, truth=self.truth_at(i))
+            self.last = dict(u=u, button=button, ref=i, truth=self.pilot.truth_at(i))
             self.stick.put(**self.last)
             self.next_i += 1
             self.answered += 1

@@ -121,6 +121,7 @@ class PilotTruth:
     observe: np.ndarray | None = None
     regression: Regression | None = None
     nominal: tuple[np.ndarray, np.ndarray] | None = None  # (Ke, Kedot) before the regression
+    tau_max: np.ndarray | None = None  # (n,) [s] the longest delay of the whole flight (a chunk's truth)
 
     @property
     def n(self) -> int:
@@ -139,6 +140,24 @@ class PilotTruth:
         """The delay [s] as (n, N) traces."""
         return np.broadcast_to(self.tau if self.tau.ndim == 2 else self.tau[:, None], (self.n, N))
 
+    def span(self, a: int, b: int) -> PilotTruth:
+        """Samples ``a`` to ``b`` of every run (views: a chunk of a long flight)."""
+        cut = lambda x: x if x.ndim == 1 else x[:, a:b]  # noqa: E731
+        return PilotTruth(
+            self.Ke[:, a:b],
+            self.Kedot[:, a:b],
+            self.wnm[:, a:b],
+            self.zeta_nm[:, a:b],
+            cut(self.tau),
+            self.dt,
+            self.remnant_unit[:, a:b],
+            cut(self.Kn),
+            self.observe,
+            self.regression,
+            None if self.nominal is None else (self.nominal[0][:, a:b], self.nominal[1][:, a:b]),
+            self.tau_max,
+        )
+
     def take(self, idx) -> PilotTruth:
         """A sub-batch (rows ``idx``)."""
         idx = np.atleast_1d(idx)
@@ -154,6 +173,7 @@ class PilotTruth:
             None if self.observe is None else self.observe[idx],
             self.regression,
             None if self.nominal is None else (self.nominal[0][idx], self.nominal[1][idx]),
+            None if self.tau_max is None else self.tau_max[idx],
         )
 
 
@@ -174,49 +194,64 @@ class SimulatedPilot:
     """
 
     def __init__(self, truth: PilotTruth, remnant: bool = True):
-        self.truth = truth
         self.remnant = remnant
         n = truth.n
-        self.d = truth.d
-        if np.any(self.d < 0):
-            raise ValueError("pilot delay must be >= 0")
-        self.L = int(self.d.max()) + 1
+        self.L = 1
         self.buf = np.zeros((n, self.L))
         self.x = np.zeros((n, 2))
         self.rows = np.arange(n)
+        rule = truth.regression
+        self.regressing = None if rule is None else _Regressing(rule, n, truth.dt)
+        self.feed(truth, 0)
+
+    def feed(self, truth: PilotTruth, start: int) -> None:
+        """Go on with the traces of ``truth``, whose first column is sample ``start`` (a long
+        flight's next chunk; the pilot's state, its delay line and its regression carry on)."""
+        self.truth, self.start = truth, int(start)
+        self.d = truth.d
+        if np.any(self.d < 0):
+            raise ValueError("pilot delay must be >= 0")
+        longest = self.d.max() if truth.tau_max is None else np.rint(truth.tau_max / truth.dt).max()
+        L = int(max(self.d.max(), longest)) + 1
+        if L > self.L:  # the delay line holds the flight's longest delay (tau_max) from the start
+            if start > 0:
+                raise ValueError(
+                    f"the pilot's delay grows to {L - 1} samples at sample {start}, beyond its "
+                    f"delay line of {self.L - 1}: give the truth its flight's tau_max"
+                )
+            self.buf, self.L = np.zeros((truth.n, L)), L
         obs = truth.observe
         self.observe = None if obs is None or not np.any(obs) else np.asarray(obs, bool)
         w, z = truth.wnm, truth.zeta_nm
         self.nms_varies = bool(np.any(w != w[:, :1]) or np.any(z != z[:, :1]))
         if not self.nms_varies:
             self.Ad, self.Bd = nms_zoh(w[:, 0], z[:, 0], truth.dt)
-        rule = truth.regression
-        self.regressing = None if rule is None else _Regressing(rule, n, truth.dt)
-        if rule is not None and truth.nominal is None:  # kept once: a second flight starts from them
-            truth.nominal = (truth.Ke.copy(), truth.Kedot.copy())
+        if truth.regression is not None and truth.nominal is None:  # kept once: a second flight
+            truth.nominal = (truth.Ke.copy(), truth.Kedot.copy())  # starts from them
 
     def act(self, i: int, e: np.ndarray) -> np.ndarray:
         """Observe display error ``e[i]`` (one per pilot) and return the stick output ``u[i]``."""
         tr = self.truth
+        j = i - self.start  # the sample's column in the traces fed
         self.buf[:, i % self.L] = e
-        d = self.d if self.d.ndim == 1 else self.d[:, i]
+        d = self.d if self.d.ndim == 1 else self.d[:, j]
         # for i < d the index points at a slot not yet written, which still holds 0 (e = 0 before t0)
         ed = self.buf[self.rows, (i - d) % self.L]
         x = self.x
         if self.regressing is not None and tr.nominal is not None:  # the gains flown, into its truth
             g = self.regressing.update(i, e)
-            tr.Ke[:, i] = tr.nominal[0][:, i] * g
-            tr.Kedot[:, i] = tr.nominal[1][:, i] * g
-        u = tr.Ke[:, i] * x[:, 0] + tr.Kedot[:, i] * x[:, 1]
+            tr.Ke[:, j] = tr.nominal[0][:, j] * g
+            tr.Kedot[:, j] = tr.nominal[1][:, j] * g
+        u = tr.Ke[:, j] * x[:, 0] + tr.Kedot[:, j] * x[:, 1]
         if self.remnant:
-            n = (tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, i]) * tr.remnant_unit[:, i]
+            n = (tr.Kn if tr.Kn.ndim == 1 else tr.Kn[:, j]) * tr.remnant_unit[:, j]
             if self.observe is None:
                 u = u + n
             else:  # observation noise is perceived with the error; output noise adds to u
                 ed = ed + np.where(self.observe, n, 0.0)
                 u = u + np.where(self.observe, 0.0, n)
         if self.nms_varies:
-            Ad, Bd = nms_zoh(tr.wnm[:, i], tr.zeta_nm[:, i], tr.dt)
+            Ad, Bd = nms_zoh(tr.wnm[:, j], tr.zeta_nm[:, j], tr.dt)
         else:
             Ad, Bd = self.Ad, self.Bd
         x0 = Ad[:, 0, 0] * x[:, 0] + Ad[:, 0, 1] * x[:, 1] + Bd[:, 0] * ed

@@ -18,6 +18,7 @@ simulated alone (``hoid-fsim run``) or inside the experiment.
 
 from __future__ import annotations
 
+import copy
 import zlib
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -126,8 +127,9 @@ class Variant:
       filter time constant that differs per pilot (not quite one first-order shape), or defined
       as observation noise on the perceived error (Levison, Baron & Kleinman 1969, "A model for
       human controller remnant", IEEE Trans. Man-Machine Systems 10(4));
-    - lapses: short drops of both gains (the paper's Sec. V: some subjects "did not track the
-      forcing function very well during some parts of the run");
+    - lapses: short drops of the gains, Ke's and Kedot's each at times of their own (the
+      paper's Sec. V: some subjects "did not track the forcing function very well during some
+      parts of the run");
     - slower and later adaptation with a wider spread of its size (the paper's Fig. 7e: Kedot
       rose by "sometimes more than 100 %", Ke's drop "depends more on the subject"; its pilots
       pushed the button 5.2 s after a fast change and 11.4 s after a slow one).
@@ -401,13 +403,19 @@ def run_rng(seed: int, subject: int, condition: str, rep: int) -> np.random.Gene
 
 def ou(rng: np.random.Generator, n: int, dt: float, T: float) -> np.ndarray:
     """Unit-variance stationary Ornstein-Uhlenbeck samples (exact discretisation, time const T)."""
-    a = np.exp(-dt / T)
-    w = rng.standard_normal(n)
-    z = np.empty(n)
-    z[0] = w[0]
-    b = np.sqrt(1.0 - a * a)
+    return _ou(rng.standard_normal(n), np.exp(-dt / T), None)
+
+
+def _ou(w: np.ndarray, a: float, last: float | None) -> np.ndarray:
+    """:func:`ou` of the unit normals ``w``: ``z[i] = a z[i-1] + sqrt(1 - a^2) w[i]``, started
+    on ``z[0] = w[0]`` (``last`` None) or going on from ``last``, the sample before ``w``'s."""
     from scipy.signal import lfilter
 
+    b = np.sqrt(1.0 - a * a)
+    if last is not None:
+        return lfilter([b], [1.0, -a], w, zi=[a * last])[0]
+    z = np.empty(w.size)
+    z[0] = w[0]
     z[1:] = lfilter([b], [1.0, -a], w[1:], zi=[a * z[0]])[0]
     return z
 
@@ -418,17 +426,23 @@ def remnant_unit(r1: np.ndarray, dt: float, T: float, order: int = 1) -> np.ndar
     once more, ``r2[i] = a r2[i-1] + b r1[i]`` (``a = exp(-dt / T)``, ``b = sqrt(1 - a^2)``),
     started stationary, and scales it by ``sqrt((1 - a^2) / (1 + a^2))`` (its variance is
     ``(1 + a^2) / (1 - a^2)``)."""
+    return _remnant(r1, np.exp(-dt / T), order, None)[0]
+
+
+def _remnant(r1: np.ndarray, a: float, order: int, last: float | None) -> tuple[np.ndarray, float | None]:
+    """:func:`remnant_unit` of ``r1`` and its second filter's last state, started stationary
+    (``last`` None) or going on from ``last``."""
     if order == 1:
-        return r1
+        return r1, None
     if order != 2:
         raise ValueError(f"remnant_order must be 1 or 2, got {order}")
     from scipy.signal import lfilter
 
-    a = np.exp(-dt / T)
     b = np.sqrt(1.0 - a * a)
     s = np.sqrt((1.0 - a * a) / (1.0 + a * a))
-    x0 = r1[0] / s  # a start on the stationary distribution's scale (the first sample's draw)
-    return s * lfilter([b], [1.0, -a], r1, zi=[a * x0])[0]
+    x0 = r1[0] / s if last is None else last  # a start on the stationary distribution's scale
+    raw = lfilter([b], [1.0, -a], r1, zi=[a * x0])[0]
+    return s * raw, float(raw[-1])
 
 
 def behaviour_state_of(Kc: float, wc: float) -> int:
@@ -455,80 +469,143 @@ def truth_for(
     1); ``changes``: ``(M, G, params)`` for each change of the vehicle, at ``M`` [s from the run
     start] with CE rate ``G`` (None: as fast as the pilot can), to ``params``. The pilot follows
     each on its own sigmoid, ``lag`` after ``M`` at rate ``min(G, G_max)``, from where the one
-    before took it.
+    before took it. The whole flight as one chunk of :class:`TruthStream`.
     """
-    dt = float(t[1] - t[0])
-    N = t.size
-    s1 = subject.state(1) if initial is None else dict(initial)
-    # each change from the state before it: s1 + sum (s_j - s_(j-1)) w_j, summed one change at a
-    # time (an hour's flight has dozens of changes: their weights are never all held at once)
-    params: dict[str, Any] = {}
-    prev = s1
-    for M, G, after in changes:
-        if adapt and after != prev:
-            Gp = min(G if G is not None else np.inf, subject.G_max)
-            w = expit(Gp * (t - (M + subject.lag)))
-            if not params:
-                params = {k: prev[k] + (after[k] - prev[k]) * w for k in s1}
-            else:
-                params = {k: params[k] + (after[k] - prev[k]) * w for k in s1}
-            prev = after
-    if not params:
-        params = {k: np.full(N, float(s1[k])) for k in s1}
-    # draw all random streams in a fixed order so every run is reproducible; the clean variant's
-    # three come first, each further one only when its mechanism is on
-    z_ke = ou(rng, N, dt, subject.drift_T)
-    z_kd = ou(rng, N, dt, subject.drift_T)
-    r = remnant_unit(ou(rng, N, dt, subject.remnant_tau), dt, subject.remnant_tau, subject.remnant_order)
-    params["tau"] = subject.tau
-    if drift:
-        _wander(params, subject, rng, N, dt, (z_ke, z_kd))
-    params["observe"] = subject.remnant_at == "observation"
-    frac = subject.remnant if remnant is None else remnant
-    return params, r, frac
+    st = TruthStream(subject, float(t[1] - t[0]), t.size, rng, [(0, t.size)], initial=initial,
+                     changes=changes, adapt=adapt, remnant=remnant, drift=drift)  # fmt: skip
+    _, _, params, r = next(st.chunks())
+    return params, r, st.frac
 
 
 WANDER_CLIP = 2.0  # [sigma] the realistic variants' wander stays within this
 
 
-def _wander(params: dict, sub: Subject, rng: np.random.Generator, N: int, dt: float, z) -> None:
-    """The pilot's within-run variation, in place: gain drift (independent for Ke and Kedot, and
-    a common part), neuromuscular and delay wander, lapses (see :class:`Variant`)."""
-    if sub.drift > 0:
-        if sub.variant != "clean":  # bounded: a pilot does not wander past the edge of control
-            z = tuple(np.clip(x, -WANDER_CLIP, WANDER_CLIP) for x in z)
-        params["Ke"] = params["Ke"] * np.exp(sub.drift * z[0])
-        params["Kedot"] = params["Kedot"] * np.exp(sub.drift * z[1])
-    bounded = lambda T: np.clip(ou(rng, N, dt, T), -WANDER_CLIP, WANDER_CLIP)  # noqa: E731
-    if sub.common_wander > 0:
-        g = np.exp(sub.common_wander * bounded(sub.drift_T))
-        params["Ke"], params["Kedot"] = params["Ke"] * g, params["Kedot"] * g
-    if sub.Ke_wander > 0:
-        params["Ke"] = params["Ke"] * np.exp(sub.Ke_wander * bounded(sub.drift_T))
-    if sub.nms_wander > 0:
-        params["wnm"] = params["wnm"] * np.exp(sub.nms_wander * bounded(sub.drift_T))
-        params["zeta_nm"] = params["zeta_nm"] * np.exp(sub.nms_wander * bounded(sub.drift_T))
-    if sub.tau_wander > 0:  # on the sample grid, never below 0.1 s
-        z = bounded(2.0 * sub.drift_T)
-        params["tau"] = np.maximum(0.1, sub.tau + np.rint(sub.tau_wander * z / dt) * dt)
-    if sub.lapse_rate > 0 and sub.lapse_depth > 0:
-        params["Ke"], params["Kedot"] = (
-            x * lapse_gain(rng, N, dt, sub) for x in (params["Ke"], params["Kedot"])
+class TruthStream:
+    """One run's truth traces (:func:`truth_for`) a chunk at a time: :meth:`chunks` yields
+    ``(a, b, params, remnant_unit)`` for each sample range of ``bounds`` in turn, with exactly
+    the values the whole flight's traces have there, so a long flight never holds them whole.
+
+    The random streams are drawn from ``rng`` once, in the order and the lengths the whole
+    flight draws them (the gain drifts, the remnant, each wander on, then the lapses), the
+    generator's state saved at the start of each stream's every chunk; a chunk replays its
+    stretch of each stream from there, and each filter (an Ornstein-Uhlenbeck stream, the
+    second-order remnant) carries its state from one chunk to the next."""
+
+    def __init__(self, subject: Subject, dt: float, N: int, rng: np.random.Generator, bounds, *,
+                 initial: dict | None = None, changes=(), adapt: bool = True, remnant: float | None = None,
+                 drift: bool = True):  # fmt: skip
+        sub = self.sub = subject
+        self.dt, self.N, self.bounds = float(dt), int(N), [(int(a), int(b)) for a, b in bounds]
+        self.s1 = subject.state(1) if initial is None else dict(initial)
+        # each change from the state before it: s1 + sum (s_j - s_(j-1)) w_j, summed one change
+        # at a time (an hour's flight has dozens of changes: their weights are never all held)
+        self.steps: list[tuple[float, float, dict, dict]] = []
+        prev = self.s1
+        for M, G, after in changes:
+            if adapt and after != prev:
+                Gp = min(G if G is not None else np.inf, subject.G_max)
+                self.steps.append((Gp, M + subject.lag, prev, after))
+                prev = after
+        self.drift = drift
+        T = sub.drift_T
+        plan = [("z_ke", T), ("z_kd", T), ("r", sub.remnant_tau)]
+        if drift:
+            plan += [("common", T)] if sub.common_wander > 0 else []
+            plan += [("ke", T)] if sub.Ke_wander > 0 else []
+            plan += [("wnm", T), ("zeta", T)] if sub.nms_wander > 0 else []
+            plan += [("tau", 2.0 * T)] if sub.tau_wander > 0 else []
+        self.plan = plan
+        self.states: dict[str, list] = {name: [] for name, _ in plan}
+        for name, _ in plan:
+            for a, b in self.bounds:
+                self.states[name].append(rng.bit_generator.state)
+                rng.standard_normal(b - a)
+        self.lapses = None
+        if drift and sub.lapse_rate > 0 and sub.lapse_depth > 0:
+            # Ke's lapses, then Kedot's: each gain has lapses of its own (drawn apart since the
+            # populations were calibrated; "both gains together" would change every lapsing pilot)
+            self.lapses = (lapse_events(rng, N, dt, sub), lapse_events(rng, N, dt, sub))
+        self._rng = np.random.Generator(copy.deepcopy(rng.bit_generator))
+        self.observe = sub.remnant_at == "observation"
+        self.frac = sub.remnant if remnant is None else remnant
+        wanders = drift and sub.tau_wander > 0  # the delay's wander is clipped: its bound
+        self.tau_max = (
+            max(0.1, sub.tau + np.rint(sub.tau_wander * WANDER_CLIP / dt) * dt) if wanders else sub.tau
         )
 
+    def _draw(self, name: str, j: int, n: int) -> np.ndarray:
+        self._rng.bit_generator.state = self.states[name][j]
+        return self._rng.standard_normal(n)
 
-def lapse_gain(rng: np.random.Generator, N: int, dt: float, sub: Subject) -> np.ndarray:
-    """Multiplier (N,) of both gains: 1, dropping to ``1 - lapse_depth`` during each lapse (a
-    Poisson process of ``lapse_rate`` per minute, exponential durations of mean ``lapse_dur``
-    clipped to 0.3-4 s, raised-cosine edges of 0.2 s)."""
-    g = np.ones(N)
+    def chunks(self):
+        """``(a, b, params, remnant_unit)`` per chunk, in order (each call starts again)."""
+        sub, dt = self.sub, self.dt
+        last: dict[str, float | None] = {name: None for name, _ in self.plan}  # each filter's state
+        last["r2"] = None
+        for j, (a, b) in enumerate(self.bounds):
+            z = {}
+            for name, T in self.plan:
+                z[name] = _ou(self._draw(name, j, b - a), np.exp(-dt / T), last[name])
+                last[name] = float(z[name][-1])
+            r, last["r2"] = _remnant(z["r"], np.exp(-dt / sub.remnant_tau), sub.remnant_order, last["r2"])
+            t = np.arange(a, b) * dt
+            params: dict[str, Any] = {}
+            for Gp, c0, prev, after in self.steps:
+                w = expit(Gp * (t - c0))
+                base = params or prev
+                params = {k: base[k] + (after[k] - prev[k]) * w for k in self.s1}
+            if not params:
+                params = {k: np.full(b - a, float(self.s1[k])) for k in self.s1}
+            params["tau"] = sub.tau
+            if self.drift:
+                lapse = None if self.lapses is None else tuple(lapse_gain(t, ev, sub) for ev in self.lapses)
+                _wander(params, sub, z, dt, lapse)
+            params["observe"] = self.observe
+            params["tau_max"] = self.tau_max
+            yield a, b, params, r
+
+
+def _wander(params: dict, sub: Subject, z: dict, dt: float, lapse) -> None:
+    """The pilot's within-run variation, in place: gain drift (independent for Ke and Kedot, and
+    a common part), neuromuscular and delay wander, lapses (``lapse``: Ke's and Kedot's
+    factors), from the unit OU streams ``z`` (see :class:`Variant`)."""
+    clip = lambda x: np.clip(x, -WANDER_CLIP, WANDER_CLIP)  # noqa: E731
+    if sub.drift > 0:
+        zk, zd = z["z_ke"], z["z_kd"]
+        if sub.variant != "clean":  # bounded: a pilot does not wander past the edge of control
+            zk, zd = clip(zk), clip(zd)
+        params["Ke"] = params["Ke"] * np.exp(sub.drift * zk)
+        params["Kedot"] = params["Kedot"] * np.exp(sub.drift * zd)
+    if sub.common_wander > 0:
+        g = np.exp(sub.common_wander * clip(z["common"]))
+        params["Ke"], params["Kedot"] = params["Ke"] * g, params["Kedot"] * g
+    if sub.Ke_wander > 0:
+        params["Ke"] = params["Ke"] * np.exp(sub.Ke_wander * clip(z["ke"]))
+    if sub.nms_wander > 0:
+        params["wnm"] = params["wnm"] * np.exp(sub.nms_wander * clip(z["wnm"]))
+        params["zeta_nm"] = params["zeta_nm"] * np.exp(sub.nms_wander * clip(z["zeta"]))
+    if sub.tau_wander > 0:  # on the sample grid, never below 0.1 s
+        params["tau"] = np.maximum(0.1, sub.tau + np.rint(sub.tau_wander * clip(z["tau"]) / dt) * dt)
+    if lapse is not None:
+        params["Ke"], params["Kedot"] = params["Ke"] * lapse[0], params["Kedot"] * lapse[1]
+
+
+def lapse_events(rng: np.random.Generator, N: int, dt: float, sub: Subject) -> tuple[np.ndarray, np.ndarray]:
+    """The lapses of a flight of ``N`` samples: their starts and durations [s] (a Poisson process
+    of ``lapse_rate`` per minute, exponential durations of mean ``lapse_dur`` clipped to 0.3-4 s)."""
     T = N * dt
     k = rng.poisson(sub.lapse_rate * T / 60.0)
     starts = rng.uniform(0.0, T, k)
     durs = np.clip(rng.exponential(sub.lapse_dur, k), 0.3, 4.0)
-    t = np.arange(N) * dt
+    return starts, durs
+
+
+def lapse_gain(t: np.ndarray, events, sub: Subject) -> np.ndarray:
+    """Multiplier of both gains at times ``t``: 1, dropping to ``1 - lapse_depth`` during each
+    lapse of ``events`` (:func:`lapse_events`), with raised-cosine edges of 0.2 s."""
+    g = np.ones(t.size)
     edge = 0.2
-    for t0, d in zip(starts, durs):
+    for t0, d in zip(*events):
         x = np.clip(np.minimum(t - t0, t0 + d - t) / edge, 0.0, 1.0)  # 0 outside, 1 inside
         g *= 1.0 - sub.lapse_depth * 0.5 * (1.0 - np.cos(np.pi * x))
     return g
@@ -549,6 +626,7 @@ def stack_truth(items: list[tuple[dict, np.ndarray]], dt: float) -> PilotTruth:
         remnant_unit=np.stack([r for _, r in items]),
         Kn=np.zeros(len(items)),
         observe=observe if observe.any() else None,
+        tau_max=np.array([p.get("tau_max", np.max(p["tau"])) for p, _ in items], dtype=float),
     )
 
 

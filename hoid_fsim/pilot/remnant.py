@@ -75,11 +75,12 @@ def phase_samples(b, centres, w: slice, dt: float) -> tuple[np.ndarray, np.ndarr
     return A, B
 
 
-def two_phase_gain(r, b, uf, ua, ub, frac: float, phases: tuple[slice, slice]):
-    """One TV run's remnant gain trace ``Kn1 (1 - b) + Kn2 b`` (arrays (N,)).
+def two_phase_gains(r, b, uf, ua, ub, frac: float, phases: tuple[slice, slice]):
+    """One TV run's remnant gains ``(Kn1, Kn2)`` of the trace ``Kn1 (1 - b) + Kn2 b`` (arrays
+    (N,)).
 
     ``uf``, ``ua``, ``ub``: the loop's responses to the forcing function, to ``(1 - b) r`` and to
-    ``b r``. Returns ``(Kn_t, clipped)``."""
+    ``b r``. Returns ``((Kn1, Kn2), clipped)``."""
     ra, rb = (1.0 - b) * r, b * r
     A, B = phases
     fr = np.array([frac])
@@ -99,7 +100,7 @@ def two_phase_gain(r, b, uf, ua, ub, frac: float, phases: tuple[slice, slice]):
     for _ in range(3):  # the phases barely couple: a few fixed-point steps are exact to 1e-12
         k1 = _root(lambda x: phase_frac(x, k2, A) - target[0], k1)
         k2 = _root(lambda x: phase_frac(k1, x, B) - target[1], k2)
-    return k1 * (1.0 - b) + k2 * b, bool(c1[0] or c2[0])
+    return (k1, k2), bool(c1[0] or c2[0])
 
 
 def _root(fun, x0: float) -> float:
