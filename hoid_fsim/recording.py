@@ -241,18 +241,18 @@ class LogScan:
         m = entry.get("msg")
         topic = _topic(entry)
         if isinstance(m, dict) and topic == "loop" and isinstance(m.get("seq"), int):
-            run = m.get("run")
-            c = self._cols(self.loop, run, (*_LOOP, "button", *(n for _, n in TRUTH_COLUMNS)))
-            c["seq"].append(m["seq"])
-            for k in _LOOP:
-                v = m.get(k)
-                c[k].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
-            c["button"].append(float(bool(m.get("button", False))))
-            tr = m.get("truth") or {}
-            for k, name in TRUTH_COLUMNS:
-                v = tr.get(k) if isinstance(tr, dict) else None
-                c[name].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
-            self.last = run
+            self._sample(m)
+        elif isinstance(m, dict) and topic == "loops":  # several samples in one message
+            from .bus.schema import MessageError, check
+            from .bus.wire import loop_samples
+
+            try:
+                samples = loop_samples(check(m, "hoid.loops"))
+            except MessageError:
+                self.bad += 1
+                return
+            for sample in samples:
+                self._sample(sample)
         elif isinstance(m, dict) and topic == "estimate" and isinstance(m.get("sample"), int):
             c = self._cols(self.est, m.get("run"), (*ESTIMATED, "status"))
             c["seq"].append(m["sample"])
@@ -265,6 +265,21 @@ class LogScan:
             self.counts[topic] = self.counts.get(topic, 0) + 1
         else:
             self.other.append(entry)
+
+    def _sample(self, m: dict) -> None:
+        """One loop sample (a ``hoid.loop``'s fields) into its run's columns."""
+        run = m.get("run")
+        c = self._cols(self.loop, run, (*_LOOP, "button", *(n for _, n in TRUTH_COLUMNS)))
+        c["seq"].append(m["seq"])
+        for k in _LOOP:
+            v = m.get(k)
+            c[k].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
+        c["button"].append(float(bool(m.get("button", False))))
+        tr = m.get("truth") or {}
+        for k, name in TRUTH_COLUMNS:
+            v = tr.get(k) if isinstance(tr, dict) else None
+            c[name].append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan)
+        self.last = run
 
     @property
     def station(self) -> str | None:

@@ -23,9 +23,12 @@ pytestmark = pytest.mark.bus  # real zenoh sessions and node processes on 127.0.
 
 
 @pytest.mark.slow
-def test_stack_reproduces_run_bit_for_bit(tmp_path):
-    """``hoid-fsim stack`` (five processes, lockstep) == ``hoid-fsim run``, same seed."""
-    summ = run_stack("tv12f-t5", tmp_path / "stack", seed=0, subject=1, log=lambda m: None)
+@pytest.mark.parametrize("block", [1, 10])
+def test_stack_reproduces_run_bit_for_bit(tmp_path, block):
+    """``hoid-fsim stack`` (five processes, lockstep) == ``hoid-fsim run``, same seed; with
+    ``--block 10`` the sim sends its samples ten at a time (``hoid.loops``) and the monitor, the
+    recorder and its recording.csv read them to the same numbers."""
+    summ = run_stack("tv12f-t5", tmp_path / "stack", seed=0, subject=1, block=block, log=lambda m: None)
     res = run_scenario(load_scenario("tv12f-t5"), subject=1, seed=0, monitor_factory=monitor_factory())
     got, _ = read_recording(tmp_path / "stack" / "recording.csv")
     for k, v in res.columns.items():
@@ -40,8 +43,11 @@ def test_stack_reproduces_run_bit_for_bit(tmp_path):
     from test_schemas import assert_valid, recorded_messages
 
     seen = assert_valid([*recorded_messages(tmp_path / "stack" / "bus.jsonl"), summ["monitor_status"]])
-    sent = {f"hoid.{k}" for k in ("stick", "display", "loop", "estimate", "alert", "event", "status")}
+    loop = "loop" if block == 1 else "loops"
+    sent = {f"hoid.{k}" for k in ("stick", "display", loop, "estimate", "alert", "event", "status")}
     assert set(seen) >= sent, seen
+    if block > 1:  # every sample in blocks of ten but the last: no per-sample message
+        assert "hoid.loop" not in seen and seen["hoid.loops"] == -(-res.summary["n_samples"] // block)
 
 
 @pytest.fixture

@@ -73,3 +73,31 @@ def test_a_field_the_schema_does_not_know_is_refused():
         assert_valid([{k: v for k, v in ok.items() if k != "e"}])
     loops = make("hoid.loops", 0, "r1", seqs=[0, 1], t=[0.0, 0.01], e=[0.1, None], u=[0.0, 0.1])
     assert assert_valid([loops]) == {"hoid.loops": 1}
+
+
+def test_a_block_of_loop_samples_reads_as_the_samples_one_by_one():
+    """``hoid.loops`` v2 carries every field of each sample (what the recorder's file and the
+    station read, :func:`loop_samples`); a list of another length, a button that is not
+    true/false or a truth field nobody knows is refused whole, with reason ``field``."""
+    from hoid_fsim.bus.schema import MessageError, check
+    from hoid_fsim.bus.wire import loop_samples
+
+    fields = dict(seqs=[4, 5], t=[0.04, 0.05], e=[0.1, None], u=[0.0, 0.1], ft=[0.3, 0.31], y=[0.2, 0.21],
+                  Kc=[90.0, 90.0], wc=[6.0, 6.0], button=[False, True],
+                  truth={"Ke": [0.09, 0.09], "Kedot": [0.03, 0.031]})  # fmt: skip
+    msg = make("hoid.loops", 0, "r1", **fields)
+    assert msg["version"] == 2 and assert_valid([msg]) == {"hoid.loops": 1}
+    a, b = loop_samples(check(msg))
+    assert a == {"run": "r1", "stamp": msg["stamp"], "seq": 4, "t": 0.04, "e": 0.1, "u": 0.0, "ft": 0.3,
+                 "y": 0.2, "Kc": 90.0, "wc": 6.0, "button": False,
+                 "truth": {"Ke": 0.09, "Kedot": 0.03}}  # fmt: skip
+    assert b["e"] is None and b["button"] is True and b["truth"]["Kedot"] == 0.031
+    plain = loop_samples(check(make("hoid.loops", 0, "r1", seqs=[0], t=[0.0], e=[0.1], u=[0.0])))
+    assert plain[0].keys() == {"run", "stamp", "seq", "t", "e", "u"}
+    for bad in ({"y": [0.2]}, {"button": [0, 1]}, {"truth": {"Ke": [0.1, 0.1], "colour": [1, 2]}},
+                {"ft": [0.3, "x"]}):  # fmt: skip
+        with pytest.raises(MessageError, match="hoid.loops") as exc:
+            loop_samples(check(make("hoid.loops", 0, "r1", **{**fields, **bad})))
+        assert exc.value.reason == "field"
+    old = {**make("hoid.loops", 0, "r1", seqs=[0], t=[0.0], e=[0.1], u=[0.0]), "version": 1}
+    assert check(old)["version"] == 1  # v1 (t, e and u only) is still read

@@ -24,6 +24,36 @@ def _loop(run, i, e, button=False, t0=0.0):
     return encode(make("hoid.loop", i, run, None, t=t0 + i * 0.01, e=e, u=0.1 * e, button=button))
 
 
+def test_views_show_samples_sent_in_blocks_as_the_same_samples_one_by_one():
+    """A sim with ``--block N`` sends ``hoid.loops``: the page gets every sample of a block as it
+    would have got each alone (the RMS, the pushes, the decimated trace), and a sample whose
+    numbers are not finite is refused alone."""
+    rng = np.random.default_rng(4)
+    e = rng.standard_normal(400)
+    press = set(range(100, 130))
+    one, blocks = Views(history_s=5.0, decimate=2), Views(history_s=5.0, decimate=2)
+    for i in range(400):
+        assert one.on_message("s1", "loop", _loop("r1", i, float(e[i]), i in press), i * 0.01)
+    for k in range(0, 400, 25):
+        i = list(range(k, k + 25))
+        ei = [float(e[j]) for j in i]
+        msg = make("hoid.loops", k // 25, "r1", None, seqs=i, t=[j * 0.01 for j in i], e=ei,
+                   u=[0.1 * x for x in ei], button=[j in press for j in i])  # fmt: skip
+        assert blocks.on_message("s1", "loops", encode(msg), i[-1] * 0.01)
+    a, b = (v.summary(4.0)["stations"]["s1"] for v in (one, blocks))
+    assert a["rms_window"] == b["rms_window"] and a["samples"] == b["samples"] == 400
+    fa, fb = (v.frame(4.0)["stations"]["s1"] for v in (one, blocks))
+    assert fa["pushes"] == fb["pushes"] == pytest.approx([1.0])
+    assert [r[:3] for r in fa["loop"]] == [r[:3] for r in fb["loop"]]
+    hole = make("hoid.loops", 99, "r1", None, seqs=[400, 401], t=[4.0, 4.01], e=[None, 0.5], u=[0.0, 0.05])
+    assert blocks.on_message("s1", "loops", encode(hole), 4.01)
+    assert blocks.rejected == {"nonfinite": 1} and blocks.summary(5.0)["stations"]["s1"]["samples"] == 401
+    short = make("hoid.loops", 100, "r1", None, seqs=[402, 403], t=[4.02, 4.03], e=[0.1, 0.2], u=[0.0, 0.1],
+                 button=[False])  # fmt: skip
+    assert not blocks.on_message("s1", "loops", encode(short), 4.03)
+    assert blocks.rejected == {"nonfinite": 1, "field": 1}
+
+
 def test_views_rms_pushes_runs_and_rejects():
     v = Views(history_s=5.0, decimate=2)
     start = make("hoid.event", 0, "r1", None, kind="start", t=0.0, dt=0.01, i_window=100, scenario="X", M=3.0)

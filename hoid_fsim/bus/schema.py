@@ -27,10 +27,12 @@ import time
 
 VERSION = 1  # every schema's version but those in VERSIONS
 #: schemas at a later version. ``hoid.alert`` v2 adds the adaptation lifecycle: ``id``, ``state``
-#: (``raised`` / ``settled``), ``n``, ``before``, ``after``, ``t_settled``.
-VERSIONS = {"hoid.alert": 2}
-#: versions a reader accepts: an alert of v1 (no lifecycle fields) is still read
-READS = {"hoid.alert": (1, 2)}
+#: (``raised`` / ``settled``), ``n``, ``before``, ``after``, ``t_settled``. ``hoid.loops`` v2 adds
+#: the rest of each sample a sim sends: ``ft``, ``y``, ``Kc``, ``wc``, ``button``, ``truth``.
+VERSIONS = {"hoid.alert": 2, "hoid.loops": 2}
+#: versions a reader accepts: an alert of v1 (no lifecycle fields) is still read, and so are
+#: loops of v1 (t, e and u only)
+READS = {"hoid.alert": (1, 2), "hoid.loops": (1, 2)}
 REASONS = ("malformed", "schema", "version", "field", "nonfinite")
 
 # field -> (kind, required). kind: "num" finite float, "num?" float or None (non-finite allowed),
@@ -63,6 +65,12 @@ SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "t": ("list", True),
         "e": ("list", True),
         "u": ("list", True),
+        "ft": ("list", False),
+        "y": ("list", False),
+        "Kc": ("list", False),
+        "wc": ("list", False),
+        "button": ("list", False),
+        "truth": ("obj", False),
     },
     "hoid.estimate": {
         "sample": ("int", True),

@@ -26,9 +26,48 @@ def unpack_loops(msg: dict) -> list[tuple[int, object, object, object]]:
             raise MessageError("field", f"hoid.loops: a seq must be a non-negative integer, got {q!r}")
     for name, xs in (("t", t), ("e", e), ("u", u)):
         for x in xs:
-            if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float))):
+            if _not_number(x):
                 raise MessageError("field", f"hoid.loops.{name} must hold numbers or null, got {x!r}")
     return list(zip(seqs, t, e, u))
+
+
+#: what a ``hoid.loops`` sample may carry besides t, e and u, as a ``hoid.loop`` names it
+LOOPS_EXTRA = ("ft", "y", "Kc", "wc", "button")
+TRUTH_FIELDS = ("Ke", "Kedot", "wnm", "zeta_nm", "tau")
+
+
+def loop_samples(msg: dict) -> list[dict]:
+    """The samples of a checked ``hoid.loops`` message as the fields a ``hoid.loop`` of each
+    would have (``seq``, ``run``, ``stamp``, ``t``, ``e``, ``u`` and those of ``ft``, ``y``,
+    ``Kc``, ``wc``, ``button``, ``truth`` it carries): what a reader of whole samples (the
+    recorder's file, the station) takes. A MessageError (``field``) when a list's length is not
+    the samples' or it holds something else than numbers (booleans for ``button``)."""
+    rows = unpack_loops(msg)
+    n = len(rows)
+    extra = {k: msg[k] for k in LOOPS_EXTRA if k in msg}
+    truth = msg.get("truth") or {}
+    for k, xs in (*extra.items(), *((f"truth.{k}", v) for k, v in truth.items())):
+        if not isinstance(xs, list) or len(xs) != n:
+            raise MessageError("field", f"hoid.loops.{k} must be a list as long as seqs ({n})")
+        button = k == "button"
+        if any((not isinstance(x, bool)) if button else _not_number(x) for x in xs):
+            want = "true/false" if button else "numbers or null"
+            raise MessageError("field", f"hoid.loops.{k} must hold {want}")
+    unknown = set(truth) - set(TRUTH_FIELDS)
+    if unknown:
+        raise MessageError("field", f"hoid.loops.truth: unknown field {sorted(unknown)[0]!r}")
+    base = {"run": msg.get("run", ""), "stamp": msg.get("stamp")}
+    out = []
+    for j, (seq, t, e, u) in enumerate(rows):
+        m = {**base, "seq": seq, "t": t, "e": e, "u": u, **{k: v[j] for k, v in extra.items()}}
+        if truth:
+            m["truth"] = {k: v[j] for k, v in truth.items()}
+        out.append(m)
+    return out
+
+
+def _not_number(x) -> bool:
+    return x is not None and (isinstance(x, bool) or not isinstance(x, (int, float)))
 
 
 def announced_frequencies(w) -> list[float] | None:

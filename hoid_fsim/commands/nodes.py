@@ -55,6 +55,14 @@ def add(sub) -> None:
         metavar="S",
         help="lockstep: re-send a display unanswered for S s",
     )
+    sm.add_argument(
+        "--block",
+        type=int,
+        default=1,
+        metavar="N",
+        help="send the loop samples N at a time as one hoid.loops (fewer messages for a monitor of "
+        "many stations; N - 1 samples of latency); 1: each sample as a hoid.loop",
+    )
     sm.add_argument("--wait-for", default="pilot", help="nodes to wait for before starting (default pilot)")
     sm.add_argument(
         "--wait-timeout",

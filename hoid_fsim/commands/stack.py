@@ -24,6 +24,13 @@ def add(sub) -> None:
         "--speed", type=float, default=1.0, help="--realtime: wall-clock speed factor (2: twice as fast)"
     )
     st.add_argument(
+        "--block",
+        type=int,
+        default=1,
+        metavar="N",
+        help="the sim sends its loop samples N at a time as one hoid.loops (1: each as a hoid.loop)",
+    )
+    st.add_argument(
         "--web",
         nargs="?",
         const="127.0.0.1:8765",
@@ -76,6 +83,7 @@ def main(a) -> int:
             engine=a.engine,
             realtime=a.realtime,
             speed=a.speed,
+            block=a.block,
             station=a.station,
             endpoint=a.listen,
             web=a.web,

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..bus.schema import MAX_LIST, REASONS, MessageError, decode, loads
 from ..bus.wire import (
+    LOOPS_EXTRA,
     announced_frequencies,
     clean,
     finite_or_none,
@@ -599,7 +600,9 @@ class StationBank:
         stamp = msg.get("stamp")
         if (  # the envelope, as bus.schema.check has it; anything else: the slow path decides
             msg.get("schema") != "hoid.loops"
-            or msg.get("version") != 1
+            or msg.get("version") not in (1, 2)
+            or any(type(msg.get(k, [])) is not list or len(msg.get(k, [])) > MAX_LIST for k in LOOPS_EXTRA)
+            or type(msg.get("truth", {})) is not dict  # v2's further fields, as check has them
             or type(msg.get("seq")) is not int
             or msg["seq"] < 0
             or type(stamp) is not float

@@ -53,7 +53,13 @@ def run_sim(a, scenario) -> int:
     s = _session(a)
     if a.realtime and a.rt_priority:
         _realtime_priority(a.rt_priority)
-    node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime, retry=a.retry, speed=a.speed)
+    try:
+        node = SimNode(s, a.station, scenario, engine=a.engine, realtime=a.realtime, retry=a.retry,
+                       speed=a.speed, block=a.block)  # fmt: skip
+    except ValueError as exc:
+        s.close()
+        _log("sim", str(exc))
+        return 2
     wait = [w for w in (a.wait_for or "").split(",") if w]
     _log(
         "sim",

@@ -9,6 +9,11 @@ It runs the project's one closed loop (:func:`hoid_fsim.sim.loop.loop`) with a p
     -> hoid/S/loop           {t, e, u, ft, y, Kc, wc, button, truth}
     y <- engine.step(u)
 
+With ``block`` > 1 the loop samples go out ``block`` at a time as one ``hoid.loops`` (v2: every
+field of each sample, its own sequence number) on ``hoid/S/loops``, and the last, shorter block
+when the run ends: fewer messages for a monitor that serves many stations, at ``block - 1``
+samples of latency. The default, 1, sends each sample as it is flown.
+
 ``--lockstep`` is deterministic: it waits for each answer (re-sending the display every
 ``retry`` seconds while it waits, so a lost message or a hub restart only pauses the run) and
 gives the same numbers as ``hoid-fsim run``. ``--realtime`` keeps the wall clock, for a human.
@@ -22,6 +27,7 @@ import queue
 import time
 import uuid
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -57,8 +63,12 @@ class SimNode(Node):
         realtime: bool = False,
         retry: float = 0.25,
         speed: float = 1.0,
+        block: int = 1,
     ):
         super().__init__(session, station)
+        if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 10_000:
+            raise ValueError(f"--block must be a whole number of samples in 1..10000, got {block!r}")
+        self.block = block
         self.sc = scenario
         self.engine_name = engine or scenario.engine or "jsbsim"
         self.realtime, self.retry, self.speed = realtime, float(retry), float(speed)
@@ -68,7 +78,7 @@ class SimNode(Node):
         self._latest = (0.0, False, None)  # realtime: (u, button, truth) held between sticks
         self._pressed = False  # realtime: a press seen since the last tick
         self.display = self.outlet("display", "hoid.display")
-        self.loop_out = self.outlet("loop", "hoid.loop")
+        self.loop_out = self.outlet("loop", "hoid.loop") if block == 1 else self.outlet("loops", "hoid.loops")
         self.event = self.outlet("event", "hoid.event")
         for o in (self.display, self.loop_out, self.event):
             o.run = self.run_id
@@ -163,6 +173,20 @@ class SimNode(Node):
         pilot = BusPilot(self, t, self.events_at())
         buttons = np.zeros(N)
 
+        pending: list[dict] = []  # block > 1: the samples of the block being filled
+
+        def flush() -> None:  # one hoid.loops of the pending samples
+            if not pending:
+                return
+            fields: dict[str, Any] = {
+                k: [p[k] for p in pending] for k in ("t", "e", "u", "ft", "y", "Kc", "wc", "button")
+            }
+            truths = [p.get("truth") for p in pending]
+            if all(isinstance(x, dict) for x in truths):
+                fields["truth"] = {k: [x[k] for x in truths] for k in truths[0]}  # type: ignore[index,union-attr]
+            self.loop_out.put(seqs=[p["i"] for p in pending], **fields)
+            pending.clear()
+
         def publish(i, e, u, y):  # the loop message of sample i, once its stick is known
             fields = dict(
                 t=float(t[i]),
@@ -176,7 +200,12 @@ class SimNode(Node):
             )
             if pilot.truth is not None:
                 fields["truth"] = pilot.truth
-            self.loop_out.put(**fields)
+            if self.block == 1:
+                self.loop_out.put(**fields)
+            else:
+                pending.append({**fields, "i": i})
+                if len(pending) == self.block:
+                    flush()
             buttons[i] = float(pilot.button)
             self.stats.samples = i + 1
 
@@ -189,6 +218,7 @@ class SimNode(Node):
         finally:
             gc.enable()
             eng.close()
+            flush()  # the last, shorter block (or the samples done when stopped)
             n_done = self.stats.samples
             self.event.put(kind="end", t=n_done * dt, reason=self.stats.reason, samples=n_done)
         n = e.shape[1]

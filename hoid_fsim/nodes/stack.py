@@ -142,6 +142,7 @@ def run_stack(
     engine=None,
     realtime=False,
     speed=1.0,
+    block=1,
     web=None,
     station="s1",
     endpoint=None,
@@ -209,6 +210,8 @@ def run_stack(
             sim_args += ["--engine", engine]
         if realtime:
             sim_args += ["--realtime", "--speed", str(speed)]
+        if block != 1:
+            sim_args += ["--block", str(block)]
         if web:
             st.spawn("station", "station", "--listen", web)
             wh, _, wp = web.rpartition(":")

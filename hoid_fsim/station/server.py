@@ -149,16 +149,15 @@ class ReplaySource:
         def clocked(e: dict):
             nonlocal clock, t_prev
             m = e.get("msg")
-            if (
-                isinstance(m, dict)
-                and str(e.get("key", "")).endswith("/loop")
-                and isinstance(m.get("t"), (int, float))
-                and not isinstance(m.get("t"), bool)
-            ):
-                if t_prev is not None and m["t"] < t_prev:  # a new run in the same file
+            t = m.get("t") if isinstance(m, dict) else None
+            key = str(e.get("key", ""))
+            if key.endswith("/loops") and isinstance(t, list) and t:  # several samples: the last one's t
+                t = t[-1]
+            if key.endswith(("/loop", "/loops")) and isinstance(t, (int, float)) and not isinstance(t, bool):
+                if t_prev is not None and t < t_prev:  # a new run in the same file
                     clock += 1.0
-                clock += max(0.0, m["t"] - (t_prev if t_prev is not None and m["t"] >= t_prev else m["t"]))
-                t_prev = m["t"]
+                clock += max(0.0, t - (t_prev if t_prev is not None and t >= t_prev else t))
+                t_prev = t
             return e, clock
 
         for n, e in enumerate(self.log):

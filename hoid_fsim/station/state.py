@@ -13,10 +13,12 @@ import threading
 from collections import deque
 
 from ..bus.schema import MessageError, check, decode, view_kind
+from ..bus.wire import is_number, loop_samples
 from ..params import ESTIMATED
 
 TOPIC_SCHEMA = {
     "loop": "hoid.loop",
+    "loops": "hoid.loops",  # several loop samples in one message: each is shown as a hoid.loop
     "estimate": "hoid.estimate",
     "alert": "hoid.alert",
     "event": "hoid.event",
@@ -236,9 +238,17 @@ class Views:
             return False
         try:  # a replayed message (a dict) is checked as if it came from the bus
             msg = check(payload, schema) if isinstance(payload, dict) else decode(payload, schema)
+            samples = loop_samples(msg) if topic == "loops" else [msg]
         except MessageError as exc:
             self.reject(exc.reason)
             return False
+        if topic == "loops":  # each sample as a hoid.loop: one whose numbers are not finite is refused alone
+            whole = [m for m in samples if all(is_number(m[k]) for k in ("t", "e", "u"))]
+            for _ in range(len(samples) - len(whole)):
+                self.reject("nonfinite")
+            samples, topic = whole, "loop"
+            if not samples:
+                return False
         with self._lock:
             v = self.stations.get(station)
             if v is None:
@@ -246,7 +256,8 @@ class Views:
                     self.rejected["too_many_stations"] = self.rejected.get("too_many_stations", 0) + 1
                     return False
                 v = self.stations[station] = StationView(station, self.history_s, self.decimate)
-            v.add(topic, msg, rx)
+            for m in samples:
+                v.add(topic, m, rx)
         return True
 
     def on_status(self, station: str, payload: bytes) -> bool:
