@@ -2,7 +2,7 @@
 
     python benchmarks/bench_bus.py [--stations 50,100,200,300] [--seconds 10] [--estimate-every 1]
                                    [--detect CUSUM,MA-Kedot] [--modes per-sample,batch]
-                                   [--per-message 1,10]
+                                   [--per-message 1,10] [--drain 0.1]
 
 ``--modes``: the monitor per sample (today's default) and / or ``--batch`` (every station's
 pending samples in one compiled call per tick); ``--per-message``: samples per loop message
@@ -183,6 +183,7 @@ def main():
         "--pin", action="store_true", help="monitor alone on CPU 1; hub, generator and this process on CPU 0"
     )
     ap.add_argument("--modes", default="per-sample,batch", help="monitor modes to compare")
+    ap.add_argument("--drain", type=float, default=0.1, help="batch: the monitor's --drain ceiling [s]")
     ap.add_argument("--per-message", default="1,10", help="samples per loop message (1: hoid.loop)")
     ap.add_argument("--role", default="main")
     ap.add_argument("--endpoint")
@@ -220,7 +221,7 @@ def main():
             str(a.estimate_every),
             "--detect",
             ",".join(names),
-            *(["--batch"] if mode == "batch" else []),
+            *(["--batch", "--drain", str(a.drain)] if mode == "batch" else []),
             "--max-stations",
             str(max(1024, n_st)),
         ]

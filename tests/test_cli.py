@@ -88,3 +88,16 @@ def test_a_cold_kernel_cache_is_noticed(tmp_path, capsys, monkeypatch):
     assert capsys.readouterr().err == ""
     # the marker names this version's kernel sources: another version's does not count
     assert kernels.marker().name.startswith("hoid-fsim-kernels-") and len(list(tmp_path.iterdir())) == 1
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (("sim", "tv12f-t5", "--block", "0"), "--block must be 1-10000 samples, got 0"),
+        (("stack", "tv12f-t5", "--block", "ten"), "--block must be a whole number of samples, got ten"),
+        (("monitor", "--batch", "--drain", "5"), "--drain must be 0.001-1 s, got 5"),
+    ],
+)
+def test_a_bad_block_or_drain_window_is_refused_before_anything_starts(args, said):
+    p = cli(*args)
+    assert p.returncode == 2 and said in p.stderr and "Traceback" not in p.stderr

@@ -8,6 +8,24 @@ from ..detect.names import BUS_DETECT
 from . import common
 
 
+def block_n(text: str) -> int:
+    """``--block``: a whole number of samples per loop message, 1-10000."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--block must be a whole number of samples, got {text}") from None
+    if not 1 <= v <= 10_000:
+        raise argparse.ArgumentTypeError(f"--block must be 1-10000 samples, got {text}")
+    return v
+
+
+def _drain_s(text: str) -> float:
+    v = float(text)
+    if not 0.001 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"--drain must be 0.001-1 s, got {text}")
+    return v
+
+
 def _nonneg(text: str) -> float:
     try:
         v = float(text)
@@ -57,7 +75,7 @@ def add(sub) -> None:
     )
     sm.add_argument(
         "--block",
-        type=int,
+        type=block_n,
         default=1,
         metavar="N",
         help="send the loop samples N at a time as one hoid.loops (fewer messages for a monitor of "
@@ -158,6 +176,14 @@ def add(sub) -> None:
         "rendezvous hashing over their liveliness tokens; a monitor that leaves is taken over",
     )
     mo.add_argument("--member", help="this monitor's name in its group (default HOST-PID)")
+    mo.add_argument(
+        "--drain",
+        type=_drain_s,
+        default=0.1,
+        metavar="S",
+        help="--batch: the longest a loaded monitor drains samples before it advances them (its "
+        "window adapts to the load below this: twice its last advance's time, at least 1 ms)",
+    )
     mo.add_argument(
         "--checkpoint-every",
         type=_nonneg,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..detect.names import DEFAULT_DETECT
 from . import common
+from .nodes import block_n
 
 
 def add(sub) -> None:
@@ -25,7 +26,7 @@ def add(sub) -> None:
     )
     st.add_argument(
         "--block",
-        type=int,
+        type=block_n,
         default=1,
         metavar="N",
         help="the sim sends its loop samples N at a time as one hoid.loops (1: each as a hoid.loop)",

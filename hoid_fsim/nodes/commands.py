@@ -243,7 +243,7 @@ def run_monitor(a) -> int:
     with run_node(
         "monitor", node.stop, node.close, out.close, s.close, report=lambda: json.dumps(node.node_status())
     ):
-        node.serve()
+        node.serve(drain=a.drain)
     return 0
 
 

@@ -21,6 +21,10 @@ from ..monitoring.station import Ownership, StationBank, StationMonitor
 from ..monitoring.stream import MonitorSpec
 from .base import Outlet, undeclare
 
+#: the batched monitor's drain window, in multiples of its last advance's time (see
+#: :meth:`MonitorNode.serve`): receiving a block costs about what advancing it does
+DRAIN_K = 2.0
+
 
 class MonitorNode:
     """Serves every station on the bus (``hoid/<pattern>/loop``) from one process."""
@@ -410,19 +414,22 @@ class MonitorNode:
             if o:
                 self._publish(s, o)
 
-    def serve(self, until=None, tick: float = 0.1) -> None:
+    def serve(self, until=None, tick: float = 0.1, drain: float = 0.1) -> None:
         """Process messages until :attr:`stop` (or ``until()`` is true); the watchdog runs every
-        ``tick`` seconds."""
+        ``tick`` seconds. The batched monitor drains the pending samples for at most its drain
+        window before it advances them: a window that adapts to the load, ``DRAIN_K`` times the
+        last advance's time, between 1 ms and ``drain`` [s]."""
         loop_subs, event_sub, ctl = (self._loop_sub, self._loops_sub), self._event_sub, self._q
         mono = time.monotonic
         next_tick = mono() + tick
         limit = 2000 if self.bank is None else 50_000
+        window = drain
         while not self.stop.is_set() and not (until and until()):
             n = 0
             # per sample: at most 2000 before the events and the watchdog get their turn;
-            # batched: what is pending, for up to 100 ms: a light monitor flushes as soon as its
-            # queue is empty, a loaded one advances longer blocks (the per-block cost amortised)
-            until_t = mono() + 0.1
+            # batched: what is pending, for up to the drain window: a light monitor advances as
+            # soon as its queue is empty, a loaded one longer blocks (the per-block cost amortised)
+            until_t = mono() + window
             for loop_sub in loop_subs:
                 while n < limit and (self.bank is None or n % 64 or mono() < until_t):
                     sample = loop_sub.try_recv()
@@ -430,7 +437,10 @@ class MonitorNode:
                         break
                     self.handle("loop", str(sample.key_expr), sample.payload.to_bytes(), mono())
                     n += 1
+            t_flush = mono()
             self.flush()
+            if self.bank is not None and n:  # a sample waits about a window and an advance
+                window = min(drain, max(0.001, DRAIN_K * (mono() - t_flush)))
             while (sample := event_sub.try_recv()) is not None:
                 self.handle("event", str(sample.key_expr), sample.payload.to_bytes(), mono())
                 n += 1
