@@ -1,7 +1,7 @@
 """Soak (not a test; prints a table): the whole stack flies a long scenario for an hour.
 
     python benchmarks/soak.py [--scenario ce-switch-1h] [--minutes 60] [--realtime]
-                              [--detect GLR,PCUSUM] [--out out/soak]
+                              [--detect GLR,PCUSUM] [--block 1] [--out out/soak]
 
 Real processes on 127.0.0.1, as ``hoid-fsim stack`` starts them: hub, sim (lockstep as fast as
 it goes, or ``--realtime`` at 100 Hz), simulated pilot, monitor, recorder, MAVLink bridge (to a
@@ -86,6 +86,7 @@ class Listener:
         self.lock = threading.Lock()
         self.subs = [
             self.s.declare_subscriber(f"hoid/{station}/loop", self._loop),
+            self.s.declare_subscriber(f"hoid/{station}/loops", self._loops),
             self.s.declare_subscriber(f"hoid/{station}/estimate", self._est),
             self.s.declare_subscriber(f"hoid/{station}/alert", self._alert),
         ]
@@ -97,6 +98,14 @@ class Listener:
         if 0 <= k < self.t_loop.size:
             self.t_loop[k] = now
         self.last_t = m["t"]
+
+    def _loops(self, sample):  # a sim with --block: several samples, each at the block's arrival
+        now = time.monotonic()
+        m = json.loads(sample.payload.to_bytes())
+        for k in m["seqs"]:
+            if 0 <= k < self.t_loop.size:
+                self.t_loop[k] = now
+        self.last_t = m["t"][-1]
 
     def _est(self, sample):
         now = time.monotonic()
@@ -132,6 +141,7 @@ def main() -> int:
     ap.add_argument("--scenario", default="ce-switch-1h")
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--block", type=int, default=1, help="the sim's --block (samples per loop message)")
     ap.add_argument("--engine", default=None, help="CE engine (default the scenario's: JSBSim)")
     ap.add_argument("--detect", default="GLR,PCUSUM")
     ap.add_argument("--subject", type=int, default=1)
@@ -186,6 +196,8 @@ def main() -> int:
             sim_args += ["--engine", a.engine]
         if a.realtime:
             sim_args += ["--realtime"]
+        if a.block != 1:
+            sim_args += ["--block", str(a.block)]
         sim = st.spawn("sim", "sim", *sim_args)
         print(f"soak: {sc.name}, {n} samples ({a.minutes:g} min of flight), "
               f"{'realtime' if a.realtime else 'lockstep'}; logs in {out / 'logs'}", flush=True)  # fmt: skip
