@@ -163,17 +163,15 @@ def run_scenario(
     online monitor (estimator + detectors);
     it is fed every sample inside the loop, exactly as the bus monitor node would be. The flight
     is flown a chunk at a time (:data:`~hoid_fsim.sim.loop.CHUNK`): ``recording`` is written as
-    it goes, and without ``keep`` nothing per sample is held but the pilot's truth and the task's
-    signals (the result then has no ``columns``: a long flight in little memory).
+    it goes, and without ``keep`` nothing per sample is held beyond the chunk being flown (the
+    result then has no ``columns``: a long flight in little memory).
     """
     engine = engine or scenario.engine or "jsbsim"
     sub = pick_subject(subject, seed, variant)
     spec = RunSpec(scenario, sub, seed=seed, rep=0)
     monitor = monitor_factory(0.0, scenario.dt, scenario.forcing.omega) if monitor_factory else None
-    if monitor is not None and not keep and hasattr(monitor, "detectors"):
-        for d in monitor.detectors:  # no per-sample statistics kept: the events are what is read
-            if hasattr(d, "keep"):
-                d.keep = False
+    if monitor is not None and not keep and hasattr(monitor, "forget_history"):
+        monitor.forget_history()
     feed = (lambda i, e, u, y: monitor.update(float(e[0]), float(u[0]))) if monitor else None
     t0 = time.perf_counter()
     sinks: list[_Flight] = []

@@ -55,7 +55,6 @@ class Monitor:
         estimator: str = "rls",
         freqs=None,
         settings: dict | None = None,
-        history: bool | None = None,
     ):
         """``detectors``: names from :mod:`hoid_fsim.detect.registry` (TICA needs
         ``reference``). ``nk``: the ARX delay in samples, ``"auto"`` for the delay bank, or
@@ -67,8 +66,7 @@ class Monitor:
         (None: its own default, :func:`~hoid_fsim.ident.select.default_lam`). The detectors read
         the RLS estimates they were tuned on (:func:`~hoid_fsim.detect.registry.source_lam`).
         ``settings``: changes to the detectors' registered configurations, ``{name: {field:
-        value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`). ``history``: the
-        detectors keep their per-sample statistics (None: as ``keep``)."""
+        value}}`` (:func:`~hoid_fsim.detect.registry.parse_settings`)."""
         from ..detect.registry import make_detector
         from ..ident.select import default_lam
 
@@ -83,10 +81,7 @@ class Monitor:
         kw = {"freqs": freqs} if estimator == "iv" and freqs is not None else {}
         self.est: StreamEstimator = make_estimator(self.nk, self.lam, dt, estimator, **kw)
         self.detectors: list[Detector] = [
-            make_detector(
-                n, dt, reference, t0=self.t0, keep=keep if history is None else history, settings=settings
-            )
-            for n in detectors
+            make_detector(n, dt, reference, t0=self.t0, keep=keep, settings=settings) for n in detectors
         ]
         # each detector reads the RLS it was tuned on: the paper's (lam None) or one of its own
         # memory (``d.lam``, e.g. the projected CUSUM's slower detection estimator). It is run
@@ -169,6 +164,13 @@ class Monitor:
         tr["status"] = tr["status"].astype(int)
         tr["t"] = self.t0 + np.arange(self.i - self._n, self.i) * self.dt
         return tr
+
+    def forget_history(self) -> None:
+        """Keep no more per-sample statistics in the detectors (their events are kept): a
+        streamed flight reads its estimates through :meth:`drain` and nothing else per sample."""
+        for d in self.detectors:
+            if hasattr(d, "keep"):
+                d.keep = False
 
     def drain(self) -> dict[str, np.ndarray]:
         """:meth:`traces`, then forgets them: a long flight's estimates a chunk at a time."""

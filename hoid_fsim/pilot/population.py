@@ -451,39 +451,20 @@ def behaviour_state_of(Kc: float, wc: float) -> int:
     return 1 if wc > 1.0 else 2
 
 
-def truth_for(
-    subject: Subject,
-    t: np.ndarray,
-    rng: np.random.Generator,
-    *,
-    initial: dict | None = None,
-    changes: tuple | list = (),
-    adapt: bool = True,
-    remnant: float | None = None,
-    drift: bool = True,
-) -> tuple[dict, np.ndarray, float]:
-    """Truth traces of one run.
-
-    Returns ``(params, remnant_unit, remnant_fraction)`` where params has Ke, Kedot, wnm, zeta_nm
-    arrays over ``t`` and tau. ``initial``: the parameters at the start (default: behaviour state
-    1); ``changes``: ``(M, G, params)`` for each change of the vehicle, at ``M`` [s from the run
-    start] with CE rate ``G`` (None: as fast as the pilot can), to ``params``. The pilot follows
-    each on its own sigmoid, ``lag`` after ``M`` at rate ``min(G, G_max)``, from where the one
-    before took it. The whole flight as one chunk of :class:`TruthStream`.
-    """
-    st = TruthStream(subject, float(t[1] - t[0]), t.size, rng, [(0, t.size)], initial=initial,
-                     changes=changes, adapt=adapt, remnant=remnant, drift=drift)  # fmt: skip
-    _, _, params, r = next(st.chunks())
-    return params, r, st.frac
-
-
 WANDER_CLIP = 2.0  # [sigma] the realistic variants' wander stays within this
 
 
 class TruthStream:
-    """One run's truth traces (:func:`truth_for`) a chunk at a time: :meth:`chunks` yields
-    ``(a, b, params, remnant_unit)`` for each sample range of ``bounds`` in turn, with exactly
-    the values the whole flight's traces have there, so a long flight never holds them whole.
+    """One run's truth traces a chunk at a time: :meth:`chunks` yields ``(a, b, params,
+    remnant_unit)`` for each sample range of ``bounds`` in turn (``[(0, N)]``: the whole flight),
+    with exactly the values the whole flight's traces have there, so a long flight never holds
+    them whole. ``params`` has Ke, Kedot, wnm, zeta_nm over the chunk, tau (a number, or a trace
+    when the delay wanders), tau_max and observe; ``frac`` is the remnant fraction asked for.
+
+    ``initial``: the parameters at the start (default: behaviour state 1); ``changes``: ``(M,
+    G, params)`` for each change of the vehicle, at ``M`` [s from the run start] with CE rate
+    ``G`` (None: as fast as the pilot can), to ``params``. The pilot follows each on its own
+    sigmoid, ``lag`` after ``M`` at rate ``min(G, G_max)``, from where the one before took it.
 
     The random streams are drawn from ``rng`` once, in the order and the lengths the whole
     flight draws them (the gain drifts, the remnant, each wander on, then the lapses), the

@@ -103,7 +103,7 @@ def task_signals(specs: list[RunSpec], t: np.ndarray):
 
 def pilot_changes(subject: Subject, sc: Scenario) -> tuple[dict, list]:
     """The simulated pilot's parameters at the start of a scenario and at each change of the
-    vehicle ``(M [s from run start], G, parameters)``, for :func:`truth_for`.
+    vehicle ``(M [s from run start], G, parameters)``, for :class:`TruthStream`.
 
     CE: the behaviour state that fits each CE in turn (:func:`behaviour_state_of`). Airframe:
     state 1 with its gains scaled to the airframe, then scaled again after each event that
@@ -488,7 +488,7 @@ def whole_truth(chunks: list[Chunk]) -> PilotTruth:
     j = lambda xs: xs[0] if len(xs) == 1 else np.concatenate(xs, axis=1)  # noqa: E731
     trs = [c.truth for c in chunks]
     t0 = trs[0]
-    nom = [t.nominal for t in trs]
+    nom = [t.nominal for t in trs if t.nominal is not None]  # each chunk's, or none
     per = lambda x: x.ndim == 2  # noqa: E731
     return PilotTruth(
         j([t.Ke for t in trs]),
@@ -501,7 +501,7 @@ def whole_truth(chunks: list[Chunk]) -> PilotTruth:
         j([t.Kn for t in trs]) if per(t0.Kn) else t0.Kn,
         t0.observe,
         t0.regression,
-        None if any(n is None for n in nom) else (j([n[0] for n in nom]), j([n[1] for n in nom])),  # type: ignore[index]
+        (j([n[0] for n in nom]), j([n[1] for n in nom])) if len(nom) == len(trs) else None,
         t0.tau_max,
     )
 
