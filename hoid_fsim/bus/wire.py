@@ -94,7 +94,12 @@ def finite_or_none(x: float):
 
 
 def clean(d: dict) -> dict:
-    return {k: (finite_or_none(v) if type(v) is float else v) for k, v in d.items()}
+    """A copy of ``d`` with its non-finite floats as None (the common, all-finite case is a
+    plain copy: this runs for every detector of every estimate message)."""
+    for v in d.values():
+        if type(v) is float and v - v != 0.0:
+            return {k: (finite_or_none(v) if type(v) is float else v) for k, v in d.items()}
+    return d.copy()
 
 
 def loose_envelope(payload: bytes) -> dict | None:

@@ -56,6 +56,10 @@ class AlertBook:
         self._x = np.full((n, len(PARAMS)), np.nan)  # ring of the last ``history`` s
         self._t = np.full(n, np.nan)
         self._k = 0
+        # samples recorded but not yet in the ring: the ring is only read when an alert is
+        # raised, so with none open a block of samples costs an append (see :meth:`_sync`)
+        self._pend_t: list[float] = []
+        self._pend_x: list[np.ndarray] = []
         self._open: list[tuple[dict, list]] = []  # raised, not settled: (alert, its estimates)
         self.alerts: OrderedDict[str, dict] = OrderedDict()
         self.count: dict[str, int] = {}  # detector -> alerts raised
@@ -72,28 +76,61 @@ class AlertBook:
     def samples(self, t, X) -> list[tuple[int, dict]]:
         """Record estimates in order: times ``t`` (m,) and their parameters ``X`` (m, 4), NaN
         where an estimate is not usable; returns the alerts settled, each with the index of the
-        sample it settled at. The same as ``sample`` called for each, but with no alert open
-        the samples go into the ring in one step."""
-        out: list[tuple[int, dict]] = []
+        sample it settled at, in the order ``sample`` called for each would give them (by
+        sample, then in the order they were raised). With no alert open the samples wait for the
+        ring in a list; otherwise they go into it in one step, and each open alert takes its
+        rows up to the one it settles at in one step."""
         m = len(t)
-        i = 0
-        while i < m and self._open:
-            out.extend((i, a) for a in self._record(float(t[i]), [float(v) for v in X[i]]))
-            i += 1
-        if i < m:
-            n = self._t.size
-            t, X = np.asarray(t[i:], float)[-n:], np.asarray(X[i:], float)[-n:]
-            self._k += m - i - t.size  # samples older than the ring: written over at once
-            j0 = self._k % n
-            if j0 + t.size <= n:
-                self._x[j0 : j0 + t.size], self._t[j0 : j0 + t.size] = X, t
+        if m == 0:
+            return []
+        if not self._open:
+            self._pend_t.extend(t)
+            self._pend_x.append(np.array(X, float))  # a copy: X may be a view of a larger block
+            if len(self._pend_t) >= self._t.size:
+                self._sync()
+            return []
+        self._sync()
+        t, X = np.asarray(t, float), np.asarray(X, float)
+        out: list[tuple[int, int, dict]] = []
+        still = []
+        for order, (alert, buf) in enumerate(self._open):
+            due = np.flatnonzero(t + 1e-9 >= alert["t"] + self.settle)
+            if due.size:
+                k = int(due[0])
+                buf.extend(X[: k + 1].tolist())
+                out.append((k, order, self._settle(alert, np.array(buf), float(t[k]))))
             else:
-                j = (j0 + np.arange(t.size)) % n
-                self._x[j], self._t[j] = X, t
-            self._k += t.size
-        return out
+                buf.extend(X.tolist())
+                still.append((alert, buf))
+        self._open = still
+        self._ring(t, X)
+        out.sort(key=lambda a: (a[0], a[1]))
+        return [(k, a) for k, _, a in out]
+
+    def _sync(self) -> None:
+        """Write the pending samples into the ring."""
+        if self._pend_t:
+            t, X = np.asarray(self._pend_t, float), np.concatenate(self._pend_x)
+            self._pend_t, self._pend_x = [], []
+            self._ring(t, X)
+
+    def _ring(self, t: np.ndarray, X: np.ndarray) -> None:
+        """Write samples into the ring of the last ``history`` s in one step."""
+        n = self._t.size
+        m = t.size
+        t, X = t[-n:], X[-n:]
+        self._k += m - t.size  # samples older than the ring: written over at once
+        j0 = self._k % n
+        if j0 + t.size <= n:
+            self._x[j0 : j0 + t.size], self._t[j0 : j0 + t.size] = X, t
+        else:
+            j = (j0 + np.arange(t.size)) % n
+            self._x[j], self._t[j] = X, t
+        self._k += t.size
 
     def _record(self, t: float, v: list[float]) -> list[dict]:
+        if self._pend_t:
+            self._sync()
         j = self._k % self._t.size
         self._x[j], self._t[j] = v, t
         self._k += 1
@@ -121,6 +158,7 @@ class AlertBook:
         """The alert of a new detection ``ev`` of ``detector``, seen at ``t``."""
         n = self.count.get(detector, 0) + 1
         self.count[detector] = n
+        self._sync()
         m = (self._t >= ev.t_d - self.settle) & (self._t < ev.t_d)
         alert = dict(
             kind="adaptation",

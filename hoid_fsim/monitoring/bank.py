@@ -251,7 +251,7 @@ class MonitorBank:
         seq = np.array([x for s in todo for x in s.seq], dtype=np.int64)
         missing = seq < 0
         any_missing = bool(missing.any())
-        before = {name: g.clocks(slot) for name, g in self.fast.items()}
+        before = {name: g.clocks(slot).tolist() for name, g in self.fast.items()}
         rows = {}
         for lam, g in self.est.items():
             r = g.run(slot, off, cnt, e, u)
@@ -260,7 +260,7 @@ class MonitorBank:
             rows[lam] = r
         outs = {name: g.run(slot, off, cnt, rows) for name, g in self.fast.items()}
         loops = {name: g.run(slot, off, cnt, e, u) for name, g in self.loops.items()}
-        after = {name: g.clocks(slot) for name, g in self.fast.items()}
+        after = {name: g.clocks(slot).tolist() for name, g in self.fast.items()}
         own = rows[self.lam]
         status = own[:, F_STATUS]
         params = np.where((status == 0)[:, None], own[:, :4], np.nan)
@@ -299,8 +299,8 @@ class MonitorBank:
 
     def _fast_detector(self, s, j, name, before, after, b, out, o, blk) -> None:
         g = self.fast[name]
-        i0, alarm0 = int(before[b, 0]), int(before[b, 1])
-        i_alarm, i_on = int(after[b, 1]), int(after[b, 2])
+        i0, alarm0 = int(before[b][0]), int(before[b][1])
+        i_alarm, i_on = int(after[b][1]), int(after[b][2])
         if i_alarm < 0 and not blk.views:
             return
         t_alarm = s.t0 + i_alarm * self.dt if i_alarm >= 0 else None

@@ -38,8 +38,6 @@ import hashlib
 import math
 from collections import deque
 
-import numpy as np
-
 from ..bus.schema import MAX_LIST, REASONS, MessageError, decode, loads
 from ..bus.wire import (
     LOOPS_EXTRA,
@@ -59,6 +57,7 @@ from .bank import BankSlot, MonitorBank
 from .stream import Monitor, MonitorSpec
 
 HEALTHY = (Status.OK, Status.IDLE)
+_HEALTHY_CODES = frozenset(float(h.value) for h in HEALTHY)  # as the estimate rows hold them
 _STATUS_NAMES = {s.value: s.name for s in Status}
 
 
@@ -291,15 +290,28 @@ class StationMonitor:
         """The messages of a block of samples the batched monitor has just advanced (the same
         as :meth:`on_loop` would have given sample by sample). ``q``: the samples admitted
         since the last flush (:class:`Queued`); ``blk``: their :class:`~hoid_fsim.monitoring.bank.Block`."""
-        tagged: list[tuple[int, int, tuple[str, dict]]] = [(j, 0, m) for j, m in q.early]
         rows = blk.rows
         n = len(q.seq)
         plain = q.n_bad == 0 and n == rows.shape[0]  # no gap, no bad sample: op j is row j
+        if (  # the common block: nothing but estimates to publish
+            plain
+            and not q.early
+            and not blk.events
+            and not self.book._open
+            and blk.healthy
+            and not self.health_alerted
+            and self.bad_since is None
+        ):
+            self.seen_ok = True
+            self.book.samples(q.t, blk.params)  # no alert open: none settles
+            return [("estimate", self._block_estimate(q, rows, r, views)) for r, views in blk.views.items()]
+        tagged: list[tuple[int, int, tuple[str, dict]]] = [(j, 0, m) for j, m in q.early]
         good = range(n) if plain else [j for j, b in enumerate(q.bad) if not b]
         if plain and blk.healthy and not self.health_alerted and self.bad_since is None:
             self.seen_ok = True
         elif good:
-            self._health_block(rows[[q.row[j] for j in good], F_STATUS], [q.t[j] for j in good], good, tagged)
+            codes = rows[:, F_STATUS].tolist()
+            self._health_block([codes[q.row[j]] for j in good], [q.t[j] for j in good], good, tagged)
         # the alert book: every sample with a time, an alert raised at the sample it is seen
         if plain:
             booked, X, ts = good, blk.params, q.t
@@ -323,56 +335,59 @@ class StationMonitor:
                 tagged.extend((j, 3, ("alert", self.book.raise_(name, ev, q.t[j]))) for ev in evs or ())
         for r, views in blk.views.items():
             j = r if row_op is None else row_op[r]
-            v = rows[r].tolist()
-            status = _STATUS_NAMES[int(v[F_STATUS])]
-            est = _estimate(q.seq[j], q.t[j], status, v[F_KE], v[F_KD], v[F_WNM], v[F_ZETA], v[F_TAU], views)
-            tagged.append((j, 4, ("estimate", est)))
+            tagged.append((j, 4, ("estimate", self._block_estimate(q, rows, r, views, j))))
         tagged.sort(key=lambda x: (x[0], x[1]))
         return self._emitted([m for _, _, m in tagged])
 
-    def _health_block(self, codes, ts: list, js, tagged: list) -> None:
+    @staticmethod
+    def _block_estimate(q: Queued, rows, r: int, views: dict, j: int | None = None) -> dict:
+        """The estimate message of row ``r`` of a block (its sample: op ``j``, default ``r``)."""
+        j = r if j is None else j
+        v = rows[r].tolist()
+        status = _STATUS_NAMES[int(v[F_STATUS])]
+        return _estimate(q.seq[j], q.t[j], status, v[F_KE], v[F_KD], v[F_WNM], v[F_ZETA], v[F_TAU], views)
+
+    def _health_block(self, codes: list, ts: list, js, tagged: list) -> None:
         """:meth:`_health` over a block of accepted samples (status ``codes``, times ``ts``, op
         indices ``js``), the same alerts at the same samples: only the samples where the
         health can change are looked at one by one (the first of each run of usable or unusable
-        estimates, and the one where the unusable run reaches ``health_after``)."""
-        ok = (codes == Status.OK.value) | (codes == Status.IDLE.value)
+        estimates, and the one where the unusable run reaches ``health_after``). Plain lists:
+        a block is a few samples per station, where numpy's per-call cost dominates."""
+        ok = [c in _HEALTHY_CODES for c in codes]
         n = len(ts)
-        if not self.seen_ok and not ok.any():
+        if not self.seen_ok and not any(ok):
             return
         if self.seen_ok and not self.health_alerted and self._quiet_block(ok, ts):
             return
-        edges = [0, *(np.flatnonzero(ok[1:] != ok[:-1]) + 1).tolist(), n]
+        edges = [0, *(i for i in range(1, n) if ok[i] != ok[i - 1]), n]
         for a, b in zip(edges[:-1], edges[1:]):
             look = [a]
             if not ok[a] and self.seen_ok and not self.health_alerted:
                 start = a + 1 if self.bad_since is None else a
-                bad_since = ts[a] if self.bad_since is None else self.bad_since
-                late = np.flatnonzero(np.asarray(ts[start:b], float) - bad_since >= self.health_after)
-                if late.size:
-                    look.append(start + int(late[0]))
+                bad_since = float(ts[a]) if self.bad_since is None else self.bad_since
+                wait = self.health_after
+                late = next((r for r in range(start, b) if float(ts[r]) - bad_since >= wait), None)
+                if late is not None:
+                    look.append(late)
             for r in dict.fromkeys(look):
                 h: list = []
                 self._health(h, Status(int(codes[r])), ts[r])
                 tagged.extend((js[r], 1, m) for m in h)
 
-    def _quiet_block(self, ok, ts: list) -> bool:
-        """The steady case of :meth:`_health_block` in a few array steps: estimates seen
-        usable and no alert out, and no unusable run in the block that reaches
-        ``health_after``; then no alert is due and only ``bad_since`` moves. False (nothing
-        changed) otherwise."""
-        bad = np.concatenate([[False], ~ok, [False]])
-        d = np.diff(bad.astype(np.int8))
-        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-        if starts.size == 0:
-            self.bad_since = None
-            return True
-        t = np.asarray(ts, float)
-        t0 = t[starts]
-        if starts[0] == 0 and self.bad_since is not None:
-            t0[0] = self.bad_since  # a run that began in an earlier block
-        if np.any(t[ends] - t0 >= self.health_after):
-            return False
-        self.bad_since = float(t0[-1]) if ok.size and not ok[-1] else None
+    def _quiet_block(self, ok: list, ts: list) -> bool:
+        """The steady case of :meth:`_health_block`: estimates seen usable and no alert out,
+        and no unusable run in the block that reaches ``health_after``; then no alert is due
+        and only ``bad_since`` moves. False (nothing changed) otherwise."""
+        since = self.bad_since if ok and not ok[0] else None  # a run that began in an earlier block
+        for i, good in enumerate(ok):
+            if good:
+                since = None
+                continue
+            if since is None:
+                since = float(ts[i])
+            if float(ts[i]) - since >= self.health_after:
+                return False
+        self.bad_since = since
         return True
 
     def _raise(self, out, name: str, events, t: float) -> None:
@@ -601,8 +616,13 @@ class StationBank:
         if (  # the envelope, as bus.schema.check has it; anything else: the slow path decides
             msg.get("schema") != "hoid.loops"
             or msg.get("version") not in (1, 2)
-            or any(type(msg.get(k, [])) is not list or len(msg.get(k, [])) > MAX_LIST for k in LOOPS_EXTRA)
-            or type(msg.get("truth", {})) is not dict  # v2's further fields, as check has them
+            or (  # v2's further fields, as check has them (none: v1's nine fields are all there)
+                (len(msg) != 9 or "run" not in msg)
+                and (
+                    any(type(v := msg.get(k, [])) is not list or len(v) > MAX_LIST for k in LOOPS_EXTRA)
+                    or type(msg.get("truth", {})) is not dict
+                )
+            )
             or type(msg.get("seq")) is not int
             or msg["seq"] < 0
             or type(stamp) is not float

@@ -1,0 +1,47 @@
+"""The alert book's block path (``AlertBook.samples``, what the batched monitor calls) against
+its per-sample path (``AlertBook.sample``): the same alerts, settled at the same samples."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from hoid_fsim.detect.event import DetectionEvent
+from hoid_fsim.detect.lifecycle import AlertBook
+from hoid_fsim.ident.d2c import Status
+
+
+def test_blocks_of_samples_settle_the_alerts_of_samples_one_by_one():
+    rng = np.random.default_rng(5)
+    n = 9000
+    t = np.round(np.arange(n) * 0.01, 10)
+    X = rng.normal(size=(n, 4)) * [0.01, 0.01, 1.0, 0.1] + [0.05, 0.04, 11.0, 0.35]
+    X[rng.random(n) < 0.05] = np.nan  # unusable estimates
+    # detections: two seen at the same sample (they settle together), one raised while
+    # another is open, one past the ring's 40 s
+    raises = {1500: ["A", "B"], 1800: ["C"], 5200: ["A"], 8990: ["B"]}
+    ref, got = AlertBook("r", 0.01, settle=2.0), AlertBook("r", 0.01, settle=2.0)
+    ref_out, got_out = [], []
+    for i in range(n):
+        x = SimpleNamespace(
+            Ke=X[i, 0], Kedot=X[i, 1], wnm=X[i, 2], zeta_nm=X[i, 3],
+            status=Status.OK if np.isfinite(X[i]).all() else Status.NEG_REAL_POLE,
+        )  # fmt: skip
+        ref_out += [(i, a) for a in ref.sample(float(t[i]), x)]
+        for name in raises.get(i, ()):
+            ref_out.append((i, ref.raise_(name, DetectionEvent(t_d=t[i] - 0.5, t_alarm=t[i]), t[i])))
+    i = 0
+    while i < n:  # blocks of random length that end where a detection is raised
+        k = int(rng.integers(1, 300))
+        end = min(n, i + k, *(r + 1 for r in raises if r >= i))
+        got_out += [(i + j, a) for j, a in got.samples(list(t[i:end]), X[i:end])]
+        for name in raises.get(end - 1, ()):
+            r = end - 1
+            got_out.append((r, got.raise_(name, DetectionEvent(t_d=t[r] - 0.5, t_alarm=t[r]), t[r])))
+        i = end
+    settled = [a for _, a in ref_out if a["state"] == "settled"]
+    assert len(settled) == 4  # the one raised 0.1 s before the end never settles
+    assert [i for i, _ in got_out] == [i for i, _ in ref_out]
+    assert [a for _, a in got_out] == [a for _, a in ref_out]
+    assert list(got.alerts.values()) == list(ref.alerts.values())
