@@ -2,7 +2,7 @@
 
     python benchmarks/bench_bus.py [--stations 50,100,200,300] [--seconds 10] [--estimate-every 1]
                                    [--detect CUSUM,MA-Kedot] [--modes per-sample,batch]
-                                   [--per-message 1,10] [--drain 0.1]
+                                   [--per-message 1,10] [--drain 0.1] [--segments 5]
 
 ``--modes``: the monitor per sample (today's default) and / or ``--batch`` (every station's
 pending samples in one compiled call per tick); ``--per-message``: samples per loop message
@@ -20,7 +20,7 @@ estimator and detectors do their normal work). For each N it reports
   ticks a sample waits in the sender are not counted) to the moment this process receives the
   monitor's estimate of that sample;
 - whether the monitor kept up: every sample of every station estimated by the end, with the
-  final backlog, and the monitor process's CPU use (cores);
+  final backlog (the last estimate, from when its message was due), and the monitor process's CPU use (cores);
 - the in-process cost of the same work (``StationMonitor.on_loop`` on the same payloads) in
   the same run, and the station count that cost alone would allow on one core.
 
@@ -185,6 +185,9 @@ def main():
     ap.add_argument("--modes", default="per-sample,batch", help="monitor modes to compare")
     ap.add_argument("--drain", type=float, default=0.1, help="batch: the monitor's --drain ceiling [s]")
     ap.add_argument("--per-message", default="1,10", help="samples per loop message (1: hoid.loop)")
+    ap.add_argument(
+        "--segments", type=float, default=0.0, metavar="S", help="also print the latency per S s of the run"
+    )
     ap.add_argument("--role", default="main")
     ap.add_argument("--endpoint")
     ap.add_argument("--n", type=int)
@@ -283,7 +286,8 @@ def main():
             time.sleep(0.05)
         with lock:
             k_last = max(lat) if lat else None
-            backlog_s = lat[k_last] - (t0 + k_last * 0.01) if lat else float("nan")
+            # from when the message carrying it was due (the k - 1 ticks in the sender not counted)
+            backlog_s = lat[k_last] - (t0 + _due(k_last, k_m) * 0.01) if lat else float("nan")
         cores = (cpu_seconds(mon.pid) - c0) / (time.monotonic() - w0)
         sts = [status(s, f"b{k}", timeout=1.0) for k in range(0, n_st, max(1, n_st // 10))]
         accepted = sum(x["accepted"] for x in sts if x)
@@ -293,6 +297,16 @@ def main():
             # steady state: the samples due after the first 2 s (every station has joined: new
             # stations cost publishers, slots and alert books once)
             d = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in sorted(lat) if k >= 200]) * 1e3
+        if a.segments:  # the latency over the run, segment by segment (does it drift?)
+            step = int(round(a.segments * 100))
+            for b0 in range(200, n, step):
+                ks = [k for k in sorted(lat) if b0 <= k < b0 + step]
+                dd = np.array([lat[k] - (t0 + _due(k, k_m) * 0.01) for k in ks])
+                if dd.size:
+                    print(
+                        f"    samples due at {b0 / 100:5.1f}-{min(n, b0 + step) / 100:5.1f} s: p50 "
+                        f"{np.percentile(dd, 50) * 1e3:6.1f}  p99 {np.percentile(dd, 99) * 1e3:6.1f} ms"
+                    )
         s.close()
         stop(mon)
         hub.stop()
@@ -305,7 +319,7 @@ def main():
             f"{mode:10s} {k_m:2d}/msg {n_st:4d} stations x 100 Hz: latency p50 "
             f"{np.percentile(d, 50):7.2f} ms  p99 "
             f"{np.percentile(d, 99):8.2f} ms (from 2 s; p99 incl. the start {np.percentile(d_all, 99):7.1f})"
-            f"  | last estimate {backlog_s * 1e3:7.1f} ms after its sample"
+            f"  | last estimate {backlog_s * 1e3:7.1f} ms after its message was due"
             f"  | monitor {cores:4.2f} cores | generator late ticks {sent['late_ticks']}/{n}"
             f"  -> {'keeps up' if ok else ('throughput kept, p99 >= 100 ms' if kept else 'FALLS BEHIND')}",
             flush=True,

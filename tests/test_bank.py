@@ -276,3 +276,31 @@ def test_block_health_is_the_per_sample_health():
             blk.bad_since,
             blk.health_alerted,
         )
+
+
+def test_a_released_station_is_freed_by_reference_counting_alone():
+    """The monitor node freezes what survives each tick (nodes.base.steady_gc): a reference
+    cycle that outlives a tick is never collected. So a station's state, once released, must
+    go with no help from the cycle collector."""
+    import gc
+    import weakref
+
+    fac = monitor_factory(28, detectors=("LOOP-W", "CUSUM", "MA-Kedot"), keep=False)
+    bank = StationBank(fac, estimate_every=10)
+    e, u = gain_steps(5000, seed=3)
+    gc.collect()
+    gc.disable()
+    try:
+        for i in range(0, 5000, 10):  # long enough for alerts to be raised and settled
+            seqs = list(range(i, i + 10))
+            es, us = [float(x) for x in e[i : i + 10]], [float(x) for x in u[i : i + 10]]
+            bank.feed("b0", loops(seqs, [j * 0.01 for j in seqs], es, us), 0.0)
+            bank.flush()
+        st = bank.stations["b0"]
+        assert st.book.alerts  # the alert book was used
+        refs = [weakref.ref(x) for x in (st, st.book, st.monitor)]
+        del st
+        bank.release("b0")
+        assert [r() is None for r in refs] == [True] * 3
+    finally:
+        gc.enable()

@@ -60,7 +60,8 @@ class AlertBook:
         # raised, so with none open a block of samples costs an append (see :meth:`_sync`)
         self._pend_t: list[float] = []
         self._pend_x: list[np.ndarray] = []
-        self._open: list[tuple[dict, list]] = []  # raised, not settled: (alert, its estimates)
+        # raised, not settled: (alert, its estimates since, in blocks of rows)
+        self._open: list[tuple[dict, list[np.ndarray]]] = []
         self.alerts: OrderedDict[str, dict] = OrderedDict()
         self.count: dict[str, int] = {}  # detector -> alerts raised
 
@@ -77,34 +78,31 @@ class AlertBook:
         """Record estimates in order: times ``t`` (m,) and their parameters ``X`` (m, 4), NaN
         where an estimate is not usable; returns the alerts settled, each with the index of the
         sample it settled at, in the order ``sample`` called for each would give them (by
-        sample, then in the order they were raised). With no alert open the samples wait for the
-        ring in a list; otherwise they go into it in one step, and each open alert takes its
-        rows up to the one it settles at in one step."""
-        m = len(t)
-        if m == 0:
+        sample, then in the order they were raised). The samples wait for the ring in a list
+        (it is read only when an alert is raised: :meth:`_sync`), and each open alert takes its
+        rows up to the one it settles at."""
+        if len(t) == 0:
             return []
-        if not self._open:
-            self._pend_t.extend(t)
-            self._pend_x.append(np.array(X, float))  # a copy: X may be a view of a larger block
-            if len(self._pend_t) >= self._t.size:
-                self._sync()
-            return []
-        self._sync()
-        t, X = np.asarray(t, float), np.asarray(X, float)
         out: list[tuple[int, int, dict]] = []
-        still = []
-        for order, (alert, buf) in enumerate(self._open):
-            due = np.flatnonzero(t + 1e-9 >= alert["t"] + self.settle)
-            if due.size:
-                k = int(due[0])
-                buf.extend(X[: k + 1].tolist())
-                out.append((k, order, self._settle(alert, np.array(buf), float(t[k]))))
-            else:
-                buf.extend(X.tolist())
-                still.append((alert, buf))
-        self._open = still
-        self._ring(t, X)
-        out.sort(key=lambda a: (a[0], a[1]))
+        Xc = np.array(X, float)  # a copy: X may be a view of a larger block
+        if self._open:
+            ts = t.tolist() if isinstance(t, np.ndarray) else list(t)
+            still = []
+            for order, (alert, buf) in enumerate(self._open):
+                due = alert["t"] + self.settle
+                k = next((i for i, ti in enumerate(ts) if ti + 1e-9 >= due), None)
+                if k is None:
+                    buf.append(Xc)
+                    still.append((alert, buf))
+                else:
+                    buf.append(Xc[: k + 1])
+                    out.append((k, order, self._settle(alert, buf, float(ts[k]))))
+            self._open = still
+            out.sort(key=lambda a: (a[0], a[1]))
+        self._pend_t.extend(t)
+        self._pend_x.append(Xc)
+        if len(self._pend_t) >= self._t.size:
+            self._sync()
         return [(k, a) for k, _, a in out]
 
     def _sync(self) -> None:
@@ -138,10 +136,11 @@ class AlertBook:
             return []
         out = []
         still = []
+        row = np.array([v], float)
         for alert, buf in self._open:
-            buf.append(v)
+            buf.append(row)
             if t + 1e-9 >= alert["t"] + self.settle:
-                out.append(self._settle(alert, np.array(buf), t))
+                out.append(self._settle(alert, buf, t))
             else:
                 still.append((alert, buf))
         self._open = still
@@ -178,8 +177,8 @@ class AlertBook:
         self._store(alert)
         return alert
 
-    def _settle(self, raised: dict, rows: np.ndarray, t: float) -> dict:
-        after = self._median(rows)
+    def _settle(self, raised: dict, blocks: list[np.ndarray], t: float) -> dict:
+        after = self._median(np.concatenate(blocks) if blocks else np.zeros((0, len(PARAMS))))
         b = raised["before"]
         change = ", ".join(
             f"{p} {b[p]:.3g}->{after[p]:.3g}" for p in ("Ke", "Kedot") if p in b and p in after

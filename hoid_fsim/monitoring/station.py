@@ -293,18 +293,25 @@ class StationMonitor:
         rows = blk.rows
         n = len(q.seq)
         plain = q.n_bad == 0 and n == rows.shape[0]  # no gap, no bad sample: op j is row j
-        if (  # the common block: nothing but estimates to publish
+        if (  # the common block: estimates, and alerts that settle in it
             plain
             and not q.early
             and not blk.events
-            and not self.book._open
             and blk.healthy
             and not self.health_alerted
             and self.bad_since is None
         ):
             self.seen_ok = True
-            self.book.samples(q.t, blk.params)  # no alert open: none settles
-            return [("estimate", self._block_estimate(q, rows, r, views)) for r, views in blk.views.items()]
+            settled = self.book.samples(q.t, blk.params)
+            est = [
+                (r, ("estimate", self._block_estimate(q, rows, r, views))) for r, views in blk.views.items()
+            ]
+            if not settled:
+                return [m for _, m in est]
+            merged = sorted(
+                [(k, 2, ("alert", a)) for k, a in settled] + [(r, 4, m) for r, m in est], key=lambda x: x[:2]
+            )  # stable: the book's order
+            return self._emitted([m for _, _, m in merged])
         tagged: list[tuple[int, int, tuple[str, dict]]] = [(j, 0, m) for j, m in q.early]
         good = range(n) if plain else [j for j, b in enumerate(q.bad) if not b]
         if plain and blk.healthy and not self.health_alerted and self.bad_since is None:

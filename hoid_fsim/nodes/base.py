@@ -4,6 +4,7 @@ and a stop flag set by SIGINT / SIGTERM (no numerics here)."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import queue
 import signal
 import sys
@@ -12,6 +13,37 @@ import time
 
 from ..bus import keys
 from ..bus.schema import encode, encoding_for, make
+
+GC_GEN0 = 50_000  # net new container objects before a young collection (CPython's default: 700)
+
+
+def steady_gc() -> None:
+    """Garbage collection for a node that serves many messages per second for hours: call it
+    once its start-up is done, then :func:`freeze_survivors` on every tick.
+
+    The cycle collector's full collections scan every object that has survived two younger
+    ones; at 1000 stations that is the stations' state, and a full collection took 85-250 ms
+    of the monitor's one thread (its p99 latency, measured in docs/scaling.md). So what exists
+    now (modules, compiled kernels, the warm-up's state) is frozen (``gc.freeze()``: never
+    scanned again), and a young generation of ``GC_GEN0`` objects instead of 700 lets one
+    advance's thousands of message dicts die before a collection sees them. Reference
+    counting still frees every object, frozen or not; only a reference cycle that survives a
+    tick is never reclaimed (the monitor makes none in its steady state: the soak's memory,
+    docs/bus.md)."""
+    global _steady
+    _steady = True
+    gc.freeze()
+    _, g1, g2 = gc.get_threshold()
+    gc.set_threshold(GC_GEN0, g1, g2)
+
+
+_steady = False  # steady_gc() was called in this process (a node's command, not a test)
+
+
+def freeze_survivors() -> None:
+    """Freeze what has survived since the last call, after :func:`steady_gc` (O(1))."""
+    if _steady:
+        gc.freeze()
 
 
 def stop_on_signals(stop: threading.Event) -> None:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from ..bus.session import open_session
-from .base import run_node
+from .base import run_node, steady_gc
 
 
 def _log(name: str, msg: str) -> None:
@@ -232,6 +232,7 @@ def run_monitor(a) -> int:
         out.close()
         s.close()
         raise
+    steady_gc()
     mode = "batched" if a.batch else "per sample"
     group = f"; group {a.group} as {node.member}" if a.group else ""
     if a.group:

@@ -19,7 +19,7 @@ from ..monitoring.checkpoint import CheckpointError
 from ..monitoring.handover import Handover
 from ..monitoring.station import Ownership, StationBank, StationMonitor
 from ..monitoring.stream import MonitorSpec
-from .base import Outlet, undeclare
+from .base import Outlet, freeze_survivors, undeclare
 
 #: the batched monitor's drain window, in multiples of its last advance's time (see
 #: :meth:`MonitorNode.serve`): receiving a block costs about what advancing it does
@@ -459,6 +459,7 @@ class MonitorNode:
                 next_tick = now + tick
                 self.flush()
                 self._checkpoints(now)
+                freeze_survivors()  # full collections scan only what the last tick made
                 with self._lock:
                     due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
                 for s, out in due:
