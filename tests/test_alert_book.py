@@ -45,3 +45,25 @@ def test_blocks_of_samples_settle_the_alerts_of_samples_one_by_one():
     assert [i for i, _ in got_out] == [i for i, _ in ref_out]
     assert [a for _, a in got_out] == [a for _, a in ref_out]
     assert list(got.alerts.values()) == list(ref.alerts.values())
+
+
+def test_a_checkpoint_of_the_book_holds_its_ring_alone():
+    """Blocks wait for the ring in a list; a pickle (what a monitor's checkpoint holds) writes
+    them into the ring first, so a checkpoint is no larger than the ring and the book it
+    restores continues as the original."""
+    import pickle
+
+    rng = np.random.default_rng(2)
+    t = np.round(np.arange(3000) * 0.01, 10)
+    X = rng.normal(size=(3000, 4))
+    ref, book = AlertBook("r", 0.01), AlertBook("r", 0.01)
+    for i in range(3000):
+        ref._record(float(t[i]), [float(v) for v in X[i]])
+    for i in range(0, 3000, 10):
+        book.samples(list(t[i : i + 10]), X[i : i + 10])
+    assert book._pend_t  # blocks are pending
+    copy = pickle.loads(pickle.dumps(book))
+    assert copy._pend_t == [] and copy._pend_x == []
+    assert np.array_equal(copy._t, ref._t, equal_nan=True) and np.array_equal(copy._x, ref._x, equal_nan=True)
+    ev = DetectionEvent(t_d=25.0, t_alarm=26.0)
+    assert copy.raise_("A", ev, 26.0) == ref.raise_("A", ev, 26.0)

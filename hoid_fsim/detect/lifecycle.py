@@ -105,6 +105,12 @@ class AlertBook:
             self._sync()
         return [(k, a) for k, _, a in out]
 
+    def __getstate__(self) -> dict:
+        """A checkpoint's copy (monitoring.checkpoint): the pending samples in the ring first, so
+        that it holds the ring alone, as before the list existed."""
+        self._sync()
+        return self.__dict__
+
     def _sync(self) -> None:
         """Write the pending samples into the ring."""
         if self._pend_t:
