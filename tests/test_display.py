@@ -233,6 +233,37 @@ def test_display_calibration_with_injected_joystick_events(hub, tmp_path):
     assert d.stick.cal == r
 
 
+def test_a_display_sample_after_its_runs_end_counts_but_does_not_reopen_the_run(hub):
+    """The display and the end event come on two keys, which zenoh does not order: a display
+    sample of a run that has ended is counted in the RMS, and the screen still says the run is
+    complete (it said nothing, as if the run were on, when CI's load reordered them)."""
+    from types import SimpleNamespace
+
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.nodes.display import DisplayNode
+
+    def sample(schema, **fields):
+        body = encode(make(schema, 0, "r1", 1.0, **fields))
+        return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: body))
+
+    s = open_session("client", connect=[hub.endpoint])
+    d = DisplayNode(s, "d2", Calibration(gain=0.4), Geometry(320, 240, 20.0))
+    try:
+        d._on_event(sample("hoid.event", kind="start", scenario="x", i_window=0, n_window=None))
+        for i, e in enumerate([1.0, -1.0, 2.0]):
+            d._on_display(sample("hoid.display", i=i, t=i * 0.01, e=e))
+        assert d.rejected == {} and d.lines() == []  # in the run: the screen shows the task only
+        d._on_event(sample("hoid.event", kind="end"))
+        d._on_display(sample("hoid.display", i=3, t=0.03, e=-2.0))  # crossed the end on the bus
+        lines = d.lines()
+        assert lines[0] == "Run complete"
+        assert d.feedback.rms() == pytest.approx(math.sqrt((1 + 1 + 4 + 4) / 4))
+        assert lines[1] == f"RMS(e) = {d.feedback.rms():.2f} deg"
+    finally:
+        d.close()
+        s.close()
+
+
 @pytest.mark.bus
 @pytest.mark.realtime
 @pytest.mark.slow

@@ -90,10 +90,16 @@ class DisplayNode(Node):
         except MessageError as exc:
             return self._reject(exc.reason)
         with self._lock:
+            # the run's display and its end event travel on two keys, which the bus does not
+            # order: a sample that arrives after its run's end still counts in the RMS, but
+            # does not bring the finished run back on the screen
+            late = msg["run"] == self.feedback.run and self.feedback.finished
+            self.feedback.sample(msg["run"], msg["i"], float(msg["e"]))
+            if late:
+                return
             self._e = float(msg["e"])
             self._rx = time.monotonic()
             self._in_run = True
-            self.feedback.sample(msg["run"], msg["i"], self._e)
 
     def _on_event(self, sample) -> None:
         try:
