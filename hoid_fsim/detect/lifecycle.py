@@ -152,6 +152,12 @@ class AlertBook:
         self._open = still
         return out
 
+    @staticmethod
+    def warm_up() -> None:
+        """numpy's first median costs about 26 ms (its lazy imports): pay it before the first
+        alert is due, not in it."""
+        np.median(np.zeros((2, len(PARAMS))), axis=0)
+
     def _median(self, rows: np.ndarray) -> dict:
         good = np.isfinite(rows).all(axis=1) if rows.size else np.zeros(0, bool)
         if not good.any():
