@@ -67,3 +67,20 @@ def test_a_checkpoint_of_the_book_holds_its_ring_alone():
     assert np.array_equal(copy._t, ref._t, equal_nan=True) and np.array_equal(copy._x, ref._x, equal_nan=True)
     ev = DetectionEvent(t_d=25.0, t_alarm=26.0)
     assert copy.raise_("A", ev, 26.0) == ref.raise_("A", ev, 26.0)
+
+
+def test_alerts_settled_in_one_block_are_stored_in_the_per_sample_order():
+    """Two open alerts that settle in one block, the later-raised one first (the clock stepped
+    back between the raises): the book lists them as the per-sample path does."""
+    x = [0.05, 0.04, 11.0, 0.35]
+    ref, got = AlertBook("r", 0.01, settle=2.0), AlertBook("r", 0.01, settle=2.0)
+    for b in (ref, got):
+        b._record(5.0, x)
+        b.raise_("A", DetectionEvent(t_d=4.9, t_alarm=5.0), 5.0)
+        b._record(3.0, x)
+        b.raise_("B", DetectionEvent(t_d=2.9, t_alarm=3.0), 3.0)
+    ts = [5.5, 7.5]
+    r = [(i, a["id"]) for i, t in enumerate(ts) for a in ref._record(t, x)]
+    g = [(i, a["id"]) for i, a in got.samples(ts, np.array([x, x]))]
+    assert g == r == [(0, "r:B:1"), (1, "r:A:1")]
+    assert list(got.alerts) == list(ref.alerts)

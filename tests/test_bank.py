@@ -102,6 +102,7 @@ def test_batched_monitor_gives_the_per_sample_messages(names, every, settings):
         for s, out in bank.flush():
             got[s] += out
     for name in streams:
+        assert got[name] == ref[name]  # every message, estimates and alerts interleaved, in order
         for topic in ("estimate", "alert"):
             a = [f for t, f in ref[name] if t == topic]
             b = [f for t, f in got[name] if t == topic]
@@ -176,6 +177,24 @@ def test_the_bank_refuses_what_it_cannot_batch():
         MonitorBank(monitor_factory("auto", detectors=("CUSUM",)))
     with pytest.raises(ValueError, match="estimator iv"):
         MonitorBank(monitor_factory(28, detectors=("CUSUM",), estimator="iv"))
+
+
+def test_a_batch_whose_version_is_not_an_integer_is_refused_by_both_paths():
+    """``version: true`` (a bool is an int to Python): refused by the schema check, so by the
+    bank's fast path too."""
+    fac = monitor_factory(28, detectors=("CUSUM",), keep=False)
+    good = [loops(list(range(i, i + 10)), [j * 0.01 for j in range(i, i + 10)], [0.1] * 10, [0.01] * 10)
+            for i in range(0, 20, 10)]  # fmt: skip
+    bad = good[1].replace(b'"version": 1', b'"version": true')
+    assert bad != good[1]
+    st, bank = StationMonitor("s", fac), StationBank(fac)
+    for p in (good[0], bad):
+        st.on_loop(p, 0.0)
+        bank.feed("s", p, 0.0)
+    bank.flush()
+    a, b = st.status(), bank.stations["s"].status()
+    assert a["accepted"] == b["accepted"] == 10
+    assert a["rejected"] == b["rejected"] and sum(b["rejected"].values()) == 1
 
 
 def test_a_malformed_batch_is_rejected_whole_and_a_null_sample_alone():
@@ -304,3 +323,32 @@ def test_a_released_station_is_freed_by_reference_counting_alone():
         assert [r() is None for r in refs] == [True] * 3
     finally:
         gc.enable()
+
+
+def test_the_monitor_nodes_frozen_objects_are_collected_once_a_period():
+    """nodes.base.freeze_survivors: a reference cycle frozen at a tick is not collected then,
+    but is by the next full collection, RECLAIM_S later."""
+    import gc
+    import weakref
+
+    from hoid_fsim.nodes import base
+
+    class Cycle:
+        pass
+
+    old = gc.get_threshold()
+    try:
+        base.steady_gc()
+        c = Cycle()
+        c.me = c
+        w = weakref.ref(c)
+        del c
+        base.freeze_survivors(base._reclaimed + 1.0)
+        gc.collect()
+        assert w() is not None  # frozen: no collection sees it
+        base.freeze_survivors(base._reclaimed + base.RECLAIM_S)
+        assert w() is None
+    finally:
+        base._steady = False
+        gc.unfreeze()
+        gc.set_threshold(*old)

@@ -87,7 +87,7 @@ class AlertBook:
         Xc = np.array(X, float)  # a copy: X may be a view of a larger block
         if self._open:
             ts = t.tolist() if isinstance(t, np.ndarray) else list(t)
-            still = []
+            still, due_at = [], []
             for order, (alert, buf) in enumerate(self._open):
                 due = alert["t"] + self.settle
                 k = next((i for i, ti in enumerate(ts) if ti + 1e-9 >= due), None)
@@ -96,9 +96,10 @@ class AlertBook:
                     still.append((alert, buf))
                 else:
                     buf.append(Xc[: k + 1])
-                    out.append((k, order, self._settle(alert, buf, float(ts[k]))))
+                    due_at.append((k, order, alert, buf))
             self._open = still
-            out.sort(key=lambda a: (a[0], a[1]))
+            due_at.sort(key=lambda a: (a[0], a[1]))  # settled (and stored) in the per-sample order
+            out = [(k, order, self._settle(alert, buf, float(ts[k]))) for k, order, alert, buf in due_at]
         self._pend_t.extend(t)
         self._pend_x.append(Xc)
         if len(self._pend_t) >= self._t.size:

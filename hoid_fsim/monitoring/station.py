@@ -622,7 +622,8 @@ class StationBank:
         stamp = msg.get("stamp")
         if (  # the envelope, as bus.schema.check has it; anything else: the slow path decides
             msg.get("schema") != "hoid.loops"
-            or msg.get("version") not in (1, 2)
+            or type(msg.get("version")) is not int
+            or msg["version"] not in (1, 2)
             or (  # v2's further fields, as check has them (none: v1's nine fields are all there)
                 (len(msg) != 9 or "run" not in msg)
                 and (

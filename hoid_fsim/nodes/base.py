@@ -17,6 +17,9 @@ from ..bus.schema import encode, encoding_for, make
 GC_GEN0 = 50_000  # net new container objects before a young collection (CPython's default: 700)
 
 
+RECLAIM_S = 600.0  # how often the frozen objects are collected once: a cycle lives at most this long
+
+
 def steady_gc() -> None:
     """Garbage collection for a node that serves many messages per second for hours: call it
     once its start-up is done, then :func:`freeze_survivors` on every tick.
@@ -24,26 +27,36 @@ def steady_gc() -> None:
     The cycle collector's full collections scan every object that has survived two younger
     ones; at 1000 stations that is the stations' state, and a full collection took 85-250 ms
     of the monitor's one thread (its p99 latency, measured in docs/scaling.md). So what exists
-    now (modules, compiled kernels, the warm-up's state) is frozen (``gc.freeze()``: never
+    now (modules, compiled kernels, the warm-up's state) is frozen (``gc.freeze()``: not
     scanned again), and a young generation of ``GC_GEN0`` objects instead of 700 lets one
-    advance's thousands of message dicts die before a collection sees them. Reference
-    counting still frees every object, frozen or not; only a reference cycle that survives a
-    tick is never reclaimed (the monitor makes none in its steady state: the soak's memory,
+    advance's thousands of message dicts die before a collection sees them. Reference counting
+    still frees every object, frozen or not. A reference cycle is reclaimed by a young
+    collection before the tick that freezes it, or else by the full collection of every object
+    that runs once each ``RECLAIM_S`` (one pause of that length in ten minutes; the monitor
+    makes no cycles in its steady state: tests/test_bank.py, and the soak's memory in
     docs/bus.md)."""
-    global _steady
-    _steady = True
+    global _steady, _reclaimed
+    _steady, _reclaimed = True, time.monotonic()
     gc.freeze()
     _, g1, g2 = gc.get_threshold()
     gc.set_threshold(GC_GEN0, g1, g2)
 
 
 _steady = False  # steady_gc() was called in this process (a node's command, not a test)
+_reclaimed = 0.0  # monotonic time of the last full collection of the frozen objects
 
 
-def freeze_survivors() -> None:
-    """Freeze what has survived since the last call, after :func:`steady_gc` (O(1))."""
-    if _steady:
-        gc.freeze()
+def freeze_survivors(now: float) -> None:
+    """After :func:`steady_gc`: freeze what has survived since the last call (O(1)), and once
+    every ``RECLAIM_S`` (``now``: ``time.monotonic()``) collect everything first."""
+    global _reclaimed
+    if not _steady:
+        return
+    if now - _reclaimed >= RECLAIM_S:
+        _reclaimed = now
+        gc.unfreeze()
+        gc.collect()
+    gc.freeze()
 
 
 def stop_on_signals(stop: threading.Event) -> None:

@@ -461,7 +461,7 @@ class MonitorNode:
                 next_tick = now + tick
                 self.flush()
                 self._checkpoints(now)
-                freeze_survivors()  # full collections scan only what the last tick made
+                freeze_survivors(now)  # full collections scan only what the last tick made
                 with self._lock:
                     due = [(s, st.watchdog(now)) for s, st in self.stations.items()]
                 for s, out in due:
