@@ -259,6 +259,12 @@ def test_a_display_sample_after_its_runs_end_counts_but_does_not_reopen_the_run(
         assert lines[0] == "Run complete"
         assert d.feedback.rms() == pytest.approx(math.sqrt((1 + 1 + 4 + 4) / 4))
         assert lines[1] == f"RMS(e) = {d.feedback.rms():.2f} deg"
+        # the next run starts; a sample of the ended one comes after it: left out
+        body = encode(make("hoid.event", 1, "r2", 1.0, kind="start", scenario="y", i_window=2, n_window=None))
+        d._on_event(SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: body)))
+        d._on_display(sample("hoid.display", i=4, t=0.04, e=5.0))  # run r1
+        assert d.feedback.run == "r2" and d.feedback.scenario == "y" and d.feedback.i_window == 2
+        assert d.feedback.e == {} and d.late_samples == 1
     finally:
         d.close()
         s.close()

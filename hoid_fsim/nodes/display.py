@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections import deque
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode
@@ -56,6 +57,8 @@ class DisplayNode(Node):
         self.calibration_error = ""
         self.sent = 0
         self.runs_done = 0
+        self._ended: deque[str] = deque(maxlen=16)  # the runs whose end event came, newest last
+        self.late_samples = 0  # display samples of an ended run that came after the next began
         self._lock = threading.Lock()
         self._e: float | None = None
         self._rx = 0.0  # monotonic time of the last display message
@@ -93,6 +96,11 @@ class DisplayNode(Node):
             # the run's display and its end event travel on two keys, which the bus does not
             # order: a sample that arrives after its run's end still counts in the RMS, but
             # does not bring the finished run back on the screen
+            # (one of an earlier run, after the next one started, is left out: it would restart
+            # the feedback on the old run)
+            if msg["run"] != self.feedback.run and msg["run"] in self._ended:
+                self.late_samples += 1
+                return
             late = msg["run"] == self.feedback.run and self.feedback.finished
             self.feedback.sample(msg["run"], msg["i"], float(msg["e"]))
             if late:
@@ -114,6 +122,7 @@ class DisplayNode(Node):
                 self._in_run = True
             elif msg["kind"] == "end":
                 self.feedback.end(msg["run"])
+                self._ended.append(msg["run"])
                 self._in_run = False
                 self._e = None
                 self.runs_done += 1
