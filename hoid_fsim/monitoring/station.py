@@ -159,6 +159,11 @@ class StationMonitor:
     def _alert(self, out, kind, severity, text, **fields):
         out.append(("alert", dict(kind=kind, severity=severity, text=text, **fields)))
 
+    @staticmethod
+    def warm_up() -> None:
+        """What a station's first alert would pay once per process (numpy's first median)."""
+        AlertBook.warm_up()
+
     def _emitted(self, out: list) -> list:
         """``out`` as published: its alerts kept in the recent-alert list, in order."""
         self.alerts.extend(f for topic, f in out if topic == "alert")

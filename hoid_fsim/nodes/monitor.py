@@ -15,7 +15,6 @@ import time
 
 from ..bus import keys
 from ..bus.schema import MessageError, decode, encode, encoding_for
-from ..detect.lifecycle import AlertBook
 from ..monitoring.checkpoint import CheckpointError
 from ..monitoring.handover import Handover
 from ..monitoring.station import Ownership, StationBank, StationMonitor
@@ -149,7 +148,7 @@ class MonitorNode:
         m.skip(2)
         if self.bank is not None:
             self.bank.warm_up()
-        AlertBook.warm_up()
+        StationMonitor.warm_up()
 
     # -------------------------------------------------------------- zenoh threads
     def _on_token(self, sample) -> None:
