@@ -236,7 +236,7 @@ def test_display_calibration_with_injected_joystick_events(hub, tmp_path):
 def test_a_display_sample_after_its_runs_end_counts_but_does_not_reopen_the_run(hub):
     """The display and the end event come on two keys, which zenoh does not order: a display
     sample of a run that has ended is counted in the RMS, and the screen still says the run is
-    complete (it said nothing, as if the run were on, when CI's load reordered them)."""
+    complete, not nothing as if the run were still on."""
     from types import SimpleNamespace
 
     from hoid_fsim.bus.schema import encode, make

@@ -108,7 +108,7 @@ class AlertBook:
 
     def __getstate__(self) -> dict:
         """A checkpoint's copy (monitoring.checkpoint): the pending samples in the ring first, so
-        that it holds the ring alone, as before the list existed."""
+        that it holds the ring alone and no list of small blocks besides."""
         self._sync()
         return self.__dict__
 
