@@ -249,3 +249,31 @@ def test_a_station_coming_at_a_rebalance_waits_for_the_final_checkpoint_or_the_g
     # no final checkpoint: the station is taken after the grace, not before
     assert not h2.ready("s2", "m1", now=20.0) and not h2.ready("s2", "m1", now=20.99)
     assert h2.ready("s2", "m1", now=21.0)
+
+
+def test_a_notice_after_a_rebalance_says_which_stations_no_state_comes_of(stream, spec):
+    """The member that lets stations go names them in its notice: a joiner takes every other
+    station at once (its old owner never watched it: no wait, no takeover alert), and one that
+    was named but whose final checkpoint is not here is taken with an alert that says so."""
+    h2 = Handover(spec, "stream", "m2", grace=5.0)
+    assert not h2.ready("s1", "m1", now=10.0)
+    # a notice of a view without this member says nothing about it
+    assert h2.noticed(Handover(spec, "stream", "m1").notice({"m1"}, {}))
+    assert not h2.ready("s1", "m1", now=10.1)
+    assert h2.noticed(Handover(spec, "stream", "m1").notice({"m1", "m2"}, {"m2": ["s3"], "m3": ["s1"]}))
+    assert h2.ready("s1", "m1", now=10.2) and h2.ready("s2", "m1", now=10.2)
+    assert h2.resume("s1", lambda state: None, now=10.2)[0] is None
+    assert h2.ready("s3", "m1", now=10.2)
+    assert h2.resume("s3", lambda state: None, now=10.2)[0] == (
+        "estimator restarted (its final checkpoint from m1 was lost)"
+    )
+    # only m1's notice speaks for m1
+    assert not h2.ready("s4", "m5", now=10.3)
+    assert h2.ready("s4", "m5", now=15.3)
+    assert h2.resume("s4", lambda state: None, now=15.3)[0] == (
+        "estimator restarted (no checkpoint of it from m5 within 5 s)"
+    )
+    for bad in (b"{", b"[]", b'{"member": "m1"}', b'{"member": "m1", "members": 3, "handed": {}}'):
+        assert not h2.noticed(bad)
+    assert h2.rejected["notice"] == 4
+    assert h2.ready("s5", "m1", now=20.0)  # the malformed ones changed nothing

@@ -162,7 +162,11 @@ def test_a_joining_monitor_gets_its_stations_with_their_state(mode):
             return got if all((s, "mb") in got and (s, "ma") in got for s in moving) else None
 
         got = lst.wait(takeovers, 30)
-        assert got, f"no rebalance of {moving}: {[m for _, _, m in lst.items]}"
+        if not got:
+            said = {
+                (k.split("/")[1], m["text"]) for t, k, m in lst.items if m.get("kind") == "monitor_takeover"
+            }
+            raise AssertionError(f"no full rebalance of {moving}: {sorted(said)}")
         for s in moving:
             assert got[(s, "ma")][1].endswith("(rebalanced): its state handed over"), got[(s, "ma")]
             assert "took over from ma (rebalanced): resumed from ma's checkpoint" in got[(s, "mb")][1], got
@@ -240,6 +244,43 @@ def test_a_rebalance_of_the_batched_monitor_publishes_every_stations_queued_mess
         estimated = {st for st, items in published if any(t == "estimate" for t, _ in items)}
         assert estimated == set(stations)
         assert set(node.stations) == stay  # and the others were let go
+    finally:
+        node.close()
+        s.close()
+        hub.stop()
+
+
+def test_a_station_joined_without_its_final_checkpoint_says_it_restarted():
+    """A member joins and a station comes to it from a member still alive whose final checkpoint
+    does not come within the grace (the old owner slow to see the join, or the checkpoint lost):
+    the joiner takes the station over afresh after the grace, with every held sample, and its
+    takeover alert says so (it once started the station silently)."""
+    from hoid_fsim.bus.schema import encode, make
+    from hoid_fsim.bus.session import open_session
+    from hoid_fsim.monitoring.stream import monitor_factory
+    from hoid_fsim.nodes.monitor import MonitorNode
+
+    own = Ownership("m2", ["m1", "m2"])
+    name = next(s for s in (f"jn{k}" for k in range(50)) if own.owner(s) == "m2")
+    hub = Hub()
+    s = open_session("client", connect=[hub.endpoint])
+    node = MonitorNode(s, monitor_factory(keep=False, detectors=("CUSUM",)), group="jn", member="m2")
+    said: list = []
+    node._publish = lambda st, items: said.extend(items)  # type: ignore[method-assign]
+    node._members = {"m1", "m2"}
+    node.handle("members", "", b"", 0.0)
+    grace = node.handover.grace
+    try:
+        n = int(grace / 0.01) + 20
+        for i in range(n):
+            msg = encode(make("hoid.loop", i, "r1", t=i * 0.01, e=0.1 * (i % 3), u=0.01 * (i % 5)))
+            node.handle("loop", f"hoid/{name}/loop", msg, i * 0.01)
+            if i * 0.01 < grace - 0.01:
+                assert name not in node.stations  # held for the final checkpoint
+        texts = [f["text"] for t, f in said if f.get("kind") == "monitor_takeover"]
+        why = f"estimator restarted (no checkpoint of it from m1 within {grace:g} s)"
+        assert texts == [f"monitor m2 took over from m1 (rebalanced): {why}"], texts
+        assert node.stations[name].last_seq == n - 1  # the held samples were replayed, none lost
     finally:
         node.close()
         s.close()

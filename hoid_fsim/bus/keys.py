@@ -22,6 +22,8 @@ key                                     producer   payload
 ``hoid/_all/monitors/G/MEMBER``         monitor    liveliness token of a member
 ``hoid/_all/monitors/G/state/S``        monitor    station S's checkpoint (binary,
                                                    :mod:`hoid_fsim.monitoring.checkpoint`)
+``hoid/_all/monitors/G/handed/MEMBER``  monitor    JSON: the stations MEMBER let go to each
+                                                   member at its last rebalance
 ======================================  =========  ======================================
 """
 
@@ -74,6 +76,12 @@ def split(key_expr: str) -> tuple[str, str]:
 def group_base(group: str) -> str:
     """``hoid/_all/monitors/G``: the members' liveliness tokens are ``G/MEMBER``."""
     return f"{ROOT}/{ANY_STATION}/monitors/{check_station(group)}"
+
+
+def handed_key(group: str, member: str) -> str:
+    """``hoid/_all/monitors/G/handed/MEMBER``: what member MEMBER let go at its last rebalance
+    (:meth:`~hoid_fsim.monitoring.handover.Handover.notice`)."""
+    return f"{group_base(group)}/handed/{check_station(member)}"
 
 
 def checkpoint_key(group: str, station: str) -> str:

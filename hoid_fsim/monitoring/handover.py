@@ -16,13 +16,18 @@ the monitor node moves the bytes).
   the station starts afresh, as a monitor without a group does; the takeover alert says which.
 - **At a rebalance** (a member joins, and stations move to it from a member still alive) the
   member that lets a station go sends its state at once (a *final* checkpoint, ``final`` in
-  its header), and the one that gets it holds the station's messages back (:meth:`Handover.ready`)
-  until that checkpoint is there, or ``grace`` s have passed, and then resumes as above.
+  its header), then a *handed* notice (:meth:`Handover.notice`: its view of the group and the
+  stations it gave each member). The one that gets a station holds its messages back
+  (:meth:`Handover.ready`) until the final checkpoint is there, or the notice says none is coming
+  (the old owner never watched the station: at a cold start of the group, a station the
+  joiner takes at once), or ``grace`` s have passed; then it resumes as above. The takeover
+  alert says when a final checkpoint that was due did not come.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 from collections import deque
 
 from . import checkpoint as ck
@@ -38,7 +43,7 @@ class Handover:
         member: str,
         every: float = 5.0,
         keep: float | None = None,
-        grace: float = 1.0,
+        grace: float = 5.0,
         lag: float = 3.0,
     ):
         """``spec``: this monitor's :class:`~hoid_fsim.monitoring.stream.MonitorSpec` (a
@@ -46,10 +51,12 @@ class Handover:
         ``every``: [s] between one station's checkpoints; ``keep``: [s] of messages kept after a
         checkpoint (default ``2 every + 2``: a checkpoint lost on the way still leaves the one
         before it usable); ``grace``: [s] a station coming to this member at a rebalance waits
-        for the final checkpoint of the member that lets it go; ``lag``: [s] of messages kept
-        from before a checkpoint's arrival (the samples after its own came here earlier than the
-        checkpoint did, by the owner's queue and one hop: well under a second unless the owner
-        is saturated)."""
+        at most for the final checkpoint of the member that lets it go (it is there as soon as
+        that member has seen this one join and drained its queue, or its notice says it has
+        none: a second on a loaded host; the station's messages are held, not lost); ``lag``: [s]
+        of messages kept from before a checkpoint's arrival (the samples after its own came here
+        earlier than the checkpoint did, by the owner's queue and one hop: well under a second
+        unless the owner is saturated)."""
         if not every > 0:
             raise ValueError(f"checkpoint interval must be > 0 s, got {every!r}")
         self.spec_id = ck.spec_id(spec)
@@ -58,6 +65,8 @@ class Handover:
         self.grace, self.lag = float(grace), float(lag)
         self._due: dict[str, float] = {}
         self._waiting: dict[str, float] = {}  # station -> when it started waiting (rebalance)
+        self._notices: dict[str, tuple[set, set]] = {}  # member -> (its view, stations handed here)
+        self._missed: dict[str, str] = {}  # station -> why its final checkpoint is not here
         self.kept: dict[str, tuple[dict, bytes, float]] = {}  # station -> (header, blob, rx)
         self.buffers: dict[str, deque] = {}  # station -> (rx, topic, payload) since its checkpoint
         self.rejected: dict[str, int] = {}  # checkpoints refused on receipt, by reason
@@ -117,6 +126,30 @@ class Handover:
         self.kept.pop(station, None)
         self.buffers.pop(station, None)
         self._waiting.pop(station, None)
+        self._missed.pop(station, None)
+
+    def notice(self, members, handed: dict[str, list[str]]) -> bytes:
+        """What this member publishes after a rebalance's final checkpoints: its view of the
+        group (``members``) and the stations it let go to each (``handed``: member -> stations).
+        It tells a joiner which of the stations it now owns this member will send no state of."""
+        doc = dict(
+            member=self.member, members=sorted(members), handed={m: sorted(s) for m, s in handed.items()}
+        )
+        return json.dumps(doc, separators=(",", ":")).encode()
+
+    def noticed(self, payload: bytes) -> bool:
+        """Another member's :meth:`notice` (its checkpoints sent before it are read first, by
+        the caller); False if malformed. Only the newest of each member counts."""
+        try:
+            doc = json.loads(payload)
+            member, members = str(doc["member"]), {str(m) for m in doc["members"]}
+            mine = {str(s) for s in doc["handed"].get(self.member, ())}
+        except (ValueError, TypeError, KeyError, AttributeError):
+            self.rejected["notice"] = self.rejected.get("notice", 0) + 1
+            return False
+        if member != self.member:
+            self._notices[member] = (members, mine)
+        return True
 
     # ---------------------------------------------------------------- the heir
     def checkpoint(self, station: str, blob: bytes, now: float) -> bool:
@@ -150,15 +183,23 @@ class Handover:
 
     def ready(self, station: str, prev: str, now: float) -> bool:
         """Whether a station coming to this member from ``prev`` (alive: a rebalance) can be
-        taken over now: ``prev``'s final checkpoint of it is here, or the ``grace`` is over.
-        Until then the caller keeps its messages (:meth:`foreign`)."""
+        taken over now: ``prev``'s final checkpoint of it is here, or ``prev``'s notice since it
+        saw this member join says none is coming, or the ``grace`` is over. Until then the
+        caller keeps its messages (:meth:`foreign`)."""
         kept = self.kept.get(station)
         if kept is not None and kept[0].get("final") and kept[0]["member"] == prev:
             self._waiting.pop(station, None)
             return True
+        seen, handed = self._notices.get(prev, ((), ()))
+        if self.member in seen:  # prev has let go of everything it gives this member
+            self._waiting.pop(station, None)
+            if station in handed:  # sent before the notice, and not here: lost on the way
+                self._missed[station] = f"its final checkpoint from {prev} was lost"
+            return True
         t0 = self._waiting.setdefault(station, now)
         if now - t0 >= self.grace:
             del self._waiting[station]
+            self._missed[station] = f"no checkpoint of it from {prev} within {self.grace:g} s"
             return True
         return False
 
@@ -170,9 +211,10 @@ class Handover:
         kept = self.kept.pop(station, None)
         buf = self.buffers.pop(station, deque())
         replay = [(topic, p) for _, topic, p in buf]
+        missed = self._missed.pop(station, None)
         if kept is None:
             self.fresh += 1
-            return None, replay
+            return (None if missed is None else f"estimator restarted ({missed})"), replay
         head, blob, rx = kept
         try:
             _, state = ck.unpack(blob, spec=self.spec_id, kind=self.kind, station=station)

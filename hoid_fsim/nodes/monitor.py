@@ -108,6 +108,21 @@ class MonitorNode:
         self._token = session.liveliness().declare_token(
             keys.node_token(keys.ANY_STATION if stations == "*" else stations, "monitor")
         )
+        # the handover's subscriptions exist before this member is announced: a member that lets
+        # stations go to it at once sends their final checkpoints and its notice on them
+        self._ckpt_sub = self._alert_sub = self._handed_sub = None
+        if self.handover is not None:
+            assert group is not None
+            base = keys.group_base(group)
+            # a ring of the newest 64 (each about 0.25 MB): a stalled loop drops old ones here
+            # instead of queueing them
+            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.RingChannel(64))
+            # the other members' notices after a rebalance (Handover.notice)
+            self._handed_sub = session.declare_subscriber(f"{base}/handed/*", zenoh.handlers.FifoChannel(256))
+            # the owners' alerts of the stations this member would inherit: a replay after a
+            # takeover does not say again what the old owner said
+            self._alert_sub = session.declare_subscriber(f"{pat}/alert", zenoh.handlers.FifoChannel(4096))
+            self._subs += [self._ckpt_sub, self._alert_sub, self._handed_sub]
         if group is not None:
             base = keys.group_base(group)
             # the members alive now, before the first sample is served (a monitor that starts
@@ -129,15 +144,6 @@ class MonitorNode:
             )
             self._member_token = session.liveliness().declare_token(f"{base}/{self.member}")
             self._subs.append(self._member_token)
-        self._ckpt_sub = self._alert_sub = None
-        if self.handover is not None:
-            # a ring of the newest 64 (each about 0.25 MB): a stalled loop drops old ones here
-            # instead of queueing them
-            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.RingChannel(64))
-            # the owners' alerts of the stations this member would inherit: a replay after a
-            # takeover does not say again what the old owner said
-            self._alert_sub = session.declare_subscriber(f"{pat}/alert", zenoh.handlers.FifoChannel(4096))
-            self._subs += [self._ckpt_sub, self._alert_sub]
 
     def _warm_up(self) -> None:
         """Compile the numerical kernels before the node is announced (the first real sample
@@ -175,6 +181,7 @@ class MonitorNode:
         before = {st: self.owners.owner(st) for st in (*self.stations, *self.foreign)}
         self.owners.update(self._members)
         out = []
+        handed: dict[str, list[str]] = {}  # member -> the stations whose state this one sent it
         leaving = [st for st in before if not self.owners.mine(st) and st in self.stations]
         if self.bank is not None and leaving:
             out += self.bank.flush()  # every station's queued samples: none of their messages lost
@@ -186,18 +193,24 @@ class MonitorNode:
                 self.handover.drop(st)  # neither this member's to own nor to inherit now
             if st in self.stations:
                 how = "estimator restarted"
+                new = self.owners.owner(st)
                 if self.handover is not None and self._send_state(st, final=True):
                     how = "its state handed over"
+                    handed.setdefault(new, []).append(st)
                 if self.bank is not None:
                     self.bank.release(st)
                 else:
                     del self.stations[st]
                 self.released += 1
-                new = self.owners.owner(st)
                 text = f"monitor {new} takes over from {self.member} (rebalanced): {how}"
                 out.append(
                     (st, [("alert", dict(kind="monitor_takeover", severity="info", text=text, t=None))])
                 )
+        if self.handover is not None and self.group is not None:
+            # after the final checkpoints, on the same session (so it arrives after them): a
+            # joiner takes at once the stations of which no state comes from this member
+            notice = self.handover.notice(self.owners.members, handed)
+            self.out_session.put(keys.handed_key(self.group, self.member), notice)
         return out
 
     def _owned(self, station: str, topic: str, payload: bytes, now: float) -> str | bool | None:
@@ -448,9 +461,16 @@ class MonitorNode:
             while not ctl.empty():
                 self.handle(*ctl.get_nowait())
                 n += 1
-            if self._ckpt_sub is not None and self._alert_sub is not None:
+            if self._ckpt_sub is not None and self._alert_sub is not None and self._handed_sub is not None:
+                # a notice follows its member's final checkpoints: those are read before it
+                notices = []
+                while (sample := self._handed_sub.try_recv()) is not None:
+                    notices.append(sample.payload.to_bytes())
                 while (sample := self._ckpt_sub.try_recv()) is not None:
                     self._on_checkpoint(str(sample.key_expr), sample.payload, mono())
+                    n += 1
+                for notice in notices:
+                    self._on_notice(notice)
                     n += 1
                 while (sample := self._alert_sub.try_recv()) is not None:
                     self._on_alert(str(sample.key_expr), sample.payload.to_bytes(), mono())
@@ -481,6 +501,12 @@ class MonitorNode:
             ):
                 blob = bytes(payload) if isinstance(payload, (bytes, bytearray)) else payload.to_bytes()
                 self.handover.checkpoint(station, blob, now)
+
+    def _on_notice(self, payload: bytes) -> None:
+        """Another member's notice after its rebalance."""
+        assert self.handover is not None
+        with self._lock:
+            self.handover.noticed(payload)
 
     def _on_alert(self, key_expr: str, payload: bytes, now: float) -> None:
         """An alert on the bus: kept with the station's messages if this member would inherit
