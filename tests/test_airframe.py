@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,6 +51,39 @@ def test_elevator_effectiveness_scales_the_response():
         ys.append(eng.y[0])
         eng.close()
     assert ys[0] > 0 and ys[1] / ys[0] == pytest.approx(0.4, rel=0.05)
+
+
+def test_the_stick_sas_and_leveller_are_jsbsim_flight_control():
+    """JSBSim's FCS, not Python, computes the elevator and roll commands: after a step, the
+    aircraft's own command properties hold the task system's laws of the state it ran on, and
+    an event changes only the properties it names."""
+    import jsbsim
+
+    from hoid_fsim.plant.airframe import derived_aircraft
+
+    sc = load_scenario("c172-sas-off")
+    sp = sc.airframe
+    eng = AirframeEngine(1, sc.dt, sp, sc.events)
+    fdm = eng.fdms[0]
+    assert fdm.get_model_name() == "c172r-hoid"
+    for _ in range(50):
+        eng.step(np.array([0.3]))
+        # the FCS runs after the frame's state propagation, on the state it leaves
+        th, q, phi, p = (fdm[k] for k in ("attitude/theta-deg", "velocities/q-rad_sec", "attitude/phi-deg",
+                                          "velocities/p-rad_sec"))  # fmt: skip
+        sas = sp.sas_kq * q + sp.sas_ktheta * (th - eng.theta0[0])
+        assert fdm["fcs/elevator-cmd-norm"] == pytest.approx(-sp.stick_gain * 0.3 + sas, abs=1e-12)
+        assert fdm["fcs/roll-trim-cmd-norm"] == pytest.approx(-(sp.kphi * phi + sp.kp * p), abs=1e-12)
+    eng.sas, eng.eff = False, 0.5
+    eng.step(np.array([0.3]))
+    assert fdm["fcs/elevator-cmd-norm"] == pytest.approx(-sp.stick_gain * 0.5 * 0.3, abs=1e-12)
+    eng.close()
+    # the derived aircraft is the stock file and one line
+    stock = (Path(jsbsim.get_default_root_dir()) / "aircraft/c172r/c172r.xml").read_text()
+    derived = (derived_aircraft("c172r") / "c172r-hoid/c172r-hoid.xml").read_text()
+    assert derived.replace('<system file="hoid_pitch_task"/>\n    ', "", 1) == stock
+    with pytest.raises(EngineError, match="JSBSim has no aircraft 'nosuch'"):
+        derived_aircraft("nosuch")
 
 
 def test_trim_failure_is_a_clear_error():

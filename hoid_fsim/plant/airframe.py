@@ -4,6 +4,10 @@ What the pilot sees and does (the compensatory task of the paper on a real aircr
 
 - the display error is ``e = f_t - y`` with ``y = theta - theta_trim`` [deg], the pitch attitude
   relative to its trimmed value (cruise trim by JSBSim's ``do_simple_trim``);
+- the aircraft flown is a derived copy of the stock one (:func:`derived_aircraft`) whose flight
+  control has the task's own JSBSim system, ``aircraft/systems/hoid_pitch_task.xml``, before the
+  aircraft's channels: the stick, the SAS and the wings leveller below are JSBSim FCS
+  components, and this engine only sets the stick and the events' properties;
 - the stick ``u`` commands the elevator: ``fcs/elevator-cmd-norm = -stick_gain * eff * u + sas``
   (positive elevator command pitches the nose down, so positive stick is nose up). Unlike the CE,
   the aircraft's attitude response stays nearly flat (about 5-7 deg per stick unit at 0.32) from 2
@@ -13,9 +17,9 @@ What the pilot sees and does (the compensatory task of the paper on a real aircr
   ``pilot_Kedot0`` = 0.1, with ``stick_gain`` = 0.35 (measured over the 8 subjects: 0.3-0.4 fly
   stably, 0.5 destabilises three of them, a gain margin of only about 1.4);
 - ``sas`` is a simple stability augmentation (not part of the stock aircraft): pitch damper and
-  attitude stiffness ``kq q + ktheta (theta - theta_trim)``;
-- a wings-leveller ``fcs/aileron-cmd-norm = -(kphi phi + kp p)`` keeps the lateral axis from
-  wandering off; throttle stays at its trimmed value;
+  attitude stiffness ``kq q + ktheta (theta - theta_trim)``, engaged after the trim;
+- a wings-leveller ``-(kphi phi + kp p)`` on the roll trim input keeps the lateral axis from
+  wandering off (the aileron stays where the trim put it); throttle stays at its trimmed value;
 - ``cg_mass``, ``cg_shift``, ``cg_weight`` move a point mass before the trim: the configuration
   the flight starts in (``c172-rss-*``: ballast that makes a relaxed-stability airframe);
 - ``pilot_regression`` (default true): the pilot backs off an oscillation
@@ -42,7 +46,12 @@ can: on a degraded vehicle it scales its gains again by ``pilot_Ke`` and ``pilot
 
 from __future__ import annotations
 
+import atexit
 import functools
+import shutil
+import tempfile
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -62,21 +71,9 @@ class AirframeEngine:
         theta0: list[float] = []
         cg = vehicle_states(spec, ())[0][2]  # the configuration's own CG shift, before the trim
         for _ in range(self.n):
-            fdm = trimmed_fdm(spec, dt, cg)
+            fdm = trimmed_fdm(spec, dt, cg, task=True)
             pm = fdm.get_property_manager()
-            self.nodes.append(
-                {
-                    k: pm.get_node(p)
-                    for k, p in (
-                        ("theta", "attitude/theta-deg"),
-                        ("q", "velocities/q-rad_sec"),
-                        ("phi", "attitude/phi-deg"),
-                        ("p", "velocities/p-rad_sec"),
-                        ("elev", "fcs/elevator-cmd-norm"),
-                        ("ail", "fcs/aileron-cmd-norm"),
-                    )
-                }
-            )
+            self.nodes.append((pm.get_node("hoid/fcs/stick-norm"), pm.get_node("attitude/theta-deg")))
             theta0.append(fdm["attitude/theta-deg"])
             self.fdms.append(fdm)
         self.theta0 = np.array(theta0)
@@ -99,30 +96,38 @@ class AirframeEngine:
                 shift_mass(fdm, ev.mass, ev.value, ev.weight)
         self.applied.append((self.i * self.dt, ev.kind))
 
+    @property
+    def eff(self) -> float:
+        """The remaining fraction of elevator effectiveness (``hoid/fcs/elevator-effectiveness``)."""
+        return self._eff
+
+    @eff.setter
+    def eff(self, value: float) -> None:
+        self._eff = float(value)
+        for fdm in self.fdms:
+            fdm["hoid/fcs/elevator-effectiveness"] = self._eff
+
+    @property
+    def sas(self) -> bool:
+        """Whether the SAS is engaged (``hoid/fcs/sas-engaged``)."""
+        return self._sas
+
+    @sas.setter
+    def sas(self, on: bool) -> None:
+        self._sas = bool(on)
+        for fdm in self.fdms:
+            fdm["hoid/fcs/sas-engaged"] = float(self._sas)
+
     def step(self, u, Kc=None, wc=None) -> None:
         t = self.i * self.dt
         while self.next_event < len(self.events) and self.events[self.next_event].t <= t + 1e-9:
             self._apply(self.events[self.next_event])
             self.next_event += 1
-        sp = self.spec
         y = np.empty(self.n)
-        for k, (fdm, nd) in enumerate(zip(self.fdms, self.nodes)):
-            th = nd["theta"].get_double_value()
-            cmd = -sp.stick_gain * self.eff * float(u[k])
-            if self.sas:
-                cmd += sp.sas_kq * nd["q"].get_double_value() + sp.sas_ktheta * (th - self.theta0[k])
-            nd["elev"].set_double_value(float(np.clip(cmd, -1.0, 1.0)))
-            nd["ail"].set_double_value(
-                float(
-                    np.clip(
-                        -(sp.kphi * nd["phi"].get_double_value() + sp.kp * nd["p"].get_double_value()),
-                        -1.0,
-                        1.0,
-                    )
-                )
-            )
+        for k, (fdm, (stick, theta)) in enumerate(zip(self.fdms, self.nodes)):
+            stick.set_double_value(float(u[k]))
             fdm.run()
-            y[k] = nd["theta"].get_double_value() - self.theta0[k]
+            y[k] = theta.get_double_value() - self.theta0[k]
         self.y = y
         self.i += 1
 
@@ -137,13 +142,67 @@ LONGITUDINAL = ("Vt", "Alpha", "Theta", "Q", "Rpm0", "Alt")
 ELEVATOR = "DeCmd"
 
 
-def trimmed_fdm(spec: AirframeSpec, dt: float, cg=()):
+#: the task's JSBSim system (``aircraft/systems``), and the suffix of the aircraft that flies it
+SYSTEM = "hoid_pitch_task"
+DERIVED = "-hoid"
+
+
+def systems_dir() -> Path:
+    """Folder of the JSBSim systems installed with the package."""
+    return Path(str(resources.files("hoid_fsim.aircraft"))) / "systems"
+
+
+@functools.cache
+def derived_aircraft(model: str) -> Path:
+    """The folder (one per process, removed at exit) of aircraft ``MODEL-hoid``: JSBSim's stock
+    ``MODEL.xml`` with the task's system (:data:`SYSTEM`) listed before its ``<flight_control>``,
+    so that the task's channels run first in each frame. Written at run time, so that the
+    stock aircraft's files are neither copied into this project nor changed."""
+    import jsbsim
+
+    from .jsbsim_ce import EngineError
+
+    stock = Path(jsbsim.get_default_root_dir()) / "aircraft" / model / f"{model}.xml"
+    if not stock.is_file():
+        raise EngineError(f"JSBSim has no aircraft {model!r} ({stock} not found)")
+    text = stock.read_text()
+    at = text.find("<flight_control")
+    if at < 0:
+        raise EngineError(f"{stock} has no <flight_control> for the task's system to go before")
+    root = Path(tempfile.mkdtemp(prefix="hoid-aircraft-"))
+    atexit.register(shutil.rmtree, root, True)
+    folder = root / f"{model}{DERIVED}"
+    (folder / "Systems").mkdir(parents=True)
+    (folder / f"{model}{DERIVED}.xml").write_text(f'{text[:at]}<system file="{SYSTEM}"/>\n    {text[at:]}')
+    shutil.copy(systems_dir() / f"{SYSTEM}.xml", folder / "Systems")
+    return root
+
+
+def trimmed_fdm(spec: AirframeSpec, dt: float, cg=(), task: bool = False):
     """One FGFDMExec of the airframe trimmed in cruise, with the CG shifts ``cg`` (``((mass,
     (shift [in], weight or None)), ...)``, as :func:`hoid_fsim.task.airframe.vehicle_states`
-    gives them) made before the trim; raises EngineError when it does not trim."""
+    gives them) made before the trim; raises EngineError when it does not trim. ``task``: the
+    derived aircraft (:func:`derived_aircraft`), its stick gain, SAS gains and wings leveller
+    set, the trim made with them disengaged and the leveller engaged after it (the SAS is the
+    caller's to engage); else the stock aircraft (its stick free, for the linearisation)."""
+    import jsbsim
+
     from .jsbsim_ce import EngineError, captured_stdout, new_fdm
 
-    fdm = new_fdm(spec.model, dt)
+    if task:
+        fdm = new_fdm(
+            spec.model + DERIVED, dt, derived_aircraft(spec.model), Path(jsbsim.get_default_root_dir())
+        )
+        for name, value in (
+            ("stick-gain", spec.stick_gain),
+            ("sas-kq", spec.sas_kq),
+            ("sas-ktheta", spec.sas_ktheta),
+            ("leveller-kphi", spec.kphi),
+            ("leveller-kp", spec.kp),
+        ):
+            fdm[f"hoid/fcs/{name}"] = value
+    else:
+        fdm = new_fdm(spec.model, dt)
     fdm["ic/h-sl-ft"] = spec.altitude_ft
     fdm["ic/vc-kts"] = spec.speed_kts
     fdm["ic/gamma-deg"] = 0.0
@@ -162,6 +221,9 @@ def trimmed_fdm(spec: AirframeSpec, dt: float, cg=()):
             f"could not trim {spec.model} at {spec.speed_kts} kts, "
             f"{spec.altitude_ft} ft: {' '.join(''.join(log).split())[-300:]}"
         )
+    if task:
+        fdm["hoid/fcs/theta-trim-deg"] = fdm["attitude/theta-deg"]
+        fdm["hoid/fcs/leveller-engaged"] = 1.0
     return fdm
 
 
