@@ -50,13 +50,19 @@ def add(sub) -> None:
     b.add_argument("--no-flights", action="store_true", help="leave the whole flights out")
     b.add_argument("--no-per-run", action="store_true", help="leave the paper's per-run table out")
     b.add_argument(
+        "--airframe",
+        action="store_true",
+        help="add the airframe table (JSBSim c172: every event per run with its bound, and 15 min cycle "
+        "and steady flights; about 5 min more on 2 cores)",
+    )
+    b.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)"
     )
     b.add_argument(
         "--out",
         default="out/benchmark",
         metavar="DIR",
-        help="folder for benchmark.md, .json, .png and flights.png (default out/benchmark)",
+        help="folder for benchmark.md, .json, .png, flights.png and airframe.png (default out/benchmark)",
     )
     b.add_argument(
         "--allow-tuned-seeds",
@@ -121,6 +127,25 @@ def main(a) -> int:
             print(f"\nper run: {len(r.jobs)} experiments in {r.wall_s:.0f} s")
             if r.leaks:
                 print(rep.leak_banner(r))
+        if a.airframe:
+            from ..experiment.airframe_bench import NAMES as AIRFRAME_NAMES
+            from ..experiment.airframe_bench import n_jobs, run_airframe_benchmark
+
+            bar, progress = _bar(n_jobs(seeds), "airframe")
+            try:
+                ar = run_airframe_benchmark(
+                    seeds, AIRFRAME_NAMES, jobs=a.jobs, allow_tuned=a.allow_tuned_seeds, progress=progress
+                )
+            finally:
+                bar.close()
+            atable, apaths = rep.write_airframe(ar, out)
+            paths += apaths
+            md.append(rep.airframe_markdown(ar, atable))
+            js["airframe"] = json.loads(apaths[1].read_text())
+            print("\n" + rep.airframe_terminal(ar, atable))
+            print(f"\nairframe: {len(ar.per_run)} per-run jobs and the flights in {ar.wall_s:.0f} s")
+            if ar.leaks:
+                print(rep.leak_banner(ar))  # type: ignore[arg-type]  # the same leaks field
     except (LeakError, ValueError) as exc:
         return common.err(str(exc))
     if md:  # one report: the whole flights first

@@ -340,3 +340,123 @@ def write_flights(r, out: Path) -> tuple[dict, list[Path]]:
     paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
     flights_plot(r, table, paths[2])
     return table, paths
+
+
+# ---------------------------------------------------------------- the airframe table
+AIRFRAME_RUN_COLUMNS = ["scenario", "bound", "detector", "in (event, +15 s)", "before event",
+                        "median t_alarm - event [s]", "x bound"]  # fmt: skip
+AIRFRAME_FLIGHT_COLUMNS = ["flight", "detector", "changes in 10 / 15 / 30 s", "median delay [s]", "bound",
+                           "x bound", "false alarms / h"]  # fmt: skip
+
+
+def airframe_rows(r, table: dict) -> tuple[list[list[str]], list[list[str]]]:
+    """The per-run rows (a control flight's 'in window' are false alarms) and the whole-flight
+    rows (a steady flight's are its false alarms only), as text cells."""
+    runs = []
+    for sc, per in table["per_run"].items():
+        for n in r.names:
+            x = per[n]
+            runs.append([
+                sc, _f(x["bound"], "{:.1f} s"), n, f"{x['in_window']} / {x['flights']}", str(x["before"]),
+                _f(x["delay_median"], "{:.1f}"), _f(x["ratio_to_bound"], "{:.1f}"),
+            ])  # fmt: skip
+    flights = []
+    for kind, per in table["flights"].items():
+        for n in r.names:
+            s = per[n]
+            changes = (
+                " / ".join(_f(s[f"within_{w}s"], "{:.0f}") for w in (10, 15, 30)) + f" % of {s['changes']}"
+                if s["changes"]
+                else "-"
+            )
+            flights.append([
+                kind, n, changes, _f(s["delay_median_fast"], "{:.1f}"), _f(s["bound"], "{:.1f} s"),
+                _f(s["ratio_to_bound"], "{:.1f}"), _f(s["false_per_hour"], "{:.2f}"),
+            ])  # fmt: skip
+    return runs, flights
+
+
+def _text_table(cols: list[str], body: list[list[str]]) -> str:
+    w = [max(len(str(c)) for c in col) for col in zip(cols, *body)]
+    fmt = lambda cells: "  ".join(str(c).ljust(k) for c, k in zip(cells, w))  # noqa: E731
+    return "\n".join([fmt(cols), fmt(["-" * k for k in w]), *map(fmt, body)])
+
+
+def airframe_terminal(r, table: dict) -> str:
+    runs, flights = airframe_rows(r, table)
+    return _text_table(AIRFRAME_RUN_COLUMNS, runs) + "\n\n" + _text_table(AIRFRAME_FLIGHT_COLUMNS, flights)
+
+
+def airframe_markdown(r, table: dict) -> str:
+    from .flights import AIRFRAME_CYCLE_S
+
+    runs, flights = airframe_rows(r, table)
+    hours = {k: per[r.names[0]]["hours"][k] for k, per in table["flights"].items()}
+    md = [
+        "## The airframe (JSBSim c172)",
+        "",
+        f"The `paper` pilots of seeds {', '.join(map(str, r.seeds))}, 8 per seed, {r.wall_s:.0f} s. "
+        "The bound is Lai's least mean delay at 1 false alarm per hour (median over the pilots, "
+        "`hoid-fsim bound`); 'x bound' is a detector's median alarm delay over it.",
+        "",
+        "### Per run (87 s, the event at 45 s)",
+        "",
+        "Detected: onset in (event, event + 15 s). On a control flight (no event) those are false alarms.",
+        "",
+        "| " + " | ".join(AIRFRAME_RUN_COLUMNS) + " |",
+        "|---" * len(AIRFRAME_RUN_COLUMNS) + "|",
+        *("| " + " | ".join(c) + " |" for c in runs),
+        "",
+        f"### Whole flights ({AIRFRAME_CYCLE_S / 60:.0f} min each)",
+        "",
+        "The cycles of the two events whose bound is under 5 s (`c172-rss-cycle-1h`, "
+        "`c172-elevator-cycle-1h`: the event and its undoing every 90-120 s) and their steady flights "
+        f"({', '.join(f'{k} {v:.1f} h' for k, v in hours.items())}). A change counts when an event "
+        "with its onset after M - 5 s alarms within the time.",
+        "",
+        "| " + " | ".join(AIRFRAME_FLIGHT_COLUMNS) + " |",
+        "|---" * len(AIRFRAME_FLIGHT_COLUMNS) + "|",
+        *("| " + " | ".join(c) + " |" for c in flights),
+    ]
+    return "\n".join(md) + "\n"
+
+
+def airframe_plot(r, table: dict, path: Path) -> None:
+    """Per scenario and detector: the flights detected in (event, +15 s) [%], the bound above."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scs = list(table["per_run"])
+    x = np.arange(len(scs))
+    w = 0.8 / len(r.names)
+    fig, ax = plt.subplots(figsize=(11, 4))
+    for k, n in enumerate(r.names):
+        pct = [table["per_run"][s][n]["in_window_pct"] or 0 for s in scs]
+        ax.bar(x + (k - (len(r.names) - 1) / 2) * w, pct, w, label=n)
+    for i, s in enumerate(scs):
+        b = table["per_run"][s][r.names[0]]["bound"]
+        ax.text(i, 102, "control" if b is None else f"bound {b:.1f} s", ha="center", fontsize=8)
+    ax.axhline(90, color="grey", lw=0.8, ls="--")
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("flights with an onset in (event, +15 s) [%]")
+    ax.set_xticks(x, scs, fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_airframe(r, out: Path) -> tuple[dict, list[Path]]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = r.table()
+    paths = [out / "airframe.md", out / "airframe.json", out / "airframe.png"]
+    paths[0].write_text(airframe_markdown(r, table))
+    js = {"seeds": list(r.seeds), "detectors": list(r.names), "wall_s": round(r.wall_s, 1), "table": table,
+          "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()}}  # fmt: skip
+    paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
+    airframe_plot(r, table, paths[2])
+    return table, paths

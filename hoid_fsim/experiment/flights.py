@@ -34,13 +34,23 @@ from ..pilot.population import Subject, population
 SWITCH_S = 720.0  # [s] the switching flight
 CONST_S = 600.0  # [s] each constant flight of the CE
 AIRFRAME_S = 300.0  # [s] the airframe's control flight (JSBSim costs 8x the native CE's time)
+AIRFRAME_CYCLE_S = 900.0  # [s] the airframe table's flights (:mod:`.airframe_bench`)
 FIRST_S, GAP_S, N_CHANGES = 60.0, (90.0, 120.0), 6
 FAST_G, SLOW_G = 100.0, 0.5
 #: fast or slow, change by change: each speed in both directions (to H_c2 on even changes)
 SPEEDS = (True, False, False, True, True, False)
 EARLY = 5.0  # [s] an onset this soon before a change still belongs to it
-WITHIN = (10.0, 20.0, 30.0)  # [s] the delays the headline counts
+WITHIN = (10.0, 15.0, 20.0, 30.0)  # [s] the delays the headline counts (15 s: the airframe's rule)
 FLIGHTS = ("switching", "H_c1", "H_c2", "c172-steady")
+#: the airframe table's flights: the cycles of the events whose bound is under 5 s (each a
+#: scenario's one-hour cycle, cut to AIRFRAME_CYCLE_S), and their control flights
+AIRFRAME_FLIGHTS = {
+    "c172-rss-cycle": "c172-rss-cycle-1h",
+    "c172-elevator-cycle": "c172-elevator-cycle-1h",
+    "c172-rss-steady": "c172-rss-steady",
+    "c172-steady-long": "c172-steady",
+}
+KINDS = (*FLIGHTS, *AIRFRAME_FLIGHTS)
 #: the re-arming detectors a whole flight is scored for (PCUSUM made to re-arm 10 s after an alarm)
 WHOLE_FLIGHT = ("LOOP-W", "LOOP", "GLR", "PCUSUM")
 ORACLE = "oracle"
@@ -83,6 +93,8 @@ def flight_scenario(kind: str, seed: int, dt: float | None = None):
 
     if kind == "switching":
         sc = switching_scenario(seed)
+    elif kind in AIRFRAME_FLIGHTS:
+        sc = with_duration(load_scenario(AIRFRAME_FLIGHTS[kind]), AIRFRAME_CYCLE_S)
     else:
         name = {"H_c1": "ti1", "H_c2": "ti2", "c172-steady": "c172-steady"}[kind]
         sc = load_scenario(name)
@@ -120,6 +132,7 @@ def fly_many(kinds, variant: str, seed: int, dt: float | None = None) -> list[Fl
     """:func:`fly` for several kinds; CE flights of one length share one batch of the loop (the
     constant H_c1 and H_c2 flights), which costs little more than one."""
     from ..sim.loop import RunSpec, simulate
+    from ..task.expect import change_times
 
     subs = population(seed, variant=variant)
     scs = {k: flight_scenario(k, seed, dt) for k in kinds}
@@ -133,12 +146,12 @@ def fly_many(kinds, variant: str, seed: int, dt: float | None = None) -> list[Fl
         for j, k in enumerate(ks):
             rows = slice(j * len(subs), (j + 1) * len(subs))
             sc = scs[k]
-            ch = np.array(sc.transitions_abs, float)
-            fast = (
-                np.array([tr.G >= 10.0 for tr in sc.ce.transitions])
-                if sc.ce is not None
-                else np.zeros(0, bool)
-            )
+            if sc.ce is not None:
+                ch = np.array(sc.transitions_abs, float)
+                fast = np.array([tr.G >= 10.0 for tr in sc.ce.transitions])
+            else:  # an airframe event changes the vehicle at once
+                ch = np.array(change_times(sc), float)
+                fast = np.ones(ch.size, bool)
             out[k] = Flight(k, lr["e"][rows], lr["u"][rows], sc.dt, ch, fast, subs, lr.truth.Kn[rows])
     return [out[k] for k in kinds]
 
@@ -250,7 +263,7 @@ def oracle_events(fl: Flight, h: float | None = None) -> list[list[tuple[float, 
     for one false alarm per hour. The onset ``t_d`` is where the statistic last left 0."""
     from ..detect.limit import HOUR
 
-    if fl.kind == "c172-steady":  # no model of the airframe's pilot states: the oracle is CE-only
+    if fl.kind not in FLIGHTS[:3]:  # no model of the airframe's pilot states: the oracle is CE-only
         return [[] for _ in fl.subjects]
     h = float(np.log(HOUR / fl.dt)) if h is None else h
     start = 2 if fl.kind == "H_c2" else 1
@@ -284,8 +297,8 @@ class FlightScore:
     slow_hit20: int = 0
     delay_fast: list = field(default_factory=list)  # [s] t_alarm - M of detected fast changes
     delay_slow: list = field(default_factory=list)
-    false: dict = field(default_factory=lambda: {k: 0 for k in FLIGHTS})
-    hours: dict = field(default_factory=lambda: {k: 0.0 for k in FLIGHTS})
+    false: dict = field(default_factory=lambda: {k: 0 for k in KINDS})
+    hours: dict = field(default_factory=lambda: {k: 0.0 for k in KINDS})
 
     def add(self, o: FlightScore) -> FlightScore:
         self.changes += o.changes
@@ -296,7 +309,7 @@ class FlightScore:
             self.hit[w] += o.hit[w]
         self.delay_fast += o.delay_fast
         self.delay_slow += o.delay_slow
-        for k in FLIGHTS:
+        for k in KINDS:
             self.false[k] += o.false[k]
             self.hours[k] += o.hours[k]
         return self
@@ -315,9 +328,9 @@ class FlightScore:
             "delay_median": med(self.delay_fast + self.delay_slow),
             **{
                 f"false_per_hour_{k}": (self.false[k] / self.hours[k] if self.hours[k] else None)
-                for k in FLIGHTS
+                for k in KINDS
             },
-            "hours": dict(self.hours),
+            "hours": {k: h for k, h in self.hours.items() if h or k in FLIGHTS},
         }
 
 
@@ -360,17 +373,30 @@ def run_flights(job: tuple[str, int, tuple[str, ...], tuple[str, ...]]) -> dict:
         kind = fl.kind
         loop_health[kind] = _worst_rms_ratio(fl)
         for n in names:
-            if n == ORACLE and kind == "c172-steady":
+            if n == ORACLE and kind not in FLIGHTS[:3]:
                 continue
             scores[n].add(score(fl, detector_events(n, fl)))
     bounds: dict[str, list] = {"fast": [], "slow": [], "fast_equal": [], "slow_equal": []}
-    if "switching" in kinds:
-        sc = switching_scenario(seed)
-        for b in scenario_bounds(sc, population(seed, variant=variant)):
-            speed = "fast" if SPEEDS[b.change] else "slow"
-            bounds[speed].append(b.delay)
-            bounds[speed + "_equal"].append(b.delay_equal)
-    return {"variant": variant, "seed": seed, "scores": scores, "loop_health": loop_health, "bounds": bounds}
+    for kind in kinds:
+        if kind == "switching" or airframe_cycle(kind):
+            sc = switching_scenario(seed) if kind == "switching" else flight_scenario(kind, seed)
+            for b in scenario_bounds(sc, population(seed, variant=variant)):
+                speed = "fast" if kind != "switching" or SPEEDS[b.change] else "slow"
+                bounds[speed].append(b.delay)
+                bounds[speed + "_equal"].append(b.delay_equal)
+    return {
+        "variant": variant,
+        "seed": seed,
+        "kinds": kinds,
+        "scores": scores,
+        "loop_health": loop_health,
+        "bounds": bounds,
+    }
+
+
+def airframe_cycle(kind: str) -> bool:
+    """Whether flight ``kind`` is one of the airframe table's cycles (its events have bounds)."""
+    return kind in AIRFRAME_FLIGHTS and AIRFRAME_FLIGHTS[kind].endswith("-cycle-1h")
 
 
 def _worst_rms_ratio(fl: Flight, window: float = 10.0) -> float:
