@@ -55,7 +55,8 @@ def test_the_airframe_benchmark_flies_jsbsim_and_writes_its_table(tmp_path, monk
     monkeypatch.setattr(fl, "AIRFRAME_FLIGHTS", {"c172-rss-cycle": "c172-rss-cycle-1h"})
     monkeypatch.setattr(fl, "AIRFRAME_CYCLE_S", 200.0)  # changes at 60 and 158.4 s
     done = []
-    r = ab.run_airframe_benchmark([301], ("GLR", "LOOP"), jobs=2, progress=lambda d, n: done.append((d, n)))
+    # jobs=1: in this process, where the monkeypatched settings hold
+    r = ab.run_airframe_benchmark([301], ("GLR", "LOOP"), jobs=1, progress=lambda d, n: done.append((d, n)))
     assert done[-1] == (3, 3)
     table, paths = write_airframe(r, tmp_path)
     ev, ctl = table["per_run"]["c172-rss-sas-off"], table["per_run"]["c172-rss-steady"]
@@ -67,7 +68,7 @@ def test_the_airframe_benchmark_flies_jsbsim_and_writes_its_table(tmp_path, monk
         assert s["changes"] == 16 and s["hours"]["c172-rss-cycle"] == pytest.approx(8 * 200 / 3600, rel=0.01)
         assert s["false_per_hour"] == s["false_per_hour_c172-rss-cycle"]
         assert s["bound"] is not None and 0.5 < s["bound"] < 10.0
-        if s["delay_median_fast"] is not None:
+        if n == "LOOP":  # it finds most of the relaxed airframe's changes within 30 s
             assert s["ratio_to_bound"] == pytest.approx(s["delay_median_fast"] / s["bound"])
     runs, flights = airframe_rows(r, table)
     assert [c[0] for c in runs] == ["c172-rss-sas-off"] * 2 + ["c172-rss-steady"] * 2 and len(flights) == 2

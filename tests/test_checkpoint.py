@@ -252,28 +252,41 @@ def test_a_station_coming_at_a_rebalance_waits_for_the_final_checkpoint_or_the_g
 
 
 def test_a_notice_after_a_rebalance_says_which_stations_no_state_comes_of(stream, spec):
-    """The member that lets stations go names them in its notice: a joiner takes every other
-    station at once (its old owner never watched it: no wait, no takeover alert), and one that
-    was named but whose final checkpoint is not here is taken with an alert that says so."""
+    """The member that lets stations go names them in its notice: a joiner of the same view takes
+    every other station at once (its old owner never watched it: no wait, no takeover alert), and
+    one that was named but whose final checkpoint is not here is taken with an alert that says so.
+    A notice of another view (a third member joining at once, or one from before a member left
+    and came back) does not end the wait."""
+    view = {"m1", "m2"}
     h2 = Handover(spec, "stream", "m2", grace=5.0)
-    assert not h2.ready("s1", "m1", now=10.0)
-    # a notice of a view without this member says nothing about it
-    assert h2.noticed(Handover(spec, "stream", "m1").notice({"m1"}, {}))
-    assert not h2.ready("s1", "m1", now=10.1)
-    assert h2.noticed(Handover(spec, "stream", "m1").notice({"m1", "m2"}, {"m2": ["s3"], "m3": ["s1"]}))
-    assert h2.ready("s1", "m1", now=10.2) and h2.ready("s2", "m1", now=10.2)
+    m1 = Handover(spec, "stream", "m1")
+    assert not h2.ready("s1", "m1", now=10.0, members=view)
+    assert h2.noticed(m1.notice({"m1"}, {}))  # a view without this member
+    assert not h2.ready("s1", "m1", now=10.1, members=view)
+    assert h2.noticed(m1.notice({"m1", "m2", "m3"}, {}))  # a view with a third member
+    assert not h2.ready("s1", "m1", now=10.1, members=view)
+    assert h2.noticed(m1.notice(view, {"m2": ["s3"], "m3": ["s1"]}))
+    assert h2.ready("s1", "m1", now=10.2, members=view) and h2.ready("s2", "m1", now=10.2, members=view)
     assert h2.resume("s1", lambda state: None, now=10.2)[0] is None
-    assert h2.ready("s3", "m1", now=10.2)
+    assert h2.ready("s3", "m1", now=10.2, members=view)
     assert h2.resume("s3", lambda state: None, now=10.2)[0] == (
         "estimator restarted (its final checkpoint from m1 was lost)"
     )
     # only m1's notice speaks for m1
-    assert not h2.ready("s4", "m5", now=10.3)
-    assert h2.ready("s4", "m5", now=15.3)
+    assert not h2.ready("s4", "m5", now=10.3, members=view)
+    assert h2.ready("s4", "m5", now=15.3, members=view)
     assert h2.resume("s4", lambda state: None, now=15.3)[0] == (
         "estimator restarted (no checkpoint of it from m5 within 5 s)"
     )
     for bad in (b"{", b"[]", b'{"member": "m1"}', b'{"member": "m1", "members": 3, "handed": {}}'):
         assert not h2.noticed(bad)
     assert h2.rejected["notice"] == 4
-    assert h2.ready("s5", "m1", now=20.0)  # the malformed ones changed nothing
+    assert h2.ready("s5", "m1", now=20.0, members=view)  # the malformed ones changed nothing
+    # m1 leaves: its notice goes; back in the same view, its stations wait for a new one
+    h2.forget({"m2"})
+    h2.forget(view)
+    assert not h2.ready("s6", "m1", now=30.0, members=view)
+    h2.forget(view)  # a view that stays keeps the notice of it
+    assert h2.noticed(m1.notice(view, {}))
+    h2.forget(view)
+    assert h2.ready("s6", "m1", now=30.1, members=view)

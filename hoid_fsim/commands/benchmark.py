@@ -53,7 +53,8 @@ def add(sub) -> None:
         "--airframe",
         action="store_true",
         help="add the airframe table (JSBSim c172: every event per run with its bound, and 15 min cycle "
-        "and steady flights; about 5 min more on 2 cores)",
+        "and steady flights, for LOOP-W, LOOP, GLR and PCUSUM whatever --detect says; about 3 min more "
+        "on 2 cores)",
     )
     b.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per CPU)"

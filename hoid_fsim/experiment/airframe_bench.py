@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -158,13 +159,20 @@ def run_airframe_benchmark(
     t0 = time.perf_counter()
     runs: list[dict] = []
     flights: list[dict] = []
-    with ProcessPoolExecutor(max(1, jobs)) as ex:
-        futs = [(runs, ex.submit(run_job, w)) for w in per_run_work]
-        futs += [(flights, ex.submit(run_flights, w)) for w in flight_work]
-        for done, (into, f) in enumerate(futs, 1):
-            into.append(f.result())
+    work: list[tuple[list, Any, tuple]] = [(runs, run_job, w) for w in per_run_work]
+    work += [(flights, run_flights, w) for w in flight_work]
+    if jobs <= 1:  # in this process
+        for done, (into, fn, w) in enumerate(work, 1):
+            into.append(fn(w))
             if progress:
                 progress(done, total)
+    else:
+        with ProcessPoolExecutor(jobs) as ex:
+            futs = [(into, ex.submit(fn, w)) for into, fn, w in work]
+            for done, (into, f) in enumerate(futs, 1):
+                into.append(f.result())
+                if progress:
+                    progress(done, total)
     wall = time.perf_counter() - t0
     fr = FlightsResult(("paper",), tuple(int(s) for s in seeds), tuple(names), tuple(AIRFRAME_FLIGHTS),
                        flights, leaks, wall)  # fmt: skip

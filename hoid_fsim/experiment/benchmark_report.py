@@ -290,10 +290,7 @@ def flights_markdown(r, table: dict) -> str:
 
 
 def flights_terminal(r, table: dict) -> str:
-    body = [_flight_cells(n, table[n]["overall"]) for n in r.names]
-    w = [max(len(str(c)) for c in col) for col in zip(FLIGHT_COLUMNS, *body)]
-    fmt = lambda cells: "  ".join(str(c).ljust(k) for c, k in zip(cells, w))  # noqa: E731
-    return "\n".join([fmt(FLIGHT_COLUMNS), fmt(["-" * k for k in w]), *map(fmt, body)])
+    return _text_table(FLIGHT_COLUMNS, [_flight_cells(n, table[n]["overall"]) for n in r.names])
 
 
 def flights_plot(r, table: dict, path: Path) -> None:
@@ -326,24 +323,30 @@ def flights_plot(r, table: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def write_flights(r, out: Path) -> tuple[dict, list[Path]]:
+def _save(out: Path, stem: str, md: str, js: dict, plot) -> list[Path]:
+    """``STEM.md``, ``STEM.json`` and ``STEM.png`` (``plot(path)``) in folder ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{stem}.md", out / f"{stem}.json", out / f"{stem}.png"]
+    paths[0].write_text(md)
+    paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
+    plot(paths[2])
+    return paths
+
+
+def write_flights(r, out: Path) -> tuple[dict, list[Path]]:
     table = r.table()
-    paths = [out / "flights.md", out / "flights.json", out / "flights.png"]
-    paths[0].write_text(flights_markdown(r, table))
     js = {
         "variants": list(r.variants), "seeds": list(r.seeds), "detectors": list(r.names),
         "flights": list(r.kinds), "wall_s": round(r.wall_s, 1), "table": table,
         "loop_health": r.loop_health(), "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()},
     }  # fmt: skip
-    paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
-    flights_plot(r, table, paths[2])
-    return table, paths
+    md = flights_markdown(r, table)
+    return table, _save(out, "flights", md, js, lambda p: flights_plot(r, table, p))
 
 
 # ---------------------------------------------------------------- the airframe table
-AIRFRAME_RUN_COLUMNS = ["scenario", "bound", "detector", "in (event, +15 s)", "before event",
+AIRFRAME_RUN_COLUMNS = ["scenario", "bound", "detector", "onset in (event, +15 s)", "before event",
                         "median t_alarm - event [s]", "x bound"]  # fmt: skip
 AIRFRAME_FLIGHT_COLUMNS = ["flight", "detector", "changes in 10 / 15 / 30 s", "median delay [s]", "bound",
                            "x bound", "false alarms / h"]  # fmt: skip
@@ -450,13 +453,8 @@ def airframe_plot(r, table: dict, path: Path) -> None:
 
 
 def write_airframe(r, out: Path) -> tuple[dict, list[Path]]:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     table = r.table()
-    paths = [out / "airframe.md", out / "airframe.json", out / "airframe.png"]
-    paths[0].write_text(airframe_markdown(r, table))
     js = {"seeds": list(r.seeds), "detectors": list(r.names), "wall_s": round(r.wall_s, 1), "table": table,
           "tuned_seeds_scored": {str(k): v for k, v in r.leaks.items()}}  # fmt: skip
-    paths[1].write_text(json.dumps(js, indent=1, default=float) + "\n")
-    airframe_plot(r, table, paths[2])
-    return table, paths
+    md = airframe_markdown(r, table)
+    return table, _save(out, "airframe", md, js, lambda p: airframe_plot(r, table, p))

@@ -137,6 +137,12 @@ class Handover:
         )
         return json.dumps(doc, separators=(",", ":")).encode()
 
+    def forget(self, members) -> None:
+        """The group's view is now ``members``: the notices of another view are dropped (a
+        member that left and came back sends a new one)."""
+        view = set(members)
+        self._notices = {m: n for m, n in self._notices.items() if m in view and n[0] == view}
+
     def noticed(self, payload: bytes) -> bool:
         """Another member's :meth:`notice` (its checkpoints sent before it are read first, by
         the caller); False if malformed. Only the newest of each member counts."""
@@ -181,17 +187,17 @@ class Handover:
         while buf[0][0] < now - self.keep:
             buf.popleft()
 
-    def ready(self, station: str, prev: str, now: float) -> bool:
+    def ready(self, station: str, prev: str, now: float, members=None) -> bool:
         """Whether a station coming to this member from ``prev`` (alive: a rebalance) can be
-        taken over now: ``prev``'s final checkpoint of it is here, or ``prev``'s notice since it
-        saw this member join says none is coming, or the ``grace`` is over. Until then the
-        caller keeps its messages (:meth:`foreign`)."""
+        taken over now: ``prev``'s final checkpoint of it is here, or ``prev``'s notice of the
+        same view of the group as this member's (``members``) says none is coming, or the
+        ``grace`` is over. Until then the caller keeps its messages (:meth:`foreign`)."""
         kept = self.kept.get(station)
         if kept is not None and kept[0].get("final") and kept[0]["member"] == prev:
             self._waiting.pop(station, None)
             return True
         seen, handed = self._notices.get(prev, ((), ()))
-        if self.member in seen:  # prev has let go of everything it gives this member
+        if members is not None and set(seen) == set(members):  # prev let go of all it gives
             self._waiting.pop(station, None)
             if station in handed:  # sent before the notice, and not here: lost on the way
                 self._missed[station] = f"its final checkpoint from {prev} was lost"

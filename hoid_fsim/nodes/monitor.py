@@ -114,9 +114,11 @@ class MonitorNode:
         if self.handover is not None:
             assert group is not None
             base = keys.group_base(group)
-            # a ring of the newest 64 (each about 0.25 MB): a stalled loop drops old ones here
-            # instead of queueing them
-            self._ckpt_sub = session.declare_subscriber(f"{base}/state/*", zenoh.handlers.RingChannel(64))
+            # a ring as long as the stations a monitor may own (each checkpoint about 0.25 MB): a
+            # rebalance's burst of final checkpoints fits, a stalled loop drops old ones
+            self._ckpt_sub = session.declare_subscriber(
+                f"{base}/state/*", zenoh.handlers.RingChannel(max(64, max_stations))
+            )
             # the other members' notices after a rebalance (Handover.notice)
             self._handed_sub = session.declare_subscriber(f"{base}/handed/*", zenoh.handlers.FifoChannel(256))
             # the owners' alerts of the stations this member would inherit: a replay after a
@@ -180,6 +182,8 @@ class MonitorNode:
         assert self.owners is not None
         before = {st: self.owners.owner(st) for st in (*self.stations, *self.foreign)}
         self.owners.update(self._members)
+        if self.handover is not None:
+            self.handover.forget(self.owners.members)
         out = []
         handed: dict[str, list[str]] = {}  # member -> the stations whose state this one sent it
         leaving = [st for st in before if not self.owners.mine(st) and st in self.stations]
@@ -231,7 +235,11 @@ class MonitorNode:
         # a station this member never saw may be another's that lets it go because this member
         # joined: the one it would have without this member (its heir now)
         was = prev or self.owners.heir(station)
-        if was is not None and was in self.owners.members and not self.handover.ready(station, was, now):
+        if (
+            was is not None
+            and was in self.owners.members
+            and not self.handover.ready(station, was, now, self.owners.members)
+        ):
             self.handover.foreign(station, topic, payload, now)  # its final state is on the way
             return False
         self.foreign.pop(station, None)

@@ -48,6 +48,8 @@ from __future__ import annotations
 
 import atexit
 import functools
+import hashlib
+import os
 import shutil
 import tempfile
 from importlib import resources
@@ -152,12 +154,22 @@ def systems_dir() -> Path:
     return Path(str(resources.files("hoid_fsim.aircraft"))) / "systems"
 
 
+def cache_dir() -> Path:
+    """Where the derived aircraft are kept: ``$XDG_CACHE_HOME/hoid-fsim/aircraft`` (default
+    ``~/.cache``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hoid-fsim" / "aircraft"
+
+
 @functools.cache
 def derived_aircraft(model: str) -> Path:
-    """The folder (one per process, removed at exit) of aircraft ``MODEL-hoid``: JSBSim's stock
-    ``MODEL.xml`` with the task's system (:data:`SYSTEM`) listed before its ``<flight_control>``,
-    so that the task's channels run first in each frame. Written at run time, so that the
-    stock aircraft's files are neither copied into this project nor changed."""
+    """The aircraft folder holding ``MODEL-hoid``: JSBSim's stock ``MODEL.xml`` with the task's
+    system (:data:`SYSTEM`) listed before its ``<flight_control>``, so that the task's channels
+    run first in each frame. Written at run time, so that the stock aircraft's files are neither
+    copied into this project nor changed, into :func:`cache_dir` under a hash of the stock file
+    and the system (made once by whichever process comes first, atomically; another JSBSim or
+    another system gets its own). Where the cache cannot be written, into a temporary folder
+    removed at exit."""
     import jsbsim
 
     from .jsbsim_ce import EngineError
@@ -169,12 +181,26 @@ def derived_aircraft(model: str) -> Path:
     at = text.find("<flight_control")
     if at < 0:
         raise EngineError(f"{stock} has no <flight_control> for the task's system to go before")
-    root = Path(tempfile.mkdtemp(prefix="hoid-aircraft-"))
-    atexit.register(shutil.rmtree, root, True)
-    folder = root / f"{model}{DERIVED}"
-    (folder / "Systems").mkdir(parents=True)
-    (folder / f"{model}{DERIVED}.xml").write_text(f'{text[:at]}<system file="{SYSTEM}"/>\n    {text[at:]}')
-    shutil.copy(systems_dir() / f"{SYSTEM}.xml", folder / "Systems")
+    system = (systems_dir() / f"{SYSTEM}.xml").read_bytes()
+    key = hashlib.sha256(text.encode() + b"\0" + system).hexdigest()[:16]
+    name = f"{model}{DERIVED}"
+    try:
+        root = cache_dir() / f"{model}-{key}"
+        if (root / name / f"{name}.xml").is_file():
+            return root
+        root.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".part-", dir=root.parent))
+    except OSError:
+        root = tmp = Path(tempfile.mkdtemp(prefix="hoid-aircraft-"))
+        atexit.register(shutil.rmtree, root, True)
+    (tmp / name / "Systems").mkdir(parents=True)
+    (tmp / name / f"{name}.xml").write_text(f'{text[:at]}<system file="{SYSTEM}"/>\n    {text[at:]}')
+    (tmp / name / "Systems" / f"{SYSTEM}.xml").write_bytes(system)
+    if tmp != root:
+        try:
+            tmp.rename(root)
+        except OSError:  # another process made it first: the same files
+            shutil.rmtree(tmp, ignore_errors=True)
     return root
 
 

@@ -18,8 +18,8 @@ class AirframeSpec:
     stick_gain: float = 0.35
     sas_kq: float = 0.0  # elevator-cmd-norm per rad/s of pitch rate
     sas_ktheta: float = 0.0  # elevator-cmd-norm per deg of attitude deviation
-    kphi: float = 0.03  # aileron-cmd-norm per deg of bank
-    kp: float = 0.3  # aileron-cmd-norm per rad/s of roll rate
+    kphi: float = 0.03  # roll-trim-cmd-norm per deg of bank (the wings leveller)
+    kp: float = 0.3  # roll-trim-cmd-norm per rad/s of roll rate
     pilot_Ke0: float = 1.0  # the pilot's behaviour on this airframe: state 1 scaled by these
     pilot_Kedot0: float = 0.1
     pilot_Ke: float = 1.0  # and after adapting to the event: the scalings multiply again
