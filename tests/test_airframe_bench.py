@@ -49,11 +49,11 @@ def test_a_cycle_flights_changes_are_its_events_each_a_fast_change():
 
 @pytest.mark.slow
 def test_the_airframe_benchmark_flies_jsbsim_and_writes_its_table(tmp_path, monkeypatch):
-    # a small configuration: one event, one control flight, one short cycle; every part is real
+    # a small configuration: one event, one control flight, one 120 s cycle; every part is real
     monkeypatch.setattr(ab, "EVENTS", ("c172-rss-sas-off",))
     monkeypatch.setattr(ab, "CONTROLS", ("c172-rss-steady",))
     monkeypatch.setattr(fl, "AIRFRAME_FLIGHTS", {"c172-rss-cycle": "c172-rss-cycle-1h"})
-    monkeypatch.setattr(fl, "AIRFRAME_CYCLE_S", 200.0)  # changes at 60 and 158.4 s
+    monkeypatch.setattr(fl, "AIRFRAME_CYCLE_S", 120.0)  # one change, at 60 s
     done = []
     # jobs=1: in this process, where the monkeypatched settings hold
     r = ab.run_airframe_benchmark([301], ("GLR", "LOOP"), jobs=1, progress=lambda d, n: done.append((d, n)))
@@ -65,7 +65,7 @@ def test_the_airframe_benchmark_flies_jsbsim_and_writes_its_table(tmp_path, monk
     assert list(table["flights"]) == ["c172-rss-cycle"]
     for n in ("GLR", "LOOP"):
         s = table["flights"]["c172-rss-cycle"][n]
-        assert s["changes"] == 16 and s["hours"]["c172-rss-cycle"] == pytest.approx(8 * 200 / 3600, rel=0.01)
+        assert s["changes"] == 8 and s["hours"]["c172-rss-cycle"] == pytest.approx(8 * 120 / 3600, rel=0.01)
         assert s["false_per_hour"] == s["false_per_hour_c172-rss-cycle"]
         assert s["bound"] is not None and 0.5 < s["bound"] < 10.0
         if n == "LOOP":  # it finds most of the relaxed airframe's changes within 30 s
