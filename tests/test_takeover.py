@@ -254,7 +254,7 @@ def test_a_station_joined_without_its_final_checkpoint_says_it_restarted():
     """A member joins and a station comes to it from a member still alive whose final checkpoint
     does not come within the grace (the old owner slow to see the join, or the checkpoint lost):
     the joiner takes the station over afresh after the grace, with every held sample, and its
-    takeover alert says so (it once started the station silently)."""
+    takeover alert says so."""
     from hoid_fsim.bus.schema import encode, make
     from hoid_fsim.bus.session import open_session
     from hoid_fsim.monitoring.stream import monitor_factory

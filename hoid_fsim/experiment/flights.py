@@ -42,6 +42,8 @@ SPEEDS = (True, False, False, True, True, False)
 EARLY = 5.0  # [s] an onset this soon before a change still belongs to it
 WITHIN = (10.0, 15.0, 20.0, 30.0)  # [s] the delays the headline counts (15 s: the airframe's rule)
 FLIGHTS = ("switching", "H_c1", "H_c2", "c172-steady")
+#: the flights the oracle runs on: those of the CE, whose pilot states have exact models
+CE_FLIGHTS = FLIGHTS[:3]
 #: the airframe table's flights: the cycles of the events whose bound is under 5 s (each a
 #: scenario's one-hour cycle, cut to AIRFRAME_CYCLE_S), and their control flights
 AIRFRAME_FLIGHTS = {
@@ -263,7 +265,7 @@ def oracle_events(fl: Flight, h: float | None = None) -> list[list[tuple[float, 
     for one false alarm per hour. The onset ``t_d`` is where the statistic last left 0."""
     from ..detect.limit import HOUR
 
-    if fl.kind not in FLIGHTS[:3]:  # no model of the airframe's pilot states: the oracle is CE-only
+    if fl.kind not in CE_FLIGHTS:  # no model of the airframe's pilot states
         return [[] for _ in fl.subjects]
     h = float(np.log(HOUR / fl.dt)) if h is None else h
     start = 2 if fl.kind == "H_c2" else 1
@@ -373,14 +375,13 @@ def run_flights(job: tuple[str, int, tuple[str, ...], tuple[str, ...]]) -> dict:
         kind = fl.kind
         loop_health[kind] = _worst_rms_ratio(fl)
         for n in names:
-            if n == ORACLE and kind not in FLIGHTS[:3]:
+            if n == ORACLE and kind not in CE_FLIGHTS:
                 continue
             scores[n].add(score(fl, detector_events(n, fl)))
     bounds: dict[str, list] = {"fast": [], "slow": [], "fast_equal": [], "slow_equal": []}
     for kind in kinds:
         if kind == "switching" or airframe_cycle(kind):
-            sc = switching_scenario(seed) if kind == "switching" else flight_scenario(kind, seed)
-            for b in scenario_bounds(sc, population(seed, variant=variant)):
+            for b in scenario_bounds(flight_scenario(kind, seed), population(seed, variant=variant)):
                 speed = "fast" if kind != "switching" or SPEEDS[b.change] else "slow"
                 bounds[speed].append(b.delay)
                 bounds[speed + "_equal"].append(b.delay_equal)

@@ -52,7 +52,6 @@ import hashlib
 import os
 import shutil
 import tempfile
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -106,8 +105,7 @@ class AirframeEngine:
     @eff.setter
     def eff(self, value: float) -> None:
         self._eff = float(value)
-        for fdm in self.fdms:
-            fdm["hoid/fcs/elevator-effectiveness"] = self._eff
+        self._set("hoid/fcs/elevator-effectiveness", self._eff)
 
     @property
     def sas(self) -> bool:
@@ -117,8 +115,11 @@ class AirframeEngine:
     @sas.setter
     def sas(self, on: bool) -> None:
         self._sas = bool(on)
+        self._set("hoid/fcs/sas-engaged", float(self._sas))
+
+    def _set(self, prop: str, value: float) -> None:
         for fdm in self.fdms:
-            fdm["hoid/fcs/sas-engaged"] = float(self._sas)
+            fdm[prop] = value
 
     def step(self, u, Kc=None, wc=None) -> None:
         t = self.i * self.dt
@@ -151,7 +152,9 @@ DERIVED = "-hoid"
 
 def systems_dir() -> Path:
     """Folder of the JSBSim systems installed with the package."""
-    return Path(str(resources.files("hoid_fsim.aircraft"))) / "systems"
+    from .jsbsim_ce import aircraft_dir
+
+    return aircraft_dir() / "systems"
 
 
 def cache_dir() -> Path:
