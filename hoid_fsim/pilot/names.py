@@ -19,8 +19,10 @@ SWEEP_NAMES = (
     "sweep-rem-05", "sweep-rem-35", "sweep-level-constant",
 )  # fmt: skip
 #: the sweep's training points: other values of the same mechanisms, for a threshold's tuning
-SWEEP_TRAIN_NAMES = ("train-ind-15-T3", "train-tog-15-T7", "train-lapses", "train-rem-25-o2", "train-obs",
-                     "train-level-constant")  # fmt: skip
+SWEEP_TRAIN_NAMES = (
+    "train-ind-15-T3", "train-ind-15-T8", "train-tog-15-T7", "train-lapses",
+    "train-rem-25-o2", "train-rem-tau05-o2", "train-obs", "train-level-constant",
+)  # fmt: skip
 ALL_VARIANT_NAMES = VARIANT_NAMES + SWEEP_NAMES + SWEEP_TRAIN_NAMES
 DEFAULT_VARIANT = "paper"
 #: seeds the ``paper`` variant's mechanisms were calibrated on (never report on them)

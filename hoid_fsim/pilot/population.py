@@ -287,6 +287,9 @@ SWEEP: dict[str, Variant] = {
             "train-ind-15-T3", "training: Ke and Kedot wander 15 % apart, T = 3 s", drift=0.15, drift_T=3.0
         ),
         _sweep(
+            "train-ind-15-T8", "training: Ke and Kedot wander 15 % apart, T = 8 s", drift=0.15, drift_T=8.0
+        ),
+        _sweep(
             "train-tog-15-T7",
             "training: both gains wander 15 % together, T = 7 s",
             common_wander=0.15,
@@ -307,6 +310,15 @@ SWEEP: dict[str, Variant] = {
             drift_T=6.0,
             remnant=0.25,
             remnant_tau=0.3,
+            remnant_order=2,
+        ),
+        _sweep(
+            "train-rem-tau05-o2",
+            "training: 10 % apart (T = 4 s), remnant 15 % through a 0.5 s second-order filter",
+            drift=0.10,
+            drift_T=4.0,
+            remnant=0.15,
+            remnant_tau=0.5,
             remnant_order=2,
         ),
         _sweep(
