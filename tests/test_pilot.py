@@ -124,6 +124,33 @@ def test_crossover_regression_stays_out_of_normal_tracking():
         Regression(g_min=0.0)
 
 
+def test_the_anchor_keeps_an_oscillation_from_the_first_second_from_becoming_the_norm():
+    # gains x 2.2 from t = 0 (no phase margin): the level the pilot is used to is learned from an
+    # oscillating loop; unanchored it follows the oscillation up, anchored to the forcing
+    # function's own error above 3 rad/s it cannot, and the pilot backs off
+    from hoid_fsim.pilot.model import Regression, _Regressing, highpass_level
+    from hoid_fsim.task.forcing import Forcing
+
+    N, dt = 12000, 0.01
+    level = highpass_level(Forcing()(np.arange(8192) * dt), dt, Regression().w_high)
+    late = {}
+    for rule in (Regression(), Regression(task_level=(level,))):
+        tr = const_truth(N)
+        tr.Ke, tr.Kedot = tr.Ke * 2.2, tr.Kedot * 2.2
+        tr.regression = rule
+        e = _fly_ce(tr, N)
+        a = 1.0 / (1.0 + rule.w_high * dt)
+        late[rule.task_level is not None] = (
+            np.mean(signal.lfilter([a, -a], [1.0, -a], e)[-3000:] ** 2) / level
+        )
+    assert late[False] > 100.0  # the oscillation grew with the level it was measured against
+    assert late[True] < rule.anchor * rule.ratio**2  # held below the threshold the anchor sets
+    with pytest.raises(ValueError, match="task_level"):
+        Regression(task_level=(0.1, float("nan")))
+    with pytest.raises(ValueError, match="2 task levels for 3 pilots"):
+        _Regressing(Regression(task_level=(0.1, 0.2)), 3, dt)
+
+
 def test_a_regressing_pilots_truth_flown_again_gives_the_same_flight():
     # a station's next run flies the same prepared truth again: it starts from the gains before
     # the regression, not from the ones the first flight backed off to

@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from ..lti import nms_zoh
 
@@ -48,6 +49,12 @@ class Regression:
     - ``s`` and ``l``, exponential means of ``h^2`` with time constants ``T_short`` (what the pilot
       sees now) and ``T_long`` (what it is used to; a sample enters ``l`` clipped at ``ratio^2 l``,
       so an oscillation does not become the norm), both running averages over their first ``T``;
+    - ``l`` at most ``anchor`` times ``task_level``, the mean of ``h^2`` of the forcing function
+      alone (:func:`highpass_level`; one per run of the batch): above crossover a loop in
+      control barely follows the target, so its error there is the target's own motion (on the
+      c172 its 10 s means lie at 0.9-1.2 times it, training seed 11), and a loop that oscillates
+      from the first second does not teach the pilot that the oscillation is the norm
+      (``task_level`` None: no anchor);
     - ``r = sqrt(s / l)``; the target is 1 while ``r <= ratio``, else ``max(g_min, ratio / r)``;
     - ``g`` follows the target down with time constant ``T_down`` and up with ``T_up``.
     """
@@ -59,13 +66,32 @@ class Regression:
     T_down: float = 0.5  # [s]
     T_up: float = 10.0  # [s]
     g_min: float = 0.3
+    anchor: float = 2.0  # above the 10 s means' 90th percentiles of pilots in control (1.2-1.7, seed 11)
+    task_level: tuple[float, ...] | None = None  # [e^2] each run's task's own h^2 (set by the loop)
 
     def __post_init__(self):
-        bad = [
-            k for k in ("w_high", "T_short", "T_long", "T_down", "T_up", "ratio") if not getattr(self, k) > 0
-        ]
+        keys = ("w_high", "T_short", "T_long", "T_down", "T_up", "ratio", "anchor")
+        bad = [k for k in keys if not getattr(self, k) > 0]
+        lv = self.task_level
+        if lv is not None and not (len(lv) and all(np.isfinite(x) and x > 0 for x in lv)):
+            bad.append("task_level")
         if bad or not 0 < self.g_min <= 1 or not self.ratio >= 1:
-            raise ValueError(f"Regression: times and ratio must be > 0 (ratio >= 1), 0 < g_min <= 1: {self}")
+            raise ValueError(
+                "Regression: times, ratio, anchor and task_level must be > 0 (ratio >= 1), "
+                f"0 < g_min <= 1: {self}"
+            )
+
+    @property
+    def l_max(self) -> float | np.ndarray:
+        """The most the level each pilot is used to may be (per run, or inf: no anchor)."""
+        return np.inf if self.task_level is None else self.anchor * np.asarray(self.task_level)
+
+
+def highpass_level(x: np.ndarray, dt: float, w_high: float) -> float:
+    """The mean square of ``x`` through :class:`Regression`'s high-pass ``s / (s + w_high)``
+    (backward Euler, as the pilot filters its error), over the whole of ``x``."""
+    a = 1.0 / (1.0 + w_high * dt)
+    return float(np.mean(lfilter([a, -a], [1.0, -a], np.asarray(x, float)) ** 2))
 
 
 class _Regressing:
@@ -74,6 +100,9 @@ class _Regressing:
     def __init__(self, rule: Regression, n: int, dt: float):
         self.rule, self.dt = rule, dt
         self.a = 1.0 / (1.0 + rule.w_high * dt)  # backward-Euler high-pass s / (s + w_high)
+        self.l_max = rule.l_max
+        if np.ndim(self.l_max) and np.size(self.l_max) != n:
+            raise ValueError(f"Regression: {np.size(self.l_max)} task levels for {n} pilots")
         self.e_prev = np.zeros(n)
         self.h = np.zeros(n)
         self.s = np.zeros(n)
@@ -91,6 +120,7 @@ class _Regressing:
         self.s += max(dt / r.T_short, 1.0 / (i + 1)) * (e2 - self.s)
         clip = np.where(i > 0, r.ratio**2 * self.l, e2)
         self.l += max(dt / r.T_long, 1.0 / (i + 1)) * (np.minimum(e2, clip) - self.l)
+        np.minimum(self.l, self.l_max, out=self.l)
         ratio = np.sqrt(self.s / np.maximum(self.l, 1e-300))
         target = np.where(ratio > r.ratio, np.maximum(r.g_min, r.ratio / np.maximum(ratio, 1e-300)), 1.0)
         rate = np.where(target < self.g, dt / r.T_down, dt / r.T_up)

@@ -16,11 +16,11 @@ solved by one calibration pass of the loop (:mod:`hoid_fsim.pilot.remnant`).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..pilot.model import PilotTruth, Regression, SimulatedPilot
+from ..pilot.model import PilotTruth, Regression, SimulatedPilot, highpass_level
 from ..pilot.population import Subject, TruthStream, behaviour_state_of, run_rng, stack_truth
 from ..pilot.remnant import phase_samples, phase_slices, solve_remnant_gain, two_phase_gains
 from ..plant.native import NativeCE
@@ -174,8 +174,17 @@ class TruthChunks:
                 )  # fmt: skip
             )
         self.fracs = np.array([st.frac for st in self.streams])
-        af = specs[0].scenario.airframe  # a batch flies one engine: every run an airframe, or none
-        self.regression = Regression() if af is not None and af.pilot_regression else None
+        sc0 = specs[0].scenario
+        af = sc0.airframe  # a batch flies one engine: every run an airframe, or none
+        self.regression = None
+        if af is not None and af.pilot_regression:  # anchored to each task's own error above w_high
+            rule, levels = Regression(), {}
+            for s in specs:
+                sc = s.scenario
+                if id(sc) not in levels:  # one forcing window of each scenario
+                    t = np.arange(sc.i_window, sc.i_window + sc.n_window) * self.dt
+                    levels[id(sc)] = highpass_level(sc.forcing_at(t), self.dt, rule.w_high)
+            self.regression = replace(rule, task_level=tuple(levels[id(s.scenario)] for s in specs))
 
     def __iter__(self):
         for items in zip(*(st.chunks() for st in self.streams)):
