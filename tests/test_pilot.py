@@ -145,8 +145,21 @@ def test_the_anchor_keeps_an_oscillation_from_the_first_second_from_becoming_the
         )
     assert late[False] > 100.0  # the oscillation grew with the level it was measured against
     assert late[True] < rule.anchor * rule.ratio**2  # held below the threshold the anchor sets
+    # a pilot in control, anchored, never backs off: not even at the start, where the error it
+    # sees begins at the forcing function's first value (1.5 deg on the c172), which is no
+    # oscillation
+    reg = _Regressing(Regression(task_level=(level,)), 1, dt)
+    for i, x in enumerate(_fly_ce(const_truth(N), N) + 1.5):
+        reg.update(i, np.array([x]))
+    assert reg.lowest[0] == 1.0
     with pytest.raises(ValueError, match="task_level"):
         Regression(task_level=(0.1, float("nan")))
+    # one level per run, kept as a tuple (hashable); a run with no forcing (level 0) has no anchor;
+    # a sub-batch takes its runs' levels
+    r = Regression(task_level=np.array([0.1, 0.0, 0.3]))
+    assert r.task_level == (0.1, 0.0, 0.3) and hash(r) == hash(Regression(task_level=(0.1, 0.0, 0.3)))
+    np.testing.assert_array_equal(r.l_max, [0.2, np.inf, 0.6])
+    assert r.take([2, 0]).task_level == (0.3, 0.1) and Regression().take([1]) == Regression()
     with pytest.raises(ValueError, match="2 task levels for 3 pilots"):
         _Regressing(Regression(task_level=(0.1, 0.2)), 3, dt)
 

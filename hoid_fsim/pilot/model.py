@@ -19,7 +19,8 @@ Crossover regression (:class:`Regression`, on the airframe). A real pilot whose 
 oscillate backs off: McRuer & Jex (1967) measured that operators lower their crossover frequency
 when the effective delay or the vehicle's phase loss grows, rather than fly near instability.
 The simulated pilot does the same online: when the short-term RMS of the error above 3 rad/s
-grows beyond a multiple of the level it is used to, it scales Ke and Kedot down together (a lower
+grows beyond a multiple of the level it is used to (learned in flight, and anchored to what the
+task's forcing function alone shows there), it scales Ke and Kedot down together (a lower
 crossover at the same lead), and recovers slowly when the oscillation is gone. The factor is
 written into the truth traces as it is applied, so ``Ke`` and ``Kedot`` are the gains the pilot
 flew; the gains before it are kept (``PilotTruth.nominal``), so that the same truth flown again
@@ -30,7 +31,7 @@ A human at a stick implements the same :meth:`act` interface: display error in, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import lfilter
@@ -49,12 +50,12 @@ class Regression:
     - ``s`` and ``l``, exponential means of ``h^2`` with time constants ``T_short`` (what the pilot
       sees now) and ``T_long`` (what it is used to; a sample enters ``l`` clipped at ``ratio^2 l``,
       so an oscillation does not become the norm), both running averages over their first ``T``;
-    - ``l`` at most ``anchor`` times ``task_level``, the mean of ``h^2`` of the forcing function
-      alone (:func:`highpass_level`; one per run of the batch): above crossover a loop in
-      control barely follows the target, so its error there is the target's own motion (on the
-      c172 its 10 s means lie at 0.9-1.2 times it, training seed 11), and a loop that oscillates
-      from the first second does not teach the pilot that the oscillation is the norm
-      (``task_level`` None: no anchor);
+    - ``l`` (a mean square) at most ``anchor`` times ``task_level``, the mean square of ``h`` of
+      the forcing function alone (:func:`highpass_level`; one per run of the batch): above
+      crossover a loop in control barely follows the target, so its error there is the target's
+      own motion (on the c172 its 10 s mean squares lie at 0.9-1.2 times it, training seed 11),
+      and a loop that oscillates from the first second does not teach the pilot that the
+      oscillation is the norm (``task_level`` None, or 0 for a run with no forcing: no anchor);
     - ``r = sqrt(s / l)``; the target is 1 while ``r <= ratio``, else ``max(g_min, ratio / r)``;
     - ``g`` follows the target down with time constant ``T_down`` and up with ``T_up``.
     """
@@ -72,19 +73,30 @@ class Regression:
     def __post_init__(self):
         keys = ("w_high", "T_short", "T_long", "T_down", "T_up", "ratio", "anchor")
         bad = [k for k in keys if not getattr(self, k) > 0]
-        lv = self.task_level
-        if lv is not None and not (len(lv) and all(np.isfinite(x) and x > 0 for x in lv)):
-            bad.append("task_level")
+        if self.task_level is not None:
+            lv = tuple(float(x) for x in np.atleast_1d(np.asarray(self.task_level, float)))
+            object.__setattr__(self, "task_level", lv)  # a tuple: the rule stays hashable
+            if not (len(lv) and all(np.isfinite(x) and x >= 0 for x in lv)):
+                bad.append("task_level")
         if bad or not 0 < self.g_min <= 1 or not self.ratio >= 1:
             raise ValueError(
-                "Regression: times, ratio, anchor and task_level must be > 0 (ratio >= 1), "
-                f"0 < g_min <= 1: {self}"
+                "Regression: times, ratio and anchor must be > 0 (ratio >= 1), task_level finite and "
+                f">= 0, 0 < g_min <= 1: {self}"
             )
 
     @property
     def l_max(self) -> float | np.ndarray:
         """The most the level each pilot is used to may be (per run, or inf: no anchor)."""
-        return np.inf if self.task_level is None else self.anchor * np.asarray(self.task_level)
+        if self.task_level is None:
+            return np.inf
+        lv = np.asarray(self.task_level)
+        return np.where(lv > 0, self.anchor * lv, np.inf)
+
+    def take(self, idx) -> Regression:
+        """The rule of a sub-batch (rows ``idx``): its runs' task levels."""
+        if self.task_level is None:
+            return self
+        return replace(self, task_level=tuple(np.asarray(self.task_level)[np.atleast_1d(idx)]))
 
 
 def highpass_level(x: np.ndarray, dt: float, w_high: float) -> float:
@@ -114,11 +126,13 @@ class _Regressing:
         """The factor for sample ``i`` after perceiving ``e`` (n,)."""
         r, dt = self.rule, self.dt
         e = np.where(np.isfinite(e), e, self.e_prev)
+        if i == 0:  # the high-pass starts from the first error: a flight's start is not a jump
+            self.e_prev = e
         self.h = self.a * (self.h + e - self.e_prev)
         self.e_prev = e
         e2 = self.h**2
         self.s += max(dt / r.T_short, 1.0 / (i + 1)) * (e2 - self.s)
-        clip = np.where(i > 0, r.ratio**2 * self.l, e2)
+        clip = np.where(self.l > 0, r.ratio**2 * self.l, e2)  # until l has a value, e2 enters whole
         self.l += max(dt / r.T_long, 1.0 / (i + 1)) * (np.minimum(e2, clip) - self.l)
         np.minimum(self.l, self.l_max, out=self.l)
         ratio = np.sqrt(self.s / np.maximum(self.l, 1e-300))
@@ -201,7 +215,7 @@ class PilotTruth:
             self.remnant_unit[idx],
             self.Kn[idx],
             None if self.observe is None else self.observe[idx],
-            self.regression,
+            None if self.regression is None else self.regression.take(idx),
             None if self.nominal is None else (self.nominal[0][idx], self.nominal[1][idx]),
             None if self.tau_max is None else self.tau_max[idx],
         )
