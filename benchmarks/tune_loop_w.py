@@ -7,7 +7,9 @@ the sweep's mechanisms than any reported point) and training seed fly 10 min of 
 and of constant H_c2 (:mod:`hoid_fsim.experiment.flights`), and for each ``h`` of a grid the
 re-arming detector's false alarms per hour are counted on each (point, condition). The chosen
 ``h`` is the smallest with at most ``--per-hour`` on every one of them. The switching flights of
-the same points show what each ``h`` costs in changes found (nothing is chosen on them).
+the same points show what each ``h`` costs in changes found; no ``h`` is chosen on them, but the
+groups' length is: among the lengths (``--set group=``) for which an ``h`` holds, the one whose
+``h`` (with its margin) finds the most changes.
 
     python benchmarks/tune_loop_w.py [--seeds 11,12] [--h 5,6,7,7.5,8,9,10] [--per-hour 1]
 """

@@ -56,8 +56,8 @@ GLR_DEFAULT = GlrConfig(h=26.99)
 #: training seeds 11-12 (``benchmarks/continuous_detection.py --detect LOOP --per-hour 1``)
 LOOP_DEFAULT = LoopConfig(h=10.8)
 #: LOOP whose null is the pilot's own variation (``wander``, ``level``: measured on its
-#: reference); ``h`` and ``wait`` set on the sweep's training points, training seeds only
-#: (``benchmarks/tune_loop_w.py``)
+#: reference); ``h``, ``wait`` and ``group`` set on the sweep's training points, training seeds
+#: only (``benchmarks/tune_loop_w.py``)
 LOOP_W_DEFAULT = LoopConfig(wander=True, level=True, wait=15.0, group=3.0, h=8.0)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
