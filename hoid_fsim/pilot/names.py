@@ -20,7 +20,7 @@ SWEEP_NAMES = (
 )  # fmt: skip
 #: the sweep's training points: other values of the same mechanisms, for a threshold's tuning
 SWEEP_TRAIN_NAMES = (
-    "train-ind-15-T3", "train-ind-15-T8", "train-tog-15-T7", "train-lapses",
+    "train-ind-15-T3", "train-ind-15-T8", "train-ind-18-T12", "train-tog-15-T7", "train-lapses",
     "train-rem-25-o2", "train-rem-tau05-o2", "train-obs", "train-level-constant",
 )  # fmt: skip
 ALL_VARIANT_NAMES = VARIANT_NAMES + SWEEP_NAMES + SWEEP_TRAIN_NAMES

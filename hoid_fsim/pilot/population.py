@@ -290,6 +290,9 @@ SWEEP: dict[str, Variant] = {
             "train-ind-15-T8", "training: Ke and Kedot wander 15 % apart, T = 8 s", drift=0.15, drift_T=8.0
         ),
         _sweep(
+            "train-ind-18-T12", "training: Ke and Kedot wander 18 % apart, T = 12 s", drift=0.18, drift_T=12.0
+        ),
+        _sweep(
             "train-tog-15-T7",
             "training: both gains wander 15 % together, T = 7 s",
             common_wander=0.15,
