@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -60,7 +61,11 @@ def test_replaying_a_recorded_csv(tmp_path):
     assert run.returncode == 0, run.stderr
     p = script("replay_csv.py", tmp_path / "recording.csv")
     assert p.returncode == 0, p.stderr
-    assert "iv estimates" in p.stdout and "LOOP-W  alarms at 48.99 s" in p.stdout, p.stdout
+    # the replay of the recording makes the live run's decision, and that one follows the change
+    live = json.loads((tmp_path / "summary.json").read_text())
+    t_alarm, (change,) = live["alarms"]["LOOP-W"], live["changes"]
+    assert change < t_alarm < change + 10.0, live["alarms"]
+    assert "iv estimates" in p.stdout and f"LOOP-W  alarms at {t_alarm:.2f} s" in p.stdout, p.stdout
 
 
 def _udp_port() -> int:

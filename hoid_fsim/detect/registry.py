@@ -58,7 +58,7 @@ LOOP_DEFAULT = LoopConfig(h=10.8)
 #: LOOP whose null is the pilot's own variation (``wander``, ``level``: measured on its
 #: reference); ``h``, ``wait`` and ``group`` set on the sweep's training points, training seeds
 #: only (``benchmarks/tune_loop_w.py``)
-LOOP_W_DEFAULT = LoopConfig(wander=True, level=True, wait=15.0, group=3.0, h=8.0)
+LOOP_W_DEFAULT = LoopConfig(wander=True, level=True, wait=15.0, group=3.0, h=10.0)
 
 #: the paper's band detectors: (method, parameter, delta) with dT = 3 s and, for MA, ns = 1500
 BANDS = {
@@ -102,9 +102,9 @@ _LOOP = Tuning(
 )
 _LOOP_W = Tuning(
     "benchmarks/tune_loop_w.py: the threshold for at most 1 false alarm per hour of constant H_c1 and H_c2 "
-    "flight on every training sweep point (the eight train-*), seeds 11-14, all subjects, with a margin (h 8 "
-    "where 7 was the least; groups of 3 s, where 4 s groups needed h 9 with the margin and found fewer "
-    "changes, and 6 s groups held at no h up to 11 on train-rem-tau05-o2)",
+    "flight on every training sweep point (the nine train-*), seeds 11-14, all subjects, with a margin (h 10 "
+    "where 9 was the least, on the slow wander of train-ind-18-T12; groups of 3 s, where 4 s groups found "
+    "fewer changes and 6 s groups held at no h up to 11 on train-rem-tau05-o2)",
     "train-*",
     (11, 12, 13, 14),
 )
