@@ -7,7 +7,7 @@ also gets the median of its 10 s windows' mean square of e above 3 rad/s (the pi
 regression's high-pass) as a multiple of the forcing function's own there: a loop in control
 barely follows the target above crossover, so it stays near 1.
 
-    python benchmarks/airframe_control.py [--seeds 41,42,43] [--scenarios a,b] [--jobs 2]
+    python benchmarks/airframe_control.py [--seeds 41,42,43] [--scenarios a,b] [--jobs 2] [--per-flight]
 """
 
 from __future__ import annotations
@@ -36,7 +36,9 @@ def hf_level(e: np.ndarray, dt: float, start: int, level: float) -> float:
     sample ``start`` on, as a multiple of ``level``."""
     from scipy.signal import lfilter
 
-    a = 1.0 / (1.0 + 3.0 * dt)  # the regression's high-pass s / (s + 3), from the first error
+    from hoid_fsim.pilot.model import Regression
+
+    a = 1.0 / (1.0 + Regression.w_high * dt)  # the regression's high-pass, from the first error
     x = e[start:] - e[start]
     h2 = lfilter([a, -a], [1.0, -a], x) ** 2
     w, s = int(round(WINDOW_S / dt)), int(round(STEP_S / dt))
@@ -47,7 +49,7 @@ def hf_level(e: np.ndarray, dt: float, start: int, level: float) -> float:
 
 def job(args):
     scenario, seed = args
-    from hoid_fsim.pilot.model import highpass_level
+    from hoid_fsim.pilot.model import Regression, highpass_level
     from hoid_fsim.pilot.population import population
     from hoid_fsim.sim.loop import RunSpec, simulate
     from hoid_fsim.task.scenario import load_scenario
@@ -55,7 +57,7 @@ def job(args):
     sc = load_scenario(scenario)
     lr = simulate([RunSpec(sc, s, seed=seed, rep=0) for s in population(seed)], engine="airframe")
     t = np.arange(sc.i_window, sc.i_window + sc.n_window) * sc.dt
-    level = highpass_level(sc.forcing_at(t), sc.dt, 3.0)
+    level = highpass_level(sc.forcing_at(t), sc.dt, Regression.w_high)
     out = []
     for k in range(lr.n):
         mx, med = window_ratio(lr["e"][k], sc.dt, sc.i_window)
@@ -70,6 +72,7 @@ def main() -> int:
     ap.add_argument("--seeds", default="41,42,43")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--per-flight", action="store_true", help="also print every flight's figures")
     a = ap.parse_args()
     work = [(s, int(x)) for s in a.scenarios.split(",") for x in a.seeds.split(",")]
     t0 = time.perf_counter()
@@ -91,6 +94,12 @@ def main() -> int:
             f"{int(np.sum(rows[:, 4] > 3)):>4d}   worst: seed %d subject %d / seed %d subject %d"
             % (*who[int(np.argmax(rat))], *who[int(np.argmax(rows[:, 4]))])
         )
+    if a.per_flight:
+        print(f"\n{'scenario':24s} {'seed':>5s} {'subject':>8s} {'max / median':>13s} {'lowest gain':>12s} "
+              f"{'e above 3 rad/s / forcing':>26s}")  # fmt: skip
+        for sc, seed, out in res:
+            for k, (rat, _med, _mx, g, hf) in enumerate(out):
+                print(f"{sc:24s} {seed:>5d} {k + 1:>8d} {rat:>13.2f} {g:>12.2f} {hf:>26.2f}")
     return 0
 
 

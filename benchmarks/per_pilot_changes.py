@@ -4,7 +4,9 @@ A seed is one draw of 8 pilots, shared by every population of it, so a whole-fli
 moves with the draw. This flies the switching flight (six H_c1 <-> H_c2 changes, fast and
 slow) of each population and seed and prints, per pilot, how many of its changes the detector
 alarmed within 10 s (the rule of :mod:`hoid_fsim.experiment.flights`). Read it beside
-``hoid-fsim bound tv12f-t5 --seed S --population P``, which gives each pilot's information limit.
+``hoid-fsim bound tv12f-t5 --seed S --population P``, which gives each pilot's information limit
+(of one fast H_c1 -> H_c2 change; the flight's slow changes and its changes back carry other
+amounts).
 
     python benchmarks/per_pilot_changes.py [--seeds 301,302,303] [--populations sweep-none,paper]
                                            [--detect LOOP-W]
@@ -22,7 +24,8 @@ def job(args):
     seed, variant, name = args
     fl = fly("switching", variant, seed)
     events = detector_events(name, fl)
-    return seed, variant, [score(fl, [ev]).hit[10] for ev in events], fl.changes.size
+    ids = [s.id for s in fl.subjects]
+    return seed, variant, ids, [score(fl, [ev]).hit[10] for ev in events], fl.changes.size
 
 
 def main() -> int:
@@ -35,11 +38,14 @@ def main() -> int:
     work = [(int(s), v, a.detect) for s in a.seeds.split(",") for v in a.populations.split(",")]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(job, work))
-    print(f"{a.detect}: changes alarmed within 10 s, per pilot (subjects 1-8), of each switching flight")
-    for seed, variant, hits, n in res:
+    print(
+        f"{a.detect}: changes alarmed within 10 s, per pilot (subject: found / changes), of each "
+        "switching flight"
+    )
+    for seed, variant, ids, hits, n in res:
         print(
             f"seed {seed:<5d} {variant:22s} "
-            + "  ".join(f"{h}/{n}" for h in hits)
+            + "  ".join(f"{i}: {h}/{n}" for i, h in zip(ids, hits))
             + f"   all {sum(hits)}/{n * len(hits)}"
         )
     return 0

@@ -64,6 +64,7 @@ def test_replaying_a_recorded_csv(tmp_path):
     # the replay of the recording makes the live run's decision, and that one follows the change
     live = json.loads((tmp_path / "summary.json").read_text())
     t_alarm, (change,) = live["alarms"]["LOOP-W"], live["changes"]
+    assert t_alarm is not None, live["alarms"]
     assert change < t_alarm < change + 10.0, live["alarms"]
     assert "iv estimates" in p.stdout and f"LOOP-W  alarms at {t_alarm:.2f} s" in p.stdout, p.stdout
 

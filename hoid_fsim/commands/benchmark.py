@@ -38,8 +38,8 @@ def add(sub) -> None:
     b.add_argument(
         "--seeds",
         default=DEFAULT_SEEDS,
-        help=f"seeds, comma-separated (default {DEFAULT_SEEDS}; 302, 303 are unseen too); a seed that "
-        "tuned a detector or calibrated the population is refused",
+        help=f"seeds, comma-separated (default {DEFAULT_SEEDS}; add 302, 303: a seed is one draw of 8 "
+        "pilots); a seed that tuned a detector or calibrated the population is refused",
     )
     b.add_argument(
         "--detect",

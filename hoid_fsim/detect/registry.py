@@ -103,8 +103,8 @@ _LOOP = Tuning(
 _LOOP_W = Tuning(
     "benchmarks/tune_loop_w.py: the threshold for at most 1 false alarm per hour of constant H_c1 and H_c2 "
     "flight on every training sweep point (the nine train-*), seeds 11-14, all subjects, with a margin (h 10 "
-    "where 9 was the least, on the slow wander of train-ind-18-T12; groups of 3 s, where 4 s groups found "
-    "fewer changes and 6 s groups held at no h up to 11 on train-rem-tau05-o2)",
+    "where 9 was the least, on the slow wander of train-ind-18-T12; groups of 3 s, where on the eight points "
+    "before it 4 s groups found fewer changes and 6 s groups held at no h up to 11 on train-rem-tau05-o2)",
     "train-*",
     (11, 12, 13, 14),
 )
