@@ -327,7 +327,7 @@ def test_a_released_station_is_freed_by_reference_counting_alone():
 
 def test_the_monitor_nodes_frozen_objects_are_collected_once_a_period():
     """nodes.base.freeze_survivors: a reference cycle frozen at a tick is not collected then,
-    but is by the next full collection, RECLAIM_S later."""
+    but is by the next full collection, once RECLAIM_S has passed."""
     import gc
     import weakref
 
@@ -346,7 +346,8 @@ def test_the_monitor_nodes_frozen_objects_are_collected_once_a_period():
         base.freeze_survivors(base._reclaimed + 1.0)
         gc.collect()
         assert w() is not None  # frozen: no collection sees it
-        base.freeze_survivors(base._reclaimed + base.RECLAIM_S)
+        # a second past RECLAIM_S: (t + RECLAIM_S) - t can round below RECLAIM_S (1 % of clock values)
+        base.freeze_survivors(base._reclaimed + base.RECLAIM_S + 1.0)
         assert w() is None
     finally:
         base._steady = False
