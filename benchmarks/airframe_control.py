@@ -34,13 +34,9 @@ def window_ratio(e: np.ndarray, dt: float, start: int) -> tuple[float, float]:
 def hf_level(e: np.ndarray, dt: float, start: int, level: float) -> float:
     """The median over 10 s windows 1 s apart of the mean square of ``e`` above 3 rad/s, from
     sample ``start`` on, as a multiple of ``level``."""
-    from scipy.signal import lfilter
+    from hoid_fsim.pilot.model import Regression, highpass
 
-    from hoid_fsim.pilot.model import Regression
-
-    a = 1.0 / (1.0 + Regression.w_high * dt)  # the regression's high-pass, from the first error
-    x = e[start:] - e[start]
-    h2 = lfilter([a, -a], [1.0, -a], x) ** 2
+    h2 = highpass(e[start:] - e[start], dt, Regression.w_high) ** 2  # from the first error, as the pilot
     w, s = int(round(WINDOW_S / dt)), int(round(STEP_S / dt))
     c = np.r_[0.0, np.cumsum(h2)]
     ends = np.arange(w, c.size, s)

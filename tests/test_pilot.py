@@ -128,7 +128,7 @@ def test_the_anchor_keeps_an_oscillation_from_the_first_second_from_becoming_the
     # gains x 2.2 from t = 0 (no phase margin): the level the pilot is used to is learned from an
     # oscillating loop; unanchored it follows the oscillation up, anchored to the forcing
     # function's own error above 3 rad/s it cannot, and the pilot backs off
-    from hoid_fsim.pilot.model import Regression, _Regressing, highpass_level
+    from hoid_fsim.pilot.model import Regression, _Regressing, highpass, highpass_level
     from hoid_fsim.task.forcing import Forcing
 
     N, dt = 12000, 0.01
@@ -139,10 +139,7 @@ def test_the_anchor_keeps_an_oscillation_from_the_first_second_from_becoming_the
         tr.Ke, tr.Kedot = tr.Ke * 2.2, tr.Kedot * 2.2
         tr.regression = rule
         e = _fly_ce(tr, N)
-        a = 1.0 / (1.0 + rule.w_high * dt)
-        late[rule.task_level is not None] = (
-            np.mean(signal.lfilter([a, -a], [1.0, -a], e)[-3000:] ** 2) / level
-        )
+        late[rule.task_level is not None] = np.mean(highpass(e, dt, rule.w_high)[-3000:] ** 2) / level
     assert late[False] > 100.0  # the oscillation grew with the level it was measured against
     assert late[True] < rule.anchor * rule.ratio**2  # held below the threshold the anchor sets
     # a pilot in control, anchored, never backs off: not even at the start, where the error it

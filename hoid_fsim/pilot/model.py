@@ -99,11 +99,16 @@ class Regression:
         return replace(self, task_level=tuple(np.asarray(self.task_level)[np.atleast_1d(idx)]))
 
 
-def highpass_level(x: np.ndarray, dt: float, w_high: float) -> float:
-    """The mean square of ``x`` through :class:`Regression`'s high-pass ``s / (s + w_high)``
-    (backward Euler, as the pilot filters its error), over the whole of ``x``."""
+def highpass(x: np.ndarray, dt: float, w_high: float) -> np.ndarray:
+    """``x`` through :class:`Regression`'s high-pass ``s / (s + w_high)`` (backward Euler, as the
+    pilot filters its error), from rest."""
     a = 1.0 / (1.0 + w_high * dt)
-    return float(np.mean(lfilter([a, -a], [1.0, -a], np.asarray(x, float)) ** 2))
+    return lfilter([a, -a], [1.0, -a], np.asarray(x, float))
+
+
+def highpass_level(x: np.ndarray, dt: float, w_high: float) -> float:
+    """The mean square of :func:`highpass` of ``x`` over the whole of ``x``."""
+    return float(np.mean(highpass(x, dt, w_high) ** 2))
 
 
 class _Regressing:
