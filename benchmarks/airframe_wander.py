@@ -9,13 +9,15 @@ would see if it read the gain without error.
 
 - **Spread without an event**: the standard deviation of ``S_p`` on the control flights, and
   before the event on the event flights.
-- **The step of the event**: the median over the pilots of ``S_p`` at event + 15 s.
-- **A truth oracle**, per run as ``benchmarks/airframe_detection.py`` scores: the largest
-  ``|S|`` in (event, event + 15 s] of each event flight against the threshold that one control
-  flight of the seeds' pilots exceeds in the same window (about 5 % of them). No detector reads
-  the gains without error, so its per-run figure cannot be above the oracle's with the same
-  control-flight rate; where the oracle itself misses, the pilot's own variation hides the
-  adaptation.
+- **The step of the event**: the median over the pilots of the same log ratio between the last
+  L s before event + 15 s and the R s before the event (so that the reference holds none of the
+  adaptation).
+- **An oracle of this form**, per run as ``benchmarks/airframe_detection.py`` scores: the
+  largest ``|S|`` in (event, event + 15 s] of each event flight against the threshold that one
+  control flight of the seeds' pilots exceeds in the same window (1 in 24 with three seeds). A
+  detector reads the data, not the gains, so it is unlikely to do better with the same
+  control-flight rate; where this oracle misses, the pilot's own variation hides the
+  adaptation from a window test of these lengths.
 
     python benchmarks/airframe_wander.py [--seeds 41,42,43] [--jobs 2]
 """
@@ -53,18 +55,21 @@ def job(args) -> dict:
 
     sc = load_scenario(scenario)
     lr = simulate([RunSpec(sc, s, seed=seed, rep=0) for s in population(seed)], engine="airframe")
-    M = float(sc.M_abs if sc.M_abs is not None else 45.0)
-    out: dict = {"scenario": scenario, "seed": seed, "M": M}
+    assert sc.M_abs is not None  # the event (the control flights have one too: their window)
+    iM, iW, nL, nR = (int(round(v / sc.dt)) for v in (sc.M_abs, WINDOW_S, L_S, R_S))
+    out: dict = {"scenario": scenario, "seed": seed}
     for p in GAINS:
+        x = lr[p]
         with np.errstate(divide="ignore", invalid="ignore"):  # a gain of 0 (no lead): no ratio
-            rows = [steps(x, sc.dt) for x in lr[p]]
-        t = rows[0][0]
+            rows = [steps(xk, sc.dt) for xk in x]
+            at15 = np.log(x[:, iM + iW - nL : iM + iW].mean(axis=1) / x[:, iM - nR : iM].mean(axis=1))
+        i_end = np.round(rows[0][0] / sc.dt).astype(int)  # the windows' ends, in samples
         S = np.stack([r[1] for r in rows])
         out[p] = {
-            "before": S[:, t <= M].ravel(),  # no event in the windows
+            "before": S[:, i_end <= iM].ravel(),  # no event in the windows
             "all": S.ravel(),
-            "peak": np.abs(S[:, (t > M) & (t <= M + WINDOW_S)]).max(axis=1),
-            "at15": S[:, np.argmin(np.abs(t - (M + WINDOW_S)))],
+            "peak": np.abs(S[:, (i_end > iM) & (i_end <= iM + iW)]).max(axis=1),
+            "at15": at15,
         }
     return out
 
@@ -85,21 +90,21 @@ def main() -> int:
         f"({time.perf_counter() - t0:.0f} s); S = ln(mean over {L_S:g} s / mean over the {R_S:g} s before)"
     )
     print(
-        "| event | gain | std of S: control flight / before the event | median S at event + 15 s | "
-        "oracle: found in (event, event + 15 s], at 1 control flight above |"
+        "| event | gain | std of S: control flight / before the event | the event's step at event + 15 s "
+        "(median) | oracle: event flights whose largest abs(S) in (event, event + 15 s] exceeds "
+        "what 1 control flight reaches |"
     )
     print("|---|---|---|---|---|")
     for ev, ctl in PAIRS:
-        for p in (*GAINS, "both"):
-            gs = GAINS if p == "both" else (p,)
-            if not all(np.all(np.isfinite(r[g]["all"])) for r in by[ctl] for g in gs):
-                print(f"| `{ev}` | {p.replace('_true', '')} | n/a: the gain is 0 on the control flight | | |")
+        for p in GAINS:
+            if not all(np.all(np.isfinite(r[p]["all"])) for r in by[ctl] + by[ev]):
+                print(f"| `{ev}` | {p.replace('_true', '')} | n/a: a window mean of 0 (no lead) | | |")
                 continue
-            sd_c = np.std(np.concatenate([r[g]["all"] for r in by[ctl] for g in gs]))
-            sd_b = np.std(np.concatenate([r[g]["before"] for r in by[ev] for g in gs]))
-            at15 = np.median(np.concatenate([r[g]["at15"] for r in by[ev] for g in gs]))
-            peak_e = sum(np.concatenate([r[g]["peak"] for r in by[ev]]) for g in gs)
-            peak_c = np.sort(sum(np.concatenate([r[g]["peak"] for r in by[ctl]]) for g in gs))
+            sd_c = np.std(np.concatenate([r[p]["all"] for r in by[ctl]]))
+            sd_b = np.std(np.concatenate([r[p]["before"] for r in by[ev]]))
+            at15 = np.median(np.concatenate([r[p]["at15"] for r in by[ev]]))
+            peak_e = np.concatenate([r[p]["peak"] for r in by[ev]])
+            peak_c = np.sort(np.concatenate([r[p]["peak"] for r in by[ctl]]))
             h = peak_c[-2]  # one control flight above
             found = int(np.sum(peak_e > h))
             print(
