@@ -12,6 +12,11 @@ groups' length is: among the lengths (``--set group=``) for which an ``h`` holds
 ``h`` (with its margin) finds the most changes.
 
     python benchmarks/tune_loop_w.py [--seeds 11,12] [--h 5,6,7,7.5,8,9,10] [--per-hour 1]
+        [--prefilter both|remnant|nms]
+
+``--prefilter`` is a study (docs/detectors.md, "A whitening prefilter"): the detector reads
+``e`` and ``u`` both filtered by the IV estimator's fixed prefilter ``L(q)``, or by one of its
+two parts, its remnant whitening ``1 - p q^-1`` or its neuromuscular ``1 / A0(q)``.
 """
 
 from __future__ import annotations
@@ -19,14 +24,32 @@ from __future__ import annotations
 import argparse
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 
-from hoid_fsim.experiment.flights import FlightScore, detector_events, fly, score
+import numpy as np
+from scipy.signal import lfilter
+
+from hoid_fsim.experiment.flights import Flight, FlightScore, detector_events, fly, score
+from hoid_fsim.ident.iv import prefilter
 from hoid_fsim.pilot.names import SWEEP_TRAIN_NAMES
 
 
+def prefiltered(fl: Flight, part: str) -> Flight:
+    """The flight with ``e`` and ``u`` filtered alike by the IV's prefilter or one of its parts."""
+    a1, a2, p = prefilter(fl.dt)
+    b, a = {
+        "both": ((1.0 + a1 + a2) * np.array([1.0, -p]), np.array([1.0, a1, a2])),
+        "remnant": (np.array([1.0, -p]), np.array([1.0])),
+        "nms": (np.array([1.0 + a1 + a2]), np.array([1.0, a1, a2])),
+    }[part]
+    return replace(fl, e=lfilter(b, a, fl.e, axis=1), u=lfilter(b, a, fl.u, axis=1), estimates={})
+
+
 def job(args):
-    kind, variant, seed, hs, extra = args
+    kind, variant, seed, hs, extra, part = args
     fl = fly(kind, variant, seed)
+    if part:
+        fl = prefiltered(fl, part)
     return kind, variant, seed, {h: score(fl, detector_events("LOOP-W", fl, {**extra, "h": h})) for h in hs}
 
 
@@ -39,6 +62,7 @@ def main() -> int:
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="another LOOP-W setting"
     )
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--prefilter", choices=("both", "remnant", "nms"), help="a study: filter e and u first")
     a = ap.parse_args()
     seeds = [int(x) for x in a.seeds.split(",")]
     if set(seeds) & {301, 302, 303}:
@@ -47,7 +71,10 @@ def main() -> int:
     extra = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
     t0 = time.perf_counter()
     work = [
-        (k, v, s, hs, extra) for v in SWEEP_TRAIN_NAMES for s in seeds for k in ("H_c1", "H_c2", "switching")
+        (k, v, s, hs, extra, a.prefilter)
+        for v in SWEEP_TRAIN_NAMES
+        for s in seeds
+        for k in ("H_c1", "H_c2", "switching")
     ]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(job, work))
@@ -55,7 +82,8 @@ def main() -> int:
     for kind, v, _s, by_h in res:
         for h, sc in by_h.items():
             tot.setdefault((v, kind), {}).setdefault(h, FlightScore()).add(sc)
-    print(f"LOOP-W {extra or ''} on training points {', '.join(SWEEP_TRAIN_NAMES)}, seeds {a.seeds} "
+    pf = f" prefiltered ({a.prefilter})" if a.prefilter else ""
+    print(f"LOOP-W {extra or ''}{pf} on training points {', '.join(SWEEP_TRAIN_NAMES)}, seeds {a.seeds} "
           f"({time.perf_counter() - t0:.0f} s)")  # fmt: skip
     print(
         f"{'h':>5s}  "
