@@ -11,12 +11,13 @@ the same points show what each ``h`` costs in changes found; no ``h`` is chosen 
 groups' length is: among the lengths (``--set group=``) for which an ``h`` holds, the one whose
 ``h`` (with its margin) finds the most changes.
 
-    python benchmarks/tune_loop_w.py [--seeds 11,12] [--h 5,6,7,7.5,8,9,10] [--per-hour 1]
+    python benchmarks/tune_loop_w.py [--seeds 11,12] [--h 5,6,6.5,7,7.5,8,9,10] [--per-hour 1]
         [--prefilter both|remnant|nms]
 
 ``--prefilter`` is a study (docs/detectors.md, "A whitening prefilter"): the detector reads
 ``e`` and ``u`` both filtered by the IV estimator's fixed prefilter ``L(q)``, or by one of its
-two parts, its remnant whitening ``1 - p q^-1`` or its neuromuscular ``1 / A0(q)``.
+two parts, its remnant whitening ``1 - p q^-1`` or its neuromuscular ``1 / A0(q)`` (from rest at
+0, on simulated flights without a missing sample: a NaN would run through the filter).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ NAMES = ("PCUSUM", "CUSUM", "GLR", "LOOP", "LOOP-W", "MA-Kedot", "MA-Ke", "TICA-
 #: the detectors of a one-station run (``run``, ``stack``, ``session``): LOOP-W (re-arming, its
 #: null the pilot's own variation: the most changes found and the fewest false alarms over whole
 #: flights, on every population of ``hoid-fsim benchmark``), the tuned PCUSUM, the log-Kedot
-#: CUSUM and the paper's MA-Kedot (docs/detectors.md says which is for what)
+#: CUSUM and the paper's MA-Kedot (the README's "Which detector for what" says which is for what)
 DEFAULT_NAMES = ("LOOP-W", "PCUSUM", "CUSUM", "MA-Kedot")
 #: the bus monitor node's default, for many stations: LOOP-W (compiled in the batched monitor)
 #: and the cheap ones (PCUSUM adds a second estimator per station; docs/scaling.md)

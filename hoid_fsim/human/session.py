@@ -12,8 +12,8 @@ A plan is a TOML file::
     realtime = true              # default: true for a human, false (lockstep) for a simulated pilot
     rt_priority = 50             # realtime: SCHED_FIFO priority of the sim's loop (0: none)
     engine = "jsbsim"
-    detect = "PCUSUM,CUSUM,MA-Kedot,LOOP"  # the monitor's detectors (default: those of `hoid-fsim run`)
-    settings = ["LOOP.skip=15"]  # changes to their settings, as `--set` (default none)
+    detect = "LOOP-W,PCUSUM,CUSUM,MA-Kedot"  # the monitor's detectors (default: those of `hoid-fsim run`)
+    settings = ["LOOP-W.skip=15"]  # changes to their settings, as `--set` (default none)
     pause = "enter"              # between runs: "enter" (wait for the experimenter) or seconds
     training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
     blocks = 3
@@ -37,7 +37,7 @@ PAPER_PLAN = """# The seed paper's session (Sec. III.D): training with each time
 participant = "P01"
 pilot = "human"
 engine = "jsbsim"
-detect = "PCUSUM,CUSUM,MA-Kedot,LOOP"
+detect = "LOOP-W,PCUSUM,CUSUM,MA-Kedot"
 pause = "enter"
 training = ["ti1", "ti2", "tv12s-t5", "tv12f-t5"]
 blocks = 3
