@@ -37,14 +37,14 @@ GAINS = ("Ke_true", "Kedot_true")
 
 
 def steps(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(t_end, S)``: the log ratio of the mean of ``x`` over the last ``L_S`` s to its mean over
-    the ``R_S`` s before, every ``STEP_S`` s."""
+    """``(end, S)``: the log ratio of the mean of ``x`` over the last ``L_S`` s to its mean over
+    the ``R_S`` s before, every ``STEP_S`` s; ``end`` is each window's end, in samples."""
     nL, nR, s = (int(round(v / dt)) for v in (L_S, R_S, STEP_S))
     c = np.r_[0.0, np.cumsum(x)]
     ends = np.arange(nL + nR, x.size + 1, s)
     mL = (c[ends] - c[ends - nL]) / nL
     mR = (c[ends - nL] - c[ends - nL - nR]) / nR
-    return ends * dt, np.log(mL / mR)
+    return ends, np.log(mL / mR)
 
 
 def job(args) -> dict:
@@ -63,7 +63,7 @@ def job(args) -> dict:
         with np.errstate(divide="ignore", invalid="ignore"):  # a gain of 0 (no lead): no ratio
             rows = [steps(xk, sc.dt) for xk in x]
             at15 = np.log(x[:, iM + iW - nL : iM + iW].mean(axis=1) / x[:, iM - nR : iM].mean(axis=1))
-        i_end = np.round(rows[0][0] / sc.dt).astype(int)  # the windows' ends, in samples
+        i_end = rows[0][0]
         S = np.stack([r[1] for r in rows])
         out[p] = {
             "before": S[:, i_end <= iM].ravel(),  # no event in the windows
